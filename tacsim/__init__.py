@@ -1,0 +1,19 @@
+"""tacsim: simulated camera-based tactile sensors writing FoTa-format data, and the T3 pipeline (tacsim.t3)."""
+__version__ = "0.1.0"
+
+
+def __getattr__(name):
+    # Lazy so that `import tacsim` stays cheap (torch/taichi load on first use).
+    if name == "press":
+        from tacsim.press import press
+
+        return press
+    if name == "PressResult":
+        from tacsim.press import PressResult
+
+        return PressResult
+    if name == "load_sensor":
+        from tacsim.sensors import load_sensor
+
+        return load_sensor
+    raise AttributeError(name)

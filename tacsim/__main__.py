@@ -1,0 +1,5 @@
+import sys
+
+from tacsim.cli import main
+
+sys.exit(main())

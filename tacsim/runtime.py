@@ -1,0 +1,38 @@
+"""Taichi initialisation and the torch device that goes with it (cuda when Taichi runs on cuda)."""
+import os
+
+_state = {"arch": None}
+
+
+def ti_init():
+    """Initialise Taichi once. TACSIM_ARCH = cpu | cuda | auto (default: cuda if available, else cpu)."""
+    import taichi as ti
+
+    if _state["arch"] is not None:
+        return _state["arch"]
+    want = os.environ.get("TACSIM_ARCH", "auto").lower()
+    if want not in ("cpu", "cuda", "auto"):
+        from tacsim.errors import UserError
+
+        raise UserError(f"TACSIM_ARCH={want!r}: allowed values are cpu, cuda, auto")
+    arch = "cpu"
+    if want in ("cuda", "auto"):
+        import torch
+
+        if torch.cuda.is_available():
+            arch = "cuda"
+        elif want == "cuda":
+            from tacsim.errors import UserError
+
+            raise UserError("TACSIM_ARCH=cuda but no CUDA device is available")
+    ti.init(arch=ti.cuda if arch == "cuda" else ti.cpu, default_fp=ti.f32, log_level=ti.WARN,
+            offline_cache=True, random_seed=0)
+    _state["arch"] = arch
+    return arch
+
+
+def device():
+    """The torch device whose tensors Taichi kernels read and write in place."""
+    import torch
+
+    return torch.device("cuda" if ti_init() == "cuda" else "cpu")
