@@ -22,7 +22,9 @@ def build_parser():
     for name, (module_name, help_text) in COMMANDS.items():
         try:
             module = importlib.import_module(module_name)
-        except ModuleNotFoundError:
+        except ModuleNotFoundError as e:
+            if e.name != module_name:
+                raise
             continue  # a command whose module is not written yet
         p = sub.add_parser(name, help=help_text, description=help_text)
         module.add_arguments(p)
