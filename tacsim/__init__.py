@@ -5,11 +5,11 @@ __version__ = "0.1.0"
 def __getattr__(name):
     # Lazy so that `import tacsim` stays cheap (torch/taichi load on first use).
     if name == "press":
-        from tacsim.press import press
+        from tacsim.engine import press
 
         return press
     if name == "PressResult":
-        from tacsim.press import PressResult
+        from tacsim.engine import PressResult
 
         return PressResult
     if name == "load_sensor":

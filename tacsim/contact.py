@@ -1,0 +1,233 @@
+"""Frictionless normal contact of a rigid probe on an elastic layer: FFT-accelerated conjugate gradients
+(Polonsky & Keer 1999) with the bonded-layer influence kernel (tacsim.layer_kernel).
+
+Unknown: the contact pressure p >= 0 on a window of the gel's surface grid. Gap g = h0 - delta + u(p) >= 0,
+p g = 0 (no interpenetration, no adhesion). Load control enforces sum(p) dA = F in every iteration and
+returns the rigid approach delta; depth control prescribes delta. FFTs run in torch (CPU now, cuFFT on a GPU),
+the pointwise work and reductions in Taichi kernels (tacsim.contact_kernels) on the same tensors.
+"""
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from tacsim import layer_kernel
+from tacsim.runtime import device, ti_init
+
+NO_PROBE = 1.0e3  # gap value standing for "no probe above this cell" (mm); far beyond any reachable depth
+
+
+@dataclass(frozen=True)
+class Layer:
+    """Linear-elastic gel layer bonded to a rigid backing."""
+    E: float        # Young's modulus, MPa
+    nu: float       # Poisson's ratio
+    h: float        # thickness, mm (>= layer_kernel.THICK_LAYER_MM: half-space)
+
+    @property
+    def estar(self):
+        return self.E / (1.0 - self.nu ** 2)
+
+    @property
+    def winkler_k(self):
+        """Stiffness per area (MPa/mm) of the thin-layer (constrained compression) limit: the stiffest response."""
+        return self.E * (1.0 - self.nu) / (min(self.h, 50.0) * (1.0 + self.nu) * (1.0 - 2.0 * self.nu))
+
+
+@dataclass
+class ContactSolution:
+    pressure: torch.Tensor      # [wy, wx] MPa on the window
+    window: tuple               # (i0, i1, j0, j1) rows/cols of the grid
+    approach: float             # rigid approach delta (mm) from first touch
+    force: float                # N
+    iterations: int
+    converged: bool
+
+
+class Convolver:
+    """Linear convolution of a window's pressure with the layer kernels via zero-padded FFTs (spectra cached)."""
+
+    def __init__(self, dx, layer):
+        self.dx = dx
+        self.layer = layer
+        self.dev = device()
+
+    def _spec(self, src, dst, which):
+        return layer_kernel.spectra(src, dst, self.dx, self.layer.E, self.layer.nu, self.layer.h,
+                                    str(self.dev), which)
+
+    def same(self, p):
+        """u on the window itself (normal component)."""
+        shape, spec = self._spec(tuple(p.shape), tuple(p.shape), ("n",))
+        P = torch.fft.rfft2(p, s=shape)
+        return torch.fft.irfft2(P * spec["n"], s=shape)[: p.shape[0], : p.shape[1]]
+
+    def expand(self, p, dst_shape, which=("n", "x", "y")):
+        """Displacements on a destination window centred on the source window (one forward FFT shared)."""
+        shape, spec = self._spec(tuple(p.shape), tuple(dst_shape), which)
+        P = torch.fft.rfft2(p, s=shape)
+        return {k: torch.fft.irfft2(P * spec[k], s=shape)[: dst_shape[0], : dst_shape[1]] for k in which}
+
+
+def _round_window(i0, i1, n, multiple=16):
+    """Grow [i0, i1) to a multiple of `multiple` cells (bounds the number of cached FFT kernels), clipped to [0, n)."""
+    size = min(n, int(math.ceil((i1 - i0) / multiple) * multiple))
+    c = (i0 + i1) // 2
+    lo = max(0, min(c - size // 2, n - size))
+    return lo, lo + size
+
+
+def _window_for(h0, reach, pad=3):
+    """Bounding box of cells whose gap is below `reach`, dilated by `pad` cells and rounded."""
+    mask = h0 < reach
+    rows = torch.nonzero(mask.any(1)).flatten()
+    cols = torch.nonzero(mask.any(0)).flatten()
+    if rows.numel() == 0:
+        return None
+    ny, nx = h0.shape
+    i0, i1 = max(0, int(rows[0]) - pad), min(ny, int(rows[-1]) + 1 + pad)
+    j0, j1 = max(0, int(cols[0]) - pad), min(nx, int(cols[-1]) + 1 + pad)
+    return _round_window(i0, i1, ny) + _round_window(j0, j1, nx)
+
+
+def winkler_approach(h0, force, dA, k):
+    """Approach delta at which a Winkler foundation of stiffness k (MPa/mm) carries `force`: sum k (delta - h0)+ dA = F."""
+    flat = h0.flatten()
+    cap = 0.5 * NO_PROBE
+    for c in (0.5, 2.0, 8.0):  # sort only the low cells: the contact set is far below the far-away ones
+        low = flat[flat < c]
+        if low.numel() and float(k * dA * (c - low.double()).sum()) >= force:
+            cap = c
+            break
+    v = torch.sort(flat[flat < cap]).values.double().cpu().numpy()
+    if v.size == 0:
+        return 0.0
+    csum = np.cumsum(v)
+    n = np.arange(1, v.size + 1)
+    # with the n lowest cells in contact: F = k dA (n delta - csum[n-1]) -> delta_n; valid if v[n-1] <= delta_n <= v[n]
+    delta = (force / (k * dA) + csum) / n
+    nxt = np.append(v[1:], np.inf)
+    ok = np.nonzero((delta >= v) & (delta <= nxt))[0]
+    return float(delta[ok[0]] if ok.size else delta[-1])
+
+
+class ContactSolver:
+    """Polonsky-Keer CG on a window around the probe; `solve(h0, force=...)` or `solve(h0, depth=...)`."""
+
+    COARSE_MIN_CELLS = 48 * 48  # windows larger than this start from a solve on a 2x coarser grid
+
+    def __init__(self, dx, layer, tol=1e-4, max_iter=400):
+        ti_init()
+        from tacsim import contact_kernels as ck
+
+        self.ck = ck
+        self.dx = float(dx)
+        self.layer = layer
+        self.tol = tol
+        self.max_iter = max_iter
+        self.conv = Convolver(self.dx, layer)
+        self.dev = device()
+        self._coarse = None
+
+    def solve(self, h0, force=None, depth=None, p_init=None):
+        """h0: [ny, nx] float32 gap geometry (probe underside minus gel surface, min 0, NO_PROBE where absent).
+        Exactly one of force (N) / depth (mm, approach from first touch)."""
+        if (force is None) == (depth is None):
+            raise ValueError("give exactly one of force, depth")
+        dA = self.dx * self.dx
+        if force is not None:
+            guess = winkler_approach(h0, force, dA, self.layer.winkler_k)
+            # a softer layer penetrates deeper than the constrained-compression estimate: look further
+            reach = 3.0 * guess + 2 * self.dx
+        else:
+            reach = 1.5 * depth + 2 * self.dx
+        for _attempt in range(6):
+            win = _window_for(h0, reach)
+            if win is None:
+                return None
+            if p_init is None and (win[1] - win[0]) * (win[3] - win[2]) > self.COARSE_MIN_CELLS:
+                p_init, reach = self._coarse_start(h0, force, depth)
+                win = _window_for(h0, reach)
+            sol = self._solve_window(h0, win, force, depth, p_init)
+            delta = sol.approach
+            # contact must not touch a window edge that is not the grid edge, nor exist outside the window
+            if not self._needs_bigger(h0, sol, delta):
+                return sol
+            reach = max(reach * 1.5, 1.3 * delta + 2 * self.dx)
+        return sol
+
+    def _coarse_start(self, h0, force, depth):
+        """Solve on every other cell (2 dx) and return (pressure upsampled to this grid, a tight reach)."""
+        if self._coarse is None:
+            self._coarse = ContactSolver(2 * self.dx, self.layer, tol=3 * self.tol, max_iter=self.max_iter)
+        hc = h0[::2, ::2].contiguous()
+        sol = self._coarse.solve(hc, force=force, depth=depth)
+        pc = torch.zeros_like(hc)
+        i0, i1, j0, j1 = sol.window
+        pc[i0:i1, j0:j1] = sol.pressure
+        p = pc.repeat_interleave(2, 0).repeat_interleave(2, 1)[: h0.shape[0], : h0.shape[1]].contiguous()
+        if force is not None and float(p.sum()) > 0:
+            p *= force / (self.dx * self.dx * float(p.sum()))
+        return p, 1.15 * sol.approach + 3 * self.dx
+
+    def _needs_bigger(self, h0, sol, delta):
+        i0, i1, j0, j1 = sol.window
+        ny, nx = h0.shape
+        c = sol.pressure > 0
+        edge = (c[0].any() and i0 > 0) or (c[-1].any() and i1 < ny) or \
+               (c[:, 0].any() and j0 > 0) or (c[:, -1].any() and j1 < nx)
+        if edge:
+            return True
+        outside = (h0 < delta).clone()
+        outside[i0:i1, j0:j1] = False
+        return bool(outside.any())
+
+    def _solve_window(self, h0_full, win, force, depth, p_init):
+        ck = self.ck
+        i0, i1, j0, j1 = win
+        h0 = h0_full[i0:i1, j0:j1].contiguous()
+        wy, wx = h0.shape
+        dA = self.dx * self.dx
+        f32 = dict(dtype=torch.float32, device=self.dev)
+        if p_init is not None:
+            p = p_init[i0:i1, j0:j1].clone().float().contiguous()
+        else:
+            p = torch.zeros((wy, wx), **f32)
+        if not bool((p > 0).any()):
+            d0 = depth if depth is not None else winkler_approach(h0, force, dA, self.layer.winkler_k)
+            inside = h0 < max(d0, 1e-6)
+            if not bool(inside.any()):
+                inside = h0 <= h0.min()
+            p = torch.where(inside, torch.full_like(h0, 1.0), torch.zeros_like(h0))
+            if force is not None:
+                p *= force / (dA * float(p.sum()))
+            else:
+                p *= self.layer.estar * max(depth, 1e-6) / (wx * self.dx)
+        S = torch.zeros((ck.N_PLANES, wy, wx), **f32)
+        S[ck.H0] = h0
+        S[ck.P] = p
+        A = torch.zeros((wy + 1, ck.N_SCALARS), dtype=torch.float64, device=self.dev)
+        sc = A[wy]
+        sc[ck.MODE] = ck.MODE_LOAD if force is not None else ck.MODE_DEPTH
+        sc[ck.LOAD] = force if force is not None else 0.0
+        sc[ck.DEPTH] = depth if depth is not None else 0.0
+        sc[ck.AREA] = dA
+        converged = False
+        it = 0
+        for it in range(1, self.max_iter + 1):
+            S[ck.U] = self.conv.same(S[ck.P])
+            ck.gap_and_direction(S, A)
+            S[ck.R] = self.conv.same(S[ck.T])
+            ck.step_and_project(S, A)
+            if float(sc[ck.EPS]) < self.tol and it > 1:
+                converged = True
+                break
+        p = S[ck.P].clone()
+        # the approach: mean (u + h0) over the final contact set
+        u = self.conv.same(p)
+        c = p > 0
+        approach = float((u + h0)[c].double().mean()) if bool(c.any()) else 0.0
+        if depth is not None:
+            approach = float(depth)
+        return ContactSolution(p, win, approach, float(p.double().sum()) * dA, it, converged)

@@ -1,0 +1,147 @@
+"""One press of a rigid probe into a sensor's gel: contact solve, then the surface displacement fields."""
+import math
+from dataclasses import dataclass
+
+import torch
+
+from tacsim.contact import NO_PROBE, ContactSolver, Layer
+from tacsim.errors import UserError
+
+# displacements are evaluated this far (mm) around the contact window; the bonded layer's response has
+# decayed to a few percent of its peak within ~2 thicknesses, and the shading only sees its gradient
+FIELD_MARGIN_MM = 4.0
+
+
+@dataclass
+class PressResult:
+    pressure: torch.Tensor      # MPa, [ny, nx]
+    uz: torch.Tensor            # mm, normal displacement into the gel
+    ux: torch.Tensor            # mm, in-plane surface displacement (x)
+    uy: torch.Tensor            # mm, in-plane surface displacement (y)
+    contact: torch.Tensor       # bool
+    surface_z: torch.Tensor     # deformed surface height (mm), undeformed surface_z - uz
+    probe_z: torch.Tensor       # probe underside at its final pose
+    force_N: float
+    depth_mm: float
+    contact_area_mm2: float
+    max_pressure_kPa: float
+    probe_offset_mm: float
+    iterations: int = 0
+    converged: bool = True
+
+    def summary(self):
+        return {k: getattr(self, k) for k in ("force_N", "depth_mm", "contact_area_mm2", "max_pressure_kPa",
+                                               "probe_offset_mm", "iterations", "converged")}
+
+
+_solvers = {}
+
+
+def layer_of(sensor):
+    gel = sensor.gel
+    return Layer(float(gel.E_MPa), float(gel.nu), float(gel.thickness_mm))
+
+
+def solver_for(sensor, tol=1e-4):
+    """One ContactSolver (and its cached FFT kernels) per gel and grid spacing."""
+    layer = layer_of(sensor)
+    key = (float(sensor.grid.dx_mm), layer, tol)
+    if key not in _solvers:
+        _solvers[key] = ContactSolver(sensor.grid.dx_mm, layer, tol=tol)
+    return _solvers[key]
+
+
+def _no_contact(grid, probe_z, offset):
+    z = torch.zeros_like(grid.surface_z)
+    return PressResult(z, z.clone(), z.clone(), z.clone(), torch.zeros_like(z, dtype=torch.bool),
+                       grid.surface_z.clone(), probe_z - offset, 0.0, 0.0, 0.0, 0.0, offset)
+
+
+def press(sensor, probe_z, force=None, depth=None, shear=(0.0, 0.0), tol=1e-4):
+    """Press `probe_z` (underside height field on sensor.grid) into the gel, force- or depth-controlled.
+
+    force: target normal force (N); depth: rigid approach from first touch (mm). shear: a tangential probe
+    displacement (mm) applied after loading, under full stick in the contact area.
+    """
+    if (force is None) == (depth is None):
+        raise UserError("press: give exactly one of force (N) or depth (mm)")
+    target = force if force is not None else depth
+    if not (math.isfinite(target) and target >= 0):
+        raise UserError(f"press: {'force' if force is not None else 'depth'} must be a finite number >= 0, got {target}")
+    grid = sensor.grid
+    probe_z = probe_z.to(grid.surface_z.device, torch.float32)
+    if tuple(probe_z.shape) != (grid.ny, grid.nx):
+        raise UserError(f"press: probe height field has shape {tuple(probe_z.shape)}, the sensor grid is {(grid.ny, grid.nx)}")
+    gap = torch.where(grid.gel_mask, probe_z - grid.surface_z, torch.full_like(probe_z, math.inf))
+    first = float(gap.min())
+    if not math.isfinite(first):
+        return _no_contact(grid, probe_z, 0.0)  # the probe is nowhere above the gel
+    if target == 0:
+        return _no_contact(grid, probe_z, first)
+    h0 = (gap - first).clamp(max=NO_PROBE).contiguous()
+    solver = solver_for(sensor, tol)
+    sol = solver.solve(h0, force=force, depth=depth)
+    uz, ux, uy = _fields(solver, sol, grid, shear)
+    p = torch.zeros_like(h0)
+    i0, i1, j0, j1 = sol.window
+    p[i0:i1, j0:j1] = sol.pressure
+    offset = first + sol.approach
+    dA = grid.dx_mm ** 2
+    contact = p > 0
+    return PressResult(
+        pressure=p, uz=uz, ux=ux, uy=uy, contact=contact, surface_z=grid.surface_z - uz,
+        probe_z=probe_z - offset, force_N=sol.force, depth_mm=sol.approach,
+        contact_area_mm2=float(contact.sum()) * dA, max_pressure_kPa=float(p.max()) * 1e3,
+        probe_offset_mm=offset, iterations=sol.iterations, converged=sol.converged)
+
+
+def _fields(solver, sol, grid, shear):
+    """uz, ux, uy on the whole grid from the window's pressure (zero beyond FIELD_MARGIN_MM of the window)."""
+    i0, i1, j0, j1 = sol.window
+    m = int(math.ceil(FIELD_MARGIN_MM / grid.dx_mm))
+    wy, wx = i1 - i0, j1 - j0
+    dst = (wy + 2 * m, wx + 2 * m)
+    f = solver.conv.expand(sol.pressure, dst)
+    sx, sy = float(shear[0]), float(shear[1])
+    if sx or sy:
+        unit = _stick_unit_field(solver, sol.pressure > 0, dst)
+        f["x"] = f["x"] + sx * unit
+        f["y"] = f["y"] + sy * unit
+    out = []
+    for k in ("n", "x", "y"):
+        padded = torch.zeros((grid.ny + 2 * m, grid.nx + 2 * m), dtype=torch.float32, device=f[k].device)
+        padded[i0: i0 + dst[0], j0: j0 + dst[1]] = f[k]   # padded coords: grid row i sits at i + m
+        out.append(padded[m: m + grid.ny, m: m + grid.nx].contiguous())
+    return out
+
+
+def _stick_unit_field(solver, contact, dst, iters=60, tol=1e-5):
+    """In-plane displacement field for a unit tangential probe shift under full stick.
+
+    Tangential traction q on the contact set such that the surface there moves with the probe (u_t = 1).
+    Kernel: the layer's normal kernel scaled by the ratio of the half-space Cerruti response, averaged over
+    direction, to the Boussinesq response, (2 - nu) / (2 (1 - nu)) — an isotropic approximation.
+    """
+    nu = solver.layer.nu
+    ratio = (2.0 - nu) / (2.0 * (1.0 - nu))
+    cm = contact.float()
+
+    def apply(q):
+        return solver.conv.same(q) * ratio * cm
+
+    b = cm.clone()
+    q = torch.zeros_like(b)
+    r = b.clone()
+    d = r.clone()
+    rr = float((r * r).sum())
+    for _ in range(iters):
+        Ad = apply(d)
+        alpha = rr / max(float((d * Ad).sum()), 1e-30)
+        q = q + alpha * d
+        r = r - alpha * Ad
+        rr_new = float((r * r).sum())
+        if rr_new < tol * tol * float(cm.sum()):
+            break
+        d = r + (rr_new / rr) * d
+        rr = rr_new
+    return solver.conv.expand(q, dst, which=("n",))["n"] * ratio

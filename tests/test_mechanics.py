@@ -1,0 +1,149 @@
+"""Contact mechanics against closed-form solutions (Hertz, Boussinesq punch, bonded-layer limits)."""
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from flatgel import flat_gel
+from tacsim import layer_kernel, shapes
+from tacsim.engine import press
+
+ESTAR = 0.3   # MPa
+NU = 0.45
+E = ESTAR * (1 - NU ** 2)
+
+
+def half_space(ny=120, nx=120, dx=0.1):
+    return flat_gel(ny, nx, dx, E=E, nu=NU, h=1e9)
+
+
+@pytest.mark.parametrize("force", [0.3, 1.0, 2.1])
+def test_hertz_sphere_on_half_space(force):
+    R = 6.0
+    s = half_space()
+    res = press(s, shapes.heightfield(s.grid, f"paraboloid:r={R}"), force=force)
+    d_hertz = (3 * force / (4 * ESTAR * math.sqrt(R))) ** (2 / 3)
+    a_hertz = math.sqrt(R * d_hertz)
+    assert res.converged
+    assert abs(res.force_N / force - 1) < 1e-3
+    assert abs(res.depth_mm / d_hertz - 1) < 0.02
+    assert abs(math.sqrt(res.contact_area_mm2 / math.pi) / a_hertz - 1) < 0.02
+    p0 = 2 * ESTAR * a_hertz / (math.pi * R) * 1e3
+    assert abs(res.max_pressure_kPa / p0 - 1) < 0.05
+
+
+def test_hertz_depth_control_gives_hertz_force():
+    R, d = 6.0, 1.0
+    s = half_space()
+    res = press(s, shapes.heightfield(s.grid, f"paraboloid:r={R}"), depth=d)
+    f_hertz = 4 / 3 * ESTAR * math.sqrt(R) * d ** 1.5
+    assert abs(res.force_N / f_hertz - 1) < 0.02
+    assert res.depth_mm == d
+
+
+def test_flat_punch_boussinesq():
+    a, d = 2.0, 0.1
+    s = half_space(100, 100, 0.1)
+    res = press(s, shapes.heightfield(s.grid, f"punch:r={a}"), depth=d)
+    assert abs(res.force_N / (2 * ESTAR * a * d) - 1) < 0.02
+
+
+def test_thinner_layer_is_stiffer_monotonically():
+    forces = []
+    for h in [1.0, 2.0, 4.0, 8.0, 1e9]:
+        s = flat_gel(100, 100, 0.1, E=E, nu=NU, h=h)
+        forces.append(press(s, shapes.heightfield(s.grid, "sphere:r=4"), depth=0.5).force_N)
+    assert all(f1 > f2 for f1, f2 in zip(forces, forces[1:])), forces
+
+
+def test_thick_layer_converges_to_half_space():
+    s_thick = flat_gel(100, 100, 0.1, E=E, nu=NU, h=300.0)
+    s_half = half_space(100, 100, 0.1)
+    probe = shapes.heightfield(s_half.grid, "sphere:r=4")
+    f_thick = press(s_thick, probe, depth=0.5).force_N
+    f_half = press(s_half, probe, depth=0.5).force_N
+    assert abs(f_thick / f_half - 1) < 0.01
+
+
+def test_layer_factor_limits_and_numerical_solution():
+    for nu in (0.3, 0.45, 0.49):
+        s = np.array([1e-3, 0.1, 1.0, 3.0, 30.0])
+        psi_n, psi_t = layer_kernel.transfer(s, nu)
+        # the 4x4 Papkovich-Neuber solve reproduces the closed form of the bonded layer
+        assert np.allclose(psi_n / (1 - nu), layer_kernel.layer_factor(s, nu), rtol=1e-9, atol=1e-12)
+        assert abs(layer_kernel.layer_factor(30.0, nu) - 1) < 1e-9
+        assert abs(psi_t[-1] / (-(1 - 2 * nu) / 2) - 1) < 1e-6
+        # thin-layer limit: u = p h (1+nu)(1-2nu) / (E (1-nu)) for uniform pressure
+        k, h, Em = 1e-3, 1.0, 1.0
+        u = 2 * (1 - nu ** 2) / (Em * k) * layer_kernel.layer_factor(k * h, nu)
+        assert abs(u / (h * (1 + nu) * (1 - 2 * nu) / (Em * (1 - nu))) - 1) < 1e-4
+
+
+def test_halving_grid_spacing_changes_force_by_less_than_1_percent():
+    forces = []
+    for dx, n in [(0.1, 90), (0.05, 180)]:
+        s = flat_gel(n, n, dx, E=E, nu=NU, h=2.0)
+        forces.append(press(s, shapes.heightfield(s.grid, "sphere:r=4"), depth=0.4).force_N)
+    assert abs(forces[1] / forces[0] - 1) < 0.01
+
+
+def test_force_control_is_consistent_with_depth_control():
+    s = flat_gel(120, 120, 0.1, E=0.5, nu=NU, h=2.0)
+    probe = shapes.heightfield(s.grid, "cylinder:r=3,l=6", rot=30)
+    for target in (0.3, 2.1, 5.0):
+        res = press(s, probe, force=target)
+        back = press(s, probe, depth=res.depth_mm)
+        assert abs(res.force_N / target - 1) < 0.01
+        assert abs(back.force_N / target - 1) < 0.01
+
+
+def test_complementarity_no_penetration_no_adhesion():
+    s = flat_gel(100, 100, 0.1, E=0.5, nu=NU, h=2.0)
+    res = press(s, shapes.heightfield(s.grid, "dimples:r=3,pitch=1,depth=0.2"), force=2.0)
+    gap = res.probe_z - res.surface_z  # probe underside minus deformed surface
+    assert float(res.pressure.min()) >= 0
+    assert float(gap[res.contact].abs().max()) < 5e-3      # touching where pressed
+    assert float(gap[~res.contact].min()) > -5e-3           # nowhere inside the probe
+    # dimples (0.2 mm deep) at this load are not all filled: some cells under the probe stay free
+    under = torch.isfinite(res.probe_z)
+    assert bool((under & ~res.contact).any())
+
+
+def test_in_plane_displacement_directions():
+    s = half_space(100, 100, 0.1)
+    probe = shapes.heightfield(s.grid, "sphere:r=4")
+    res = press(s, probe, force=1.0)
+    j = s.grid.nx // 2
+    right = res.ux[s.grid.ny // 2, j + 25]
+    left = res.ux[s.grid.ny // 2, j - 25]
+    assert right < 0 < left  # half-space, nu < 0.5: the surface is drawn towards the load
+    sheared = press(s, probe, force=1.0, shear=(0.2, 0.0))
+    du = sheared.ux - res.ux
+    assert abs(float(du[res.contact].mean()) - 0.2) < 0.01   # stick: contact area moves with the probe
+    assert 0 < float(du[s.grid.ny // 2, j + 40]) < 0.2       # decaying outside it
+
+
+def test_same_input_same_bits():
+    s = flat_gel(100, 100, 0.1, E=0.5, nu=NU, h=2.0)
+    probe = shapes.heightfield(s.grid, "cone:r=3,angle=70", x=0.7, y=-0.3)
+    a = press(s, probe, force=1.3)
+    b = press(s, probe, force=1.3)
+    assert torch.equal(a.uz, b.uz) and torch.equal(a.pressure, b.pressure) and a.depth_mm == b.depth_mm
+
+
+def test_no_contact_and_bad_input():
+    from tacsim.errors import UserError
+
+    s = half_space(60, 60, 0.1)
+    absent = torch.full((60, 60), math.inf)
+    res = press(s, absent, force=1.0)
+    assert res.force_N == 0 and float(res.uz.abs().max()) == 0
+    with pytest.raises(UserError, match="exactly one"):
+        press(s, absent)
+    with pytest.raises(UserError, match="force"):
+        press(s, shapes.heightfield(s.grid, "sphere:r=2"), force=-1)
+    with pytest.raises(UserError, match="unknown shape"):
+        shapes.heightfield(s.grid, "blob:r=2")
+    with pytest.raises(UserError, match="allowed for sphere"):
+        shapes.heightfield(s.grid, "sphere:r=2,q=3")
