@@ -1,0 +1,47 @@
+"""The README's main job (`make demo`): generate small gantry datasets for two sensors, check them, render the
+preview gallery, then a short T3 run on the generated data (MAE pre-training, then fine-tuning a probe
+classifier on the held-out split).
+
+Environment knobs (defaults in brackets): TACSIM_DEMO_OUT [out/demo], TACSIM_DEMO_FRAMES [600],
+TACSIM_DEMO_WORKERS [2], TACSIM_DEMO_SENSORS ["svelte mini"], TACSIM_DEMO_T3 [1: run the T3 part].
+"""
+import os
+import sys
+import time
+
+
+def main():
+    from tacsim.cli import main as tacsim_main
+
+    out = os.environ.get("TACSIM_DEMO_OUT", "out/demo")
+    frames = os.environ.get("TACSIM_DEMO_FRAMES", "600")
+    workers = os.environ.get("TACSIM_DEMO_WORKERS", "2")
+    sensors = os.environ.get("TACSIM_DEMO_SENSORS", "svelte mini").split()
+    data = os.path.join(out, "data")
+    t0 = time.perf_counter()
+
+    def step(title, argv):
+        print(f"\n== {title}: tacsim {' '.join(argv)}", flush=True)
+        rc = tacsim_main(argv)
+        if rc:
+            sys.exit(rc)
+
+    for s in sensors:
+        marker = os.path.join(data, f"cnc_{s}", "metadata.json")
+        if os.path.exists(marker):
+            print(f"\n== cnc_{s} already generated in {data} (delete it to regenerate)")
+            continue
+        step(f"generate {s}", ["generate", "--sensor", s, "--probes", "6", "-n", frames, "--out", data,
+                               "--workers", workers, "--seed", "0"])
+    step("check", ["check", data])
+    step("preview gallery", ["preview", "--sensor", *sensors, "--out", os.path.join(out, "preview")])
+    print(f"\ngeneration part took {time.perf_counter() - t0:.0f} s")
+    if os.environ.get("TACSIM_DEMO_T3", "1") != "0":
+        from tacsim.t3.demo import run_demo
+
+        run_demo(data, os.path.join(out, "t3"))
+    print(f"\ndemo done in {time.perf_counter() - t0:.0f} s; outputs under {out}/")
+
+
+if __name__ == "__main__":
+    main()

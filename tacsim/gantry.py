@@ -1,0 +1,127 @@
+"""The 3-DoF gantry protocol of the T3 paper: a textured probe lowered onto a fixed sensor until the normal
+force reaches a threshold drawn uniformly from the sensor's range (0.3-2.1 N; 1.5-5 N for stiff gels).
+
+One *press sequence* = one placement (x, y uniform over the active area, optional in-plane rotation) of one
+probe, recorded at its force threshold, optionally with approach frames at lower forces on the way down, or a
+no-contact frame (probe lifted above the gel). Everything a sequence draws comes from a generator seeded with
+(seed, sequence id), so any sequence can be recomputed on its own — by a worker, after a resume, or by a test.
+"""
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from tacsim.errors import UserError
+
+LIFT_MM = 1.0  # height of the probe above the gel in no-contact frames
+
+LABEL_SCHEMA = {
+    "x_mm": "probe position in the sensor frame (mm)",
+    "y_mm": "probe position in the sensor frame (mm)",
+    "z_mm": "probe tip (pressing face) height in the sensor frame (mm); negative when pressed in",
+    "obj_idx": "probe id (int, 0-5 for the built-in gantry probes)",
+    "probe": "probe name",
+    "rot_deg": "probe rotation about the sensor z axis (deg)",
+    "force_N": "normal force at the recorded frame (N)",
+    "depth_mm": "indentation depth from first touch (mm)",
+    "contact_area_mm2": "contact area (mm^2)",
+    "max_pressure_kPa": "peak contact pressure (kPa)",
+    "has_contact": "false for no-contact frames",
+    "sensor": "sensor name",
+    "sequence": "press sequence id (the train/val split is by sequence)",
+    "frame": "frame index within the sequence (the last one is at the force threshold)",
+}
+
+
+@dataclass
+class GantryParams:
+    """Protocol parameters (all recorded in the dataset metadata)."""
+    n_probes: int = 6                 # use the first N gantry probes
+    force_range_N: tuple = None       # None: the sensor spec's range
+    approach_frames: int = 0          # extra frames at lower forces before the threshold
+    no_contact_fraction: float = 0.0  # share of sequences that are a single no-contact frame
+    rotate: bool = True               # draw an in-plane probe rotation
+    edge_margin_mm: float = 0.0       # keep the probe axis this far inside the active area
+    seed: int = 0
+
+    def validate(self, n_available):
+        if not 1 <= self.n_probes <= n_available:
+            raise UserError(f"--probes {self.n_probes}: must be 1..{n_available} (the gantry probes available)")
+        if self.approach_frames < 0:
+            raise UserError(f"--approach-frames {self.approach_frames}: must be >= 0")
+        if not 0.0 <= self.no_contact_fraction < 1.0:
+            raise UserError(f"--no-contact {self.no_contact_fraction}: must be in [0, 1)")
+        if self.force_range_N is not None:
+            lo, hi = self.force_range_N
+            if not 0 < lo <= hi:
+                raise UserError(f"--force-range {lo} {hi}: need 0 < low <= high (N)")
+
+    def to_dict(self):
+        return asdict(self)
+
+
+@dataclass
+class Placement:
+    sequence: int
+    probe_index: int
+    x: float
+    y: float
+    rot: float
+    force: float
+    contact: bool
+
+    def forces(self, approach_frames):
+        """Forces of the recorded frames: evenly spaced approach frames, then the threshold."""
+        k = approach_frames
+        return [self.force * (i + 1) / (k + 1) for i in range(k + 1)]
+
+
+class Gantry:
+    """Draws and simulates press sequences for one sensor and a list of probes."""
+
+    def __init__(self, sensor, probes, params: GantryParams):
+        params.validate(len(probes))
+        self.sensor = sensor
+        self.probes = probes[: params.n_probes]
+        self.params = params
+        self.force_range = tuple(params.force_range_N or sensor.force_range_N)
+
+    def placement(self, sequence):
+        """The random draws of one sequence (a pure function of seed and sequence id)."""
+        rng = np.random.default_rng([self.params.seed, sequence])
+        xmin, xmax, ymin, ymax = self.sensor.grid.active_xy_mm
+        m = self.params.edge_margin_mm
+        x = float(rng.uniform(xmin + m, xmax - m))
+        y = float(rng.uniform(ymin + m, ymax - m))
+        rot = float(rng.uniform(0.0, 360.0)) if self.params.rotate else 0.0
+        force = float(rng.uniform(*self.force_range))
+        contact = bool(rng.random() >= self.params.no_contact_fraction)
+        # probes in turn, so every class is equally represented in any prefix of the dataset
+        return Placement(sequence, sequence % len(self.probes), x, y, rot, force, contact)
+
+    def frames(self, sequence):
+        """Yield (image RGB uint8, labels dict) for each recorded frame of a sequence."""
+        from tacsim import raster
+        from tacsim.engine import press
+
+        pl = self.placement(sequence)
+        probe = self.probes[pl.probe_index]
+        base = {"x_mm": pl.x, "y_mm": pl.y, "obj_idx": int(probe.obj_idx), "probe": probe.name,
+                "rot_deg": pl.rot, "sensor": self.sensor.name, "sequence": int(sequence)}
+        noise_rng = np.random.default_rng([self.params.seed, sequence, 1])
+        probe_z = raster.heightfield(self.sensor.grid, probe.mesh, raster.pose_matrix(pl.x, pl.y, 0.0, pl.rot))
+        if not pl.contact:
+            gap = float((probe_z - self.sensor.grid.surface_z)[self.sensor.grid.gel_mask].min())
+            labels = dict(base, z_mm=LIFT_MM - gap, force_N=0.0, depth_mm=0.0, contact_area_mm2=0.0,
+                          max_pressure_kPa=0.0, has_contact=False, frame=0)
+            yield self.sensor.render(None, rng=noise_rng), labels
+            return
+        for frame, force in enumerate(pl.forces(self.params.approach_frames)):
+            res = press(self.sensor, probe_z, force=force)
+            labels = dict(base, z_mm=-res.probe_offset_mm, force_N=res.force_N, depth_mm=res.depth_mm,
+                          contact_area_mm2=res.contact_area_mm2, max_pressure_kPa=res.max_pressure_kPa,
+                          has_contact=res.force_N > 0, frame=frame)
+            yield self.sensor.render(res, rng=noise_rng), labels
+
+    @property
+    def frames_per_sequence(self):
+        return self.params.approach_frames + 1

@@ -1,0 +1,298 @@
+"""`tacsim generate`: simulate a data-collection protocol and write FoTa-format datasets.
+
+Work is cut into numbered chunks (gantry: a run of press sequences; Franka: one trajectory of one tool and
+init pose, giving both fingertips' datasets). A chunk depends only on (arguments, seed, chunk id), so
+workers may finish chunks in any order, a rerun with the same arguments skips the chunks already committed
+(resume after Ctrl-C or kill -9), and the same seed gives the same bytes whatever --workers is.
+"""
+import multiprocessing as mp
+import os
+import sys
+import time
+
+from tacsim import __version__
+from tacsim.errors import UserError
+
+GANTRY_CHUNK_SEQUENCES = 25
+
+
+def add_arguments(p):
+    p.add_argument("--sensor", nargs="+", required=True, help="sensor name(s) or spec file(s); one dataset each")
+    p.add_argument("--protocol", choices=("gantry", "franka"), default="gantry")
+    p.add_argument("--probes", type=int, default=6, help="gantry: use the first N probes (obj_idx 0..N-1)")
+    p.add_argument("-n", "--frames", type=int, default=1000,
+                   help="gantry: frames per sensor; franka: steps per trajectory x trajectories (see --steps)")
+    p.add_argument("--out", default="out", help="root folder; datasets go to OUT/<dataset>/{train,val}")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workers", type=int, default=1, help="worker processes (each simulates whole chunks)")
+    p.add_argument("--val-fraction", type=float, default=0.2, help="share of sequences/trajectories in val")
+    p.add_argument("--shard-size", type=int, default=10000, help="samples per shard (FoTa: 10,000)")
+    p.add_argument("--jpeg-quality", type=int, default=90)
+    p.add_argument("--overwrite", action="store_true", help="replace a finished dataset with the same name")
+    g = p.add_argument_group("gantry")
+    g.add_argument("--approach-frames", type=int, default=0, help="frames at lower forces before each threshold")
+    g.add_argument("--no-contact", type=float, default=0.0, help="share of no-contact frames (has_contact false)")
+    g.add_argument("--no-rotate", action="store_true", help="keep the probe's in-plane angle at 0")
+    g.add_argument("--force-range", type=float, nargs=2, metavar=("LO", "HI"), help="override the spec's range (N)")
+    f = p.add_argument_group("franka")
+    f.add_argument("--tools", nargs="+", default=["screwdriver"], help="tool object names (tacsim.probes)")
+    f.add_argument("--init-poses", type=int, nargs="+", default=[0], help="initial grasp variants")
+    f.add_argument("--steps", type=int, default=20, help="steps per trajectory")
+    f.add_argument("--grip-force", type=float, default=None, help="grip force (N); default: drawn per trajectory")
+
+
+# --------------------------------------------------------------------------------------------- jobs
+class GantryJob:
+    """One sensor's gantry dataset: chunk c = sequences [c*K, (c+1)*K)."""
+
+    def __init__(self, args, sensor_name):
+        from tacsim.gantry import GantryParams
+
+        self.args = args
+        self.sensor_name = sensor_name
+        self.params = GantryParams(n_probes=args.probes, force_range_N=tuple(args.force_range) if args.force_range
+                                   else None, approach_frames=args.approach_frames,
+                                   no_contact_fraction=args.no_contact, rotate=not args.no_rotate, seed=args.seed)
+        self._gantry = None
+
+    def setup(self):
+        from tacsim.gantry import Gantry
+        from tacsim.probes import gantry_probes
+        from tacsim.sensors import load_sensor
+
+        if self._gantry is None:
+            self._gantry = Gantry(load_sensor(self.sensor_name), gantry_probes(), self.params)
+        return self._gantry
+
+    def plan(self):
+        """Sequences until the frame count is reached (placements are cheap: no simulation)."""
+        g = self.setup()
+        seqs, total = [], 0
+        while total < self.args.frames:
+            pl = g.placement(len(seqs))
+            total += g.frames_per_sequence if pl.contact else 1
+            seqs.append(len(seqs))
+        self.n_sequences = len(seqs)
+        self.excess = total - self.args.frames  # frames cut from the last sequence's approach
+        k = GANTRY_CHUNK_SEQUENCES
+        self.chunks = list(range((len(seqs) + k - 1) // k))
+        g = self.setup()
+        self.datasets = {f"cnc_{g.sensor.name}": self.meta()}
+        return self.chunks
+
+    def meta(self):
+        g = self.setup()
+        from tacsim.gantry import LABEL_SCHEMA
+
+        return {"tool": "tacsim", "tool_version": __version__, "protocol": "gantry", "sensor": g.sensor.name,
+                "encoder": g.sensor.encoder, "sensor_spec": g.sensor.spec, "frames": self.args.frames,
+                "seed": self.args.seed, "val_fraction": self.args.val_fraction, "jpeg_quality": self.args.jpeg_quality,
+                "params": self.params.to_dict(), "force_range_N": list(g.force_range),
+                "probes": [{"obj_idx": int(p.obj_idx), "name": p.name} for p in g.probes],
+                "label_schema": LABEL_SCHEMA, "split": "by press sequence"}
+
+    def run_chunk(self, chunk):
+        from tacsim.shards import assign_split
+
+        g = self.setup()
+        k = GANTRY_CHUNK_SEQUENCES
+        name = f"cnc_{g.sensor.name}"
+        out = []
+        for seq in range(chunk * k, min((chunk + 1) * k, self.n_sequences)):
+            split = assign_split(seq, self.args.seed, self.args.val_fraction)
+            frames = list(g.frames(seq))
+            if seq == self.n_sequences - 1 and self.excess:
+                frames = frames[self.excess:]  # keep the threshold frame, drop early approach frames
+            for image, labels in frames:
+                key = f"{g.sensor.name}_s{seq:07d}_f{labels['frame']:02d}"
+                out.append((name, key, split, encode_jpeg(image, self.args.jpeg_quality), labels))
+        return out
+
+
+class FrankaJob:
+    """One sensor x tools x init poses: chunk = (tool, init pose, trajectory) -> left and right datasets."""
+
+    def __init__(self, args, sensor_name):
+        self.args = args
+        self.sensor_name = sensor_name
+        self._rigs = {}
+        self._sensor = None
+
+    def sensor(self):
+        from tacsim.sensors import load_sensor
+
+        if self._sensor is None:
+            self._sensor = load_sensor(self.sensor_name)
+        return self._sensor
+
+    def plan(self):
+        from tacsim.franka import INIT_POSES, dataset_name
+        from tacsim.probes import tool_objects
+
+        if self.args.steps <= 0:
+            raise UserError(f"--steps {self.args.steps}: must be > 0")
+        names = {t.name: t for t in tool_objects()}
+        for t in self.args.tools:
+            if t not in names:
+                raise UserError(f"--tools {t!r}: unknown tool; available: {', '.join(sorted(names))}")
+        for k in self.args.init_poses:
+            if k not in INIT_POSES:
+                raise UserError(f"--init-poses {k}: allowed values are {sorted(INIT_POSES)}")
+        n_traj = max(1, -(-self.args.frames // self.args.steps))
+        self.chunks = [(t, k, j) for t in self.args.tools for k in self.args.init_poses for j in range(n_traj)]
+        s = self.sensor()
+        self.datasets = {}
+        for t in self.args.tools:
+            for k in self.args.init_poses:
+                for side in ("left", "right"):
+                    self.datasets[dataset_name(t, s, k, side)] = self.meta(t, k, side, n_traj)
+        return self.chunks
+
+    def meta(self, tool, init_pose, side, n_traj):
+        s = self.sensor()
+        return {"tool": "tacsim", "tool_version": __version__, "protocol": "franka", "sensor": s.name,
+                "encoder": s.encoder, "sensor_spec": s.spec, "object": tool, "init_pose": init_pose, "side": side,
+                "trajectories": n_traj, "steps": self.args.steps, "seed": self.args.seed,
+                "grip_force_N": self.args.grip_force, "val_fraction": self.args.val_fraction,
+                "jpeg_quality": self.args.jpeg_quality, "split": "by trajectory",
+                "label_schema": {"x_mm": "object position in the sensor frame (mm)", "y_mm": "", "z_mm": "",
+                                 "quat_x": "object orientation in the sensor frame (quaternion xyzw)",
+                                 "quat_y": "", "quat_z": "", "quat_w": "", "obj_idx": "tool id", "obj_name": "",
+                                 "side": "left|right", "step": "", "trajectory": "", "force_N": "grip force (N)"}}
+
+    def rig(self, tool, init_pose):
+        from tacsim.franka import FrankaRig
+
+        key = (tool, init_pose)
+        if key not in self._rigs:
+            self._rigs[key] = FrankaRig(self.sensor(), tool, init_pose=init_pose,
+                                        grip_force_N=self.args.grip_force, seed=self.args.seed)
+        return self._rigs[key]
+
+    def run_chunk(self, chunk):
+        import numpy as np
+
+        from tacsim.franka import dataset_name, press_step
+        from tacsim.shards import assign_split
+
+        tool, init_pose, traj = chunk
+        rig = self.rig(tool, init_pose)
+        s = self.sensor()
+        split = assign_split(traj, self.args.seed, self.args.val_fraction)
+        out = []
+        for step in rig.trajectory(traj, self.args.steps):
+            rng = np.random.default_rng([self.args.seed, rig.tool.obj_idx, init_pose, traj, step.step,
+                                         0 if step.side == "left" else 1])
+            sample = press_step(s, step, rng)
+            key = f"t{traj:05d}_s{step.step:04d}_{step.side}"
+            labels = dict(sample.labels, sensor=s.name)
+            out.append((dataset_name(tool, s, init_pose, step.side), key, split,
+                        encode_jpeg(sample.image, self.args.jpeg_quality), labels))
+        return out
+
+
+def encode_jpeg(image_rgb, quality):
+    import cv2
+
+    ok, buf = cv2.imencode(".jpg", cv2.cvtColor(image_rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    if not ok:
+        raise RuntimeError("JPEG encoding failed")
+    return buf.tobytes()
+
+
+# --------------------------------------------------------------------------------------------- workers
+_worker_job = None
+
+
+def _worker_init(job_cls, args, sensor_name):
+    global _worker_job
+    import torch
+
+    torch.set_num_threads(1)  # one process per core
+    _worker_job = job_cls(args, sensor_name)
+    _worker_job.plan()
+
+
+def _worker_run(chunk):
+    return chunk, _worker_job.run_chunk(chunk)
+
+
+def chunk_id(job, chunk):
+    return job.chunks.index(chunk) if isinstance(chunk, tuple) else chunk
+
+
+def validate_args(args):
+    if args.frames <= 0:
+        raise UserError(f"-n {args.frames}: the number of frames must be > 0")
+    if args.workers <= 0:
+        raise UserError(f"--workers {args.workers}: must be >= 1")
+    if not 0.0 <= args.val_fraction < 1.0:
+        raise UserError(f"--val-fraction {args.val_fraction}: must be in [0, 1)")
+    if not 1 <= args.jpeg_quality <= 100:
+        raise UserError(f"--jpeg-quality {args.jpeg_quality}: must be 1..100")
+    if not 1 <= args.shard_size <= 10000:
+        raise UserError(f"--shard-size {args.shard_size}: must be 1..10000 (FoTa shards hold at most 10,000)")
+
+
+def generate_one(args, sensor_name, log=print):
+    """Generate the dataset(s) of one sensor; returns {dataset name: folder}."""
+    from tqdm import tqdm
+
+    from tacsim.shards import DatasetWriter
+
+    job_cls = GantryJob if args.protocol == "gantry" else FrankaJob
+    job = job_cls(args, sensor_name)
+    chunks = job.plan()
+    writers = {name: DatasetWriter(args.out, name, meta, shard_size=args.shard_size, overwrite=args.overwrite)
+               for name, meta in job.datasets.items()}
+    done = set.intersection(*(set(w.done_chunks()) for w in writers.values()))
+    todo = [c for c in chunks if chunk_id(job, c) not in done]
+    if done:
+        log(f"resuming: {len(done)} of {len(chunks)} chunks already written")
+    total = args.frames if args.protocol == "gantry" else None
+    bar = tqdm(total=len(chunks), initial=len(chunks) - len(todo), unit="chunk", desc=f"{sensor_name}",
+               dynamic_ncols=True, file=sys.stderr)
+    n_frames = 0
+    t0 = time.perf_counter()
+
+    def commit(chunk, samples):
+        nonlocal n_frames
+        cid = chunk_id(job, chunk)
+        for name, w in writers.items():
+            w.write_chunk(cid, [(key, split, jpg, labels) for ds, key, split, jpg, labels in samples if ds == name])
+        n_frames += len(samples)
+        bar.update(1)
+        bar.set_postfix(frames_per_s=f"{n_frames / (time.perf_counter() - t0):.1f}")
+
+    if args.workers == 1 or len(todo) <= 1:
+        for c in todo:
+            commit(c, job.run_chunk(c))
+    else:
+        ctx = mp.get_context("spawn")  # Taichi and pybullet state must not be forked
+        with ctx.Pool(args.workers, initializer=_worker_init, initargs=(job_cls, args, sensor_name)) as pool:
+            for c, samples in pool.imap_unordered(_worker_run, todo):
+                commit(c, samples)
+    bar.close()
+    if todo:
+        log(f"{sensor_name}: {n_frames} frames in {time.perf_counter() - t0:.1f} s "
+            f"({n_frames / (time.perf_counter() - t0):.1f} frames/s, {args.workers} worker(s))")
+    background = job.sensor().background() if hasattr(job, "sensor") else job.setup().sensor.background()
+    out = {}
+    for name, w in writers.items():
+        w.finalize({"chunks": len(chunks)}, background=background, expected_chunks=len(chunks))
+        out[name] = str(w.dir)
+    return out
+
+
+def run(args):
+    validate_args(args)
+    from tacsim.sensors import spec_path
+
+    for s in args.sensor:
+        spec_path(s)  # unknown sensors fail before any work starts
+    made = {}
+    for s in args.sensor:
+        made.update(generate_one(args, s))
+    for name, path in made.items():
+        print(f"{name}: {path}")
+    return 0

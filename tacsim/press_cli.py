@@ -1,0 +1,84 @@
+"""`tacsim press`: one press of a probe into a sensor, its numbers and its rendered image."""
+import json
+import math
+import os
+import time
+
+
+def add_arguments(p):
+    p.add_argument("--sensor", required=True, help="built-in sensor name or path to a sensor spec .yaml")
+    p.add_argument("--probe", default="sphere:r=2",
+                   help="analytic shape (sphere:r=2, cylinder:r=3,l=10, punch:r=2, cone:r=3,angle=60, edge:l=10, "
+                        "paraboloid:r=6, dimples:r=4), a probe of the library (name or obj_idx) or a mesh file")
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--depth", type=float, help="indentation depth from first touch (mm)")
+    g.add_argument("--force", type=float, help="target normal force (N)")
+    p.add_argument("--x", type=float, default=0.0, help="probe position in the sensor frame (mm)")
+    p.add_argument("--y", type=float, default=0.0, help="probe position in the sensor frame (mm)")
+    p.add_argument("--rot", type=float, default=0.0, help="probe rotation about the sensor's z axis (degrees)")
+    p.add_argument("--shear", type=float, nargs=2, default=(0.0, 0.0), metavar=("SX", "SY"),
+                   help="tangential probe displacement after loading, full stick (mm)")
+    p.add_argument("--units", default="mm", help="units of a mesh file given as --probe (mm, cm, m, in)")
+    p.add_argument("--seed", type=int, default=0, help="camera-noise seed")
+    p.add_argument("--no-noise", action="store_true", help="render without camera noise")
+    p.add_argument("--out", default="press.png", help="image file to write (.png or .jpg)")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of a text summary")
+
+
+def probe_heightfield(sensor, probe, x=0.0, y=0.0, rot=0.0, units="mm"):
+    """Underside height field of an analytic shape spec, a library probe (name or index) or a mesh file."""
+    from tacsim import shapes
+    from tacsim.errors import UserError
+
+    name = probe.partition(":")[0]
+    if name in shapes.SHAPES:
+        return shapes.heightfield(sensor.grid, probe, x=x, y=y, rot=rot)
+    from tacsim import raster
+    from tacsim import probes as library
+
+    if os.path.splitext(probe)[1].lower() in (".stl", ".obj", ".ply", ".off", ".glb"):
+        mesh = library.load_mesh(probe, units=units)
+    else:
+        try:
+            mesh = library.get_probe(int(probe) if probe.isdigit() else probe).mesh
+        except UserError as e:
+            raise UserError(f"--probe {probe!r}: not an analytic shape ({', '.join(shapes.SHAPES)}), "
+                            f"and not a library probe: {e}") from None
+    return raster.heightfield(sensor.grid, mesh, raster.pose_matrix(x=x, y=y, yaw_deg=rot))
+
+
+def run(args):
+    import cv2
+    import numpy as np
+
+    from tacsim.engine import press
+    from tacsim.errors import UserError
+    from tacsim.sensors import load_sensor
+
+    sensor = load_sensor(args.sensor)
+    t0 = time.perf_counter()
+    probe_z = probe_heightfield(sensor, args.probe, args.x, args.y, args.rot, args.units)
+    res = press(sensor, probe_z, force=args.force, depth=args.depth, shear=tuple(args.shear))
+    t1 = time.perf_counter()
+    img = sensor.render(res, rng=np.random.default_rng(args.seed), noise=not args.no_noise)
+    t2 = time.perf_counter()
+    ext = os.path.splitext(args.out)[1].lower()
+    if ext not in (".png", ".jpg", ".jpeg"):
+        raise UserError(f"--out {args.out!r}: the image must be a .png or .jpg file")
+    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
+    if not cv2.imwrite(args.out, cv2.cvtColor(img, cv2.COLOR_RGB2BGR)):
+        raise UserError(f"--out {args.out!r}: could not write the image")
+    out = {"sensor": sensor.name, "probe": args.probe, "x_mm": args.x, "y_mm": args.y,
+           "force_N": res.force_N, "depth_mm": res.depth_mm, "contact_area_mm2": res.contact_area_mm2,
+           "max_pressure_kPa": res.max_pressure_kPa, "converged": res.converged, "iterations": res.iterations,
+           "mechanics_ms": round((t1 - t0) * 1e3, 2), "optics_ms": round((t2 - t1) * 1e3, 2),
+           "image": os.path.abspath(args.out)}
+    if args.json:
+        print(json.dumps(out))
+    else:
+        if res.force_N == 0:
+            print("no contact: the probe does not reach the gel")
+        print(f"{sensor.name}: {args.probe} at ({args.x:.2f}, {args.y:.2f}) mm  force {res.force_N:.3f} N  "
+              f"depth {res.depth_mm:.3f} mm  contact {res.contact_area_mm2:.2f} mm^2  "
+              f"p_max {res.max_pressure_kPa:.1f} kPa  -> {args.out}")
+    return 0 if math.isfinite(res.force_N) else 1

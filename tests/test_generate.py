@@ -1,0 +1,177 @@
+"""`tacsim generate` (gantry): FoTa layout, labels, determinism, resume, and clear errors for bad input."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from tacsim.cli import main as tacsim
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def small_spec(tmp_path_factory):
+    """The built-in mini at a quarter of its resolution (fast), as a user spec file."""
+    spec = yaml.safe_load((REPO / "sensors/specs/mini.yaml").read_text())
+    spec["name"] = "mini_small"
+    spec["mechanics"]["dx_mm"] = 0.24
+    spec["camera"]["resolution"] = [60, 80]
+    path = tmp_path_factory.mktemp("spec") / "mini_small.yaml"
+    path.write_text(yaml.safe_dump(spec))
+    return path
+
+
+def gen(spec, out, *extra):
+    return tacsim(["generate", "--sensor", str(spec), "--probes", "3", "-n", "30", "--out", str(out),
+                   "--seed", "3", *extra])
+
+
+def shard_bytes(root):
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(Path(root).rglob("*.tar"))}
+
+
+@pytest.fixture(scope="module")
+def dataset(small_spec, tmp_path_factory):
+    out = tmp_path_factory.mktemp("gen")
+    assert gen(small_spec, out) == 0
+    return out
+
+
+def test_layout_check_and_t3_style_webdataset_read(dataset):
+    import webdataset as wds
+
+    ds = dataset / "cnc_mini_small"
+    assert (ds / "metadata.json").exists()
+    total = 0
+    for split in ("train", "val"):
+        count = int((ds / split / "count.txt").read_text().split()[0])
+        shards = sorted((ds / split).glob("data-*.tar"))
+        assert shards and shards[0].name == "data-000000.tar"
+        url = str(ds / split / f"data-{{000000..{len(shards) - 1:06d}}}.tar")
+        samples = list(wds.WebDataset(url, shardshuffle=False).decode("pil").to_tuple("jpg", "json"))
+        assert len(samples) == count
+        img, labels = samples[0]
+        assert img.size == (80, 60)
+        for key in ("x_mm", "y_mm", "z_mm", "obj_idx", "force_N", "probe", "contact_area_mm2", "depth_mm",
+                    "sensor", "sequence"):
+            assert key in labels
+        total += count
+    assert total == 30
+    assert tacsim(["check", str(dataset)]) == 0
+
+
+def read_samples(ds):
+    import webdataset as wds
+
+    out = {}
+    for split in ("train", "val"):
+        for shard in sorted((ds / split).glob("data-*.tar")):
+            for s in wds.WebDataset(str(shard), shardshuffle=False).decode("rgb8"):
+                out[s["__key__"]] = (split, s["jpg"], s["json"])
+    return out
+
+
+def test_labels_recomputed_from_metadata(dataset, small_spec):
+    from tacsim import raster
+    from tacsim.engine import press
+    from tacsim.gantry import Gantry, GantryParams
+    from tacsim.probes import gantry_probes
+    from tacsim.sensors import load_sensor
+
+    ds = dataset / "cnc_mini_small"
+    meta = json.loads((ds / "metadata.json").read_text())["generation"]
+    sensor = load_sensor(small_spec)
+    assert meta["sensor_spec"] == json.loads(json.dumps(sensor.spec))
+    g = Gantry(sensor, gantry_probes(), GantryParams(**meta["params"]))
+    samples = read_samples(ds)
+    splits = {}
+    for key, (split, img, labels) in list(samples.items())[:6]:
+        pl = g.placement(labels["sequence"])
+        assert labels["obj_idx"] == pl.probe_index and labels["probe"] == g.probes[pl.probe_index].name
+        assert labels["x_mm"] == pytest.approx(pl.x) and labels["y_mm"] == pytest.approx(pl.y)
+        lo, hi = meta["force_range_N"]
+        assert lo <= labels["force_N"] <= hi
+        pz = raster.heightfield(sensor.grid, g.probes[pl.probe_index].mesh, raster.pose_matrix(pl.x, pl.y, 0, pl.rot))
+        res = press(sensor, pz, force=labels["force_N"])
+        assert labels["depth_mm"] == pytest.approx(res.depth_mm, rel=1e-3)
+        assert labels["z_mm"] == pytest.approx(-res.probe_offset_mm, abs=1e-4)
+        # the contact sits where the label says: the pressure's centroid is under the probe footprint
+        ys, xs = np.nonzero(res.pressure.cpu().numpy() > 0)
+        cx, cy = sensor.grid.x[xs].mean().item(), sensor.grid.y[ys].mean().item()
+        assert abs(cx - labels["x_mm"]) < 5 and abs(cy - labels["y_mm"]) < 5
+        # and the image differs from the background there
+        diff = np.abs(img.astype(np.float32) - sensor.background().astype(np.float32)).sum(2)
+        assert diff.max() > 30
+        splits.setdefault(labels["sequence"], set()).add(split)
+    assert all(len(s) == 1 for s in splits.values())  # one sequence, one split
+
+
+def test_same_seed_same_bytes_any_worker_count(dataset, small_spec, tmp_path):
+    assert gen(small_spec, tmp_path, "--workers", "2") == 0
+    assert shard_bytes(tmp_path) == shard_bytes(dataset)
+
+
+def test_resume_after_kill_9(small_spec, dataset, tmp_path):
+    cmd = [sys.executable, "-m", "tacsim", "generate", "--sensor", str(small_spec), "--probes", "3", "-n", "30",
+           "--out", str(tmp_path), "--seed", "3"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    parts = tmp_path / "cnc_mini_small" / ".parts"
+    deadline = time.time() + 240
+    while time.time() < deadline and not list(parts.glob("chunk-*.tar")) and proc.poll() is None:
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert not (tmp_path / "cnc_mini_small" / "metadata.json").exists(), "the run finished before the kill"
+    assert gen(small_spec, tmp_path) == 0
+    assert shard_bytes(tmp_path) == shard_bytes(dataset)
+    keys = list(read_samples(tmp_path / "cnc_mini_small"))
+    assert len(keys) == len(set(keys)) == 30
+
+
+def test_bad_input_gets_one_clear_message(small_spec, dataset, capsys):
+    cases = [
+        (["generate", "--sensor", "no_such_sensor", "-n", "5", "--out", "/tmp/x"], "unknown sensor 'no_such_sensor'"),
+        (["generate", "--sensor", str(small_spec), "-n", "0", "--out", "/tmp/x"], "-n 0"),
+        (["generate", "--sensor", str(small_spec), "--probes", "7", "-n", "5", "--out", "/tmp/x"], "--probes 7"),
+        # a finished dataset is never silently overwritten
+        (["generate", "--sensor", str(small_spec), "--probes", "3", "-n", "30", "--out", str(dataset),
+          "--seed", "3"], "complete"),
+        (["press", "--sensor", str(small_spec), "--probe", "/nonexistent/part.stl", "--force", "1"], "part.stl"),
+    ]
+    for argv, expected in cases:
+        capsys.readouterr()
+        assert tacsim(argv) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("error: ") and expected in err and "Traceback" not in err, err
+
+
+def test_folder_holding_a_different_dataset_is_refused(small_spec, tmp_path, capsys):
+    from tacsim.shards import DatasetWriter
+
+    DatasetWriter(tmp_path, "cnc_mini_small", {"another": "run"})  # an unfinished run with other arguments
+    assert gen(small_spec, tmp_path) == 2
+    assert "different arguments" in capsys.readouterr().err
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "cnc_mini_small").mkdir()
+    (tmp_path / "other" / "cnc_mini_small" / "notes.txt").write_text("not a dataset")
+    assert gen(small_spec, tmp_path / "other") == 2
+    assert "not empty" in capsys.readouterr().err
+
+
+def test_press_cli_json(small_spec, tmp_path, capsys):
+    out = tmp_path / "p.png"
+    assert tacsim(["press", "--sensor", str(small_spec), "--probe", "sphere:r=3", "--force", "2", "--x", "1",
+                   "--out", str(out), "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    for key in ("force_N", "depth_mm", "contact_area_mm2", "max_pressure_kPa", "image"):
+        assert key in res
+    assert res["force_N"] == pytest.approx(2.0, rel=0.01)
+    assert res["depth_mm"] > 0 and res["contact_area_mm2"] > 0 and res["max_pressure_kPa"] > 0
+    assert Path(res["image"]).stat().st_size > 0
