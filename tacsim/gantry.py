@@ -14,21 +14,31 @@ from tacsim.errors import UserError
 
 LIFT_MM = 1.0  # height of the probe above the gel in no-contact frames
 
+def _key(type_, doc):
+    return {"type": type_, "doc": doc}
+
+
+# label keys of every gantry sample, in the form `tacsim check` reads from metadata.json
 LABEL_SCHEMA = {
-    "x_mm": "probe position in the sensor frame (mm)",
-    "y_mm": "probe position in the sensor frame (mm)",
-    "z_mm": "probe tip (pressing face) height in the sensor frame (mm); negative when pressed in",
-    "obj_idx": "probe id (int, 0-5 for the built-in gantry probes)",
-    "probe": "probe name",
-    "rot_deg": "probe rotation about the sensor z axis (deg)",
-    "force_N": "normal force at the recorded frame (N)",
-    "depth_mm": "indentation depth from first touch (mm)",
-    "contact_area_mm2": "contact area (mm^2)",
-    "max_pressure_kPa": "peak contact pressure (kPa)",
-    "has_contact": "false for no-contact frames",
-    "sensor": "sensor name",
-    "sequence": "press sequence id (the train/val split is by sequence)",
-    "frame": "frame index within the sequence (the last one is at the force threshold)",
+    "family": "gantry",
+    "required": ["x_mm", "y_mm", "z_mm", "obj_idx", "force_N", "probe", "contact_area_mm2", "depth_mm", "sensor",
+                 "sequence", "has_contact"],
+    "keys": {
+        "x_mm": _key("number", "probe position in the sensor frame (mm)"),
+        "y_mm": _key("number", "probe position in the sensor frame (mm)"),
+        "z_mm": _key("number", "probe tip (pressing face) height in the sensor frame (mm); negative when pressed in"),
+        "obj_idx": _key("integer", "probe id (0-5 for the built-in gantry probes)"),
+        "probe": _key("string", "probe name"),
+        "rot_deg": _key("number", "probe rotation about the sensor z axis (deg)"),
+        "force_N": _key("number", "normal force at the recorded frame (N)"),
+        "depth_mm": _key("number", "indentation depth from first touch (mm)"),
+        "contact_area_mm2": _key("number", "contact area (mm^2)"),
+        "max_pressure_kPa": _key("number", "peak contact pressure (kPa)"),
+        "has_contact": _key("bool", "false for no-contact frames"),
+        "sensor": _key("string", "sensor name"),
+        "sequence": _key("integer", "press sequence id (the train/val split is by sequence)"),
+        "frame": _key("integer", "frame index within the sequence (the last one is at the force threshold)"),
+    },
 }
 
 

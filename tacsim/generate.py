@@ -82,14 +82,17 @@ class GantryJob:
 
     def meta(self):
         g = self.setup()
-        from tacsim.gantry import LABEL_SCHEMA
-
         return {"tool": "tacsim", "tool_version": __version__, "protocol": "gantry", "sensor": g.sensor.name,
                 "encoder": g.sensor.encoder, "sensor_spec": g.sensor.spec, "frames": self.args.frames,
                 "seed": self.args.seed, "val_fraction": self.args.val_fraction, "jpeg_quality": self.args.jpeg_quality,
                 "params": self.params.to_dict(), "force_range_N": list(g.force_range),
                 "probes": [{"obj_idx": int(p.obj_idx), "name": p.name} for p in g.probes],
-                "label_schema": LABEL_SCHEMA, "split": "by press sequence"}
+                "split": "by press sequence"}
+
+    def label_schema(self, dataset):
+        from tacsim.gantry import LABEL_SCHEMA
+
+        return LABEL_SCHEMA
 
     def run_chunk(self, chunk):
         from tacsim.shards import assign_split
@@ -154,11 +157,10 @@ class FrankaJob:
                 "encoder": s.encoder, "sensor_spec": s.spec, "object": tool, "init_pose": init_pose, "side": side,
                 "trajectories": n_traj, "steps": self.args.steps, "seed": self.args.seed,
                 "grip_force_N": self.args.grip_force, "val_fraction": self.args.val_fraction,
-                "jpeg_quality": self.args.jpeg_quality, "split": "by trajectory",
-                "label_schema": {"x_mm": "object position in the sensor frame (mm)", "y_mm": "", "z_mm": "",
-                                 "quat_x": "object orientation in the sensor frame (quaternion xyzw)",
-                                 "quat_y": "", "quat_z": "", "quat_w": "", "obj_idx": "tool id", "obj_name": "",
-                                 "side": "left|right", "step": "", "trajectory": "", "force_N": "grip force (N)"}}
+                "jpeg_quality": self.args.jpeg_quality, "split": "by trajectory"}
+
+    def label_schema(self, dataset):
+        return FRANKA_LABEL_SCHEMA
 
     def rig(self, tool, init_pose):
         from tacsim.franka import FrankaRig
@@ -189,6 +191,28 @@ class FrankaJob:
             out.append((dataset_name(tool, s, init_pose, step.side), key, split,
                         encode_jpeg(sample.image, self.args.jpeg_quality), labels))
         return out
+
+
+def _key(type_, doc):
+    return {"type": type_, "doc": doc}
+
+
+FRANKA_LABEL_SCHEMA = {
+    "family": "franka",
+    "required": ["x_mm", "y_mm", "z_mm", "quat_x", "quat_y", "quat_z", "quat_w", "obj_idx", "obj_name", "side",
+                 "step", "trajectory", "force_N"],
+    "keys": {
+        **{k: _key("number", "object position in the sensor frame (mm)") for k in ("x_mm", "y_mm", "z_mm")},
+        **{k: _key("number", "object orientation in the sensor frame (unit quaternion x, y, z, w; w >= 0)")
+           for k in ("quat_x", "quat_y", "quat_z", "quat_w")},
+        "obj_idx": _key("integer", "tool object id"), "obj_name": _key("string", "tool object name"),
+        "side": _key("string", "left | right fingertip"), "step": _key("integer", "step within the trajectory"),
+        "trajectory": _key("integer", "trajectory id (the train/val split is by trajectory)"),
+        "init_pose": _key("integer", "initial grasp variant"), "force_N": _key("number", "grip force (N)"),
+        "contact_area_mm2": _key("number", "contact area (mm^2)"), "depth_mm": _key("number", "indentation (mm)"),
+        "sensor": _key("string", "sensor name"),
+    },
+}
 
 
 def encode_jpeg(image_rgb, quality):
@@ -279,7 +303,8 @@ def generate_one(args, sensor_name, log=print):
     background = job.sensor().background() if hasattr(job, "sensor") else job.setup().sensor.background()
     out = {}
     for name, w in writers.items():
-        w.finalize({"chunks": len(chunks)}, background=background, expected_chunks=len(chunks))
+        w.finalize({"chunks": len(chunks), "label_schema": job.label_schema(name)}, background=background,
+                   expected_chunks=len(chunks))
         out[name] = str(w.dir)
     return out
 

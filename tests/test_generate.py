@@ -175,3 +175,31 @@ def test_press_cli_json(small_spec, tmp_path, capsys):
     assert res["force_N"] == pytest.approx(2.0, rel=0.01)
     assert res["depth_mm"] > 0 and res["contact_area_mm2"] > 0 and res["max_pressure_kPa"] > 0
     assert Path(res["image"]).stat().st_size > 0
+
+
+def test_franka_dataset_labels_round_trip(small_spec, tmp_path):
+    from tacsim.franka import FrankaRig, labels_to_pose, press_step
+
+    assert tacsim(["generate", "--protocol", "franka", "--sensor", str(small_spec), "--tools", "screwdriver",
+                   "-n", "4", "--steps", "2", "--out", str(tmp_path), "--seed", "2"]) == 0
+    assert tacsim(["check", str(tmp_path)]) == 0
+    names = sorted(p.name for p in tmp_path.iterdir())
+    assert names == ["screwdriver_Mini_small_Mini_small_init_pose_0_labeled_left",
+                     "screwdriver_Mini_small_Mini_small_init_pose_0_labeled_right"]
+    from tacsim.sensors import load_sensor
+
+    sensor = load_sensor(small_spec)
+    with FrankaRig(sensor, "screwdriver", init_pose=0, seed=2) as rig:
+        steps = {(s.trajectory, s.step, s.side): s for s in rig.trajectory(0, 2)}
+    for name in names:
+        for key, (split, img, labels) in read_samples(tmp_path / name).items():
+            if labels["trajectory"] != 0:
+                continue
+            step = steps[(0, labels["step"], labels["side"])]
+            expected = press_step(sensor, step, np.random.default_rng(0)).labels
+            T = labels_to_pose(labels)
+            assert np.allclose(T, labels_to_pose(expected), atol=1e-5)
+            # pose in the sensor frame -> world: the object's orientation is the one the rig fixed (the press
+            # only moves it along the sensor's z)
+            T_world = step.T_world_sensor @ T
+            assert np.allclose(T_world[:3, :3], step.T_world_object[:3, :3], atol=1e-5)
