@@ -35,6 +35,7 @@ class PressResult:
 
 
 _solvers = {}
+DEFAULT_TOL = 3e-4  # relative pressure change per CG iteration; depth moves < 0.1 um beyond this
 
 
 def layer_of(sensor):
@@ -42,13 +43,43 @@ def layer_of(sensor):
     return Layer(float(gel.E_MPa), float(gel.nu), float(gel.thickness_mm))
 
 
-def solver_for(sensor, tol=1e-4):
-    """One ContactSolver (and its cached FFT kernels) per gel and grid spacing."""
+def solve_stride(sensor):
+    """Contact solve on stride x stride blocks of the sensor grid (spec mechanics.solve_stride; 1 without a spec)."""
+    spec = getattr(sensor, "spec", None) or {}
+    return int(spec.get("mechanics", {}).get("solve_stride", 1))
+
+
+def solver_for(sensor, tol=DEFAULT_TOL, stride=1):
+    """One ContactSolver (and its cached FFT kernels) per gel and solve grid spacing."""
     layer = layer_of(sensor)
-    key = (float(sensor.grid.dx_mm), layer, tol)
+    dx = float(sensor.grid.dx_mm) * stride
+    key = (dx, layer, tol)
     if key not in _solvers:
-        _solvers[key] = ContactSolver(sensor.grid.dx_mm, layer, tol=tol)
+        _solvers[key] = ContactSolver(dx, layer, tol=tol)
     return _solvers[key]
+
+
+BLOCK_GAP_CAP_MM = 10.0  # gaps are capped before block averaging so "no probe" does not swamp a partly covered block
+
+
+def block_mean(a, stride):
+    """Mean over stride x stride blocks: the gap at the block centre, consistent with interpolating the fields
+    back bilinearly (a block minimum would sit the probe too high by ~slope x dx and lose the contact)."""
+    if stride == 1:
+        return a
+    ny, nx = a.shape
+    py, px = (-ny) % stride, (-nx) % stride
+    a = torch.nn.functional.pad(a.clamp(max=BLOCK_GAP_CAP_MM)[None, None], (0, px, 0, py), value=BLOCK_GAP_CAP_MM)
+    m = torch.nn.functional.avg_pool2d(a, stride)[0, 0]
+    return torch.where(m >= BLOCK_GAP_CAP_MM, torch.full_like(m, NO_PROBE), m).contiguous()
+
+
+def upsample(a, stride, shape):
+    """Bilinear from block centres back to the cells (align_corners=False puts block centres right)."""
+    if stride == 1:
+        return a
+    up = torch.nn.functional.interpolate(a[None, None], scale_factor=stride, mode="bilinear", align_corners=False)
+    return up[0, 0, : shape[0], : shape[1]].contiguous()
 
 
 def _no_contact(grid, probe_z, offset):
@@ -57,11 +88,16 @@ def _no_contact(grid, probe_z, offset):
                        grid.surface_z.clone(), probe_z - offset, 0.0, 0.0, 0.0, 0.0, offset)
 
 
-def press(sensor, probe_z, force=None, depth=None, shear=(0.0, 0.0), tol=1e-4):
+def press(sensor, probe_z, force=None, depth=None, shear=(0.0, 0.0), tol=DEFAULT_TOL, stride=None):
     """Press `probe_z` (underside height field on sensor.grid) into the gel, force- or depth-controlled.
 
     force: target normal force (N); depth: rigid approach from first touch (mm). shear: a tangential probe
     displacement (mm) applied after loading, under full stick in the contact area.
+    stride: solve the contact on stride x stride blocks (default: the spec's mechanics.solve_stride), ~4x
+    faster per block size step. Blocks take the mean gap over them; the displacements are interpolated back
+    to the grid and the gel then follows the probe's fine shape wherever it is in contact, so textures finer
+    than a block still print into the image (their effect on the force-depth relation is averaged: a few %
+    in depth for textures of ~2 blocks).
     """
     if (force is None) == (depth is None):
         raise UserError("press: give exactly one of force (N) or depth (mm)")
@@ -79,26 +115,43 @@ def press(sensor, probe_z, force=None, depth=None, shear=(0.0, 0.0), tol=1e-4):
     if target == 0:
         return _no_contact(grid, probe_z, first)
     h0 = (gap - first).clamp(max=NO_PROBE).contiguous()
-    solver = solver_for(sensor, tol)
-    sol = solver.solve(h0, force=force, depth=depth)
-    uz, ux, uy = _fields(solver, sol, grid, shear)
-    p = torch.zeros_like(h0)
+    stride = solve_stride(sensor) if stride is None else int(stride)
+    solver = solver_for(sensor, tol, stride)
+    hc = block_mean(h0, stride)
+    sol = solver.solve(hc, force=force, depth=depth)
+    coarse_shape = hc.shape
+    uz, ux, uy = (upsample(f, stride, h0.shape) for f in _fields(solver, sol, coarse_shape, shear))
+    pc = torch.zeros(coarse_shape, dtype=torch.float32, device=h0.device)
     i0, i1, j0, j1 = sol.window
-    p[i0:i1, j0:j1] = sol.pressure
+    pc[i0:i1, j0:j1] = sol.pressure
     offset = first + sol.approach
+    final_probe = probe_z - offset
+    if stride == 1:
+        p = pc
+    else:
+        # the gel cannot be above the probe: where the interpolated surface would cut into it, it takes the
+        # probe's fine shape; the block pressures are spread over those cells, keeping the total force
+        surf = torch.minimum(grid.surface_z - uz, final_probe)
+        uz = torch.where(grid.gel_mask, grid.surface_z - surf, uz)
+        touching = grid.gel_mask & (final_probe <= surf + 1e-4)
+        p = pc.repeat_interleave(stride, 0).repeat_interleave(stride, 1)[: h0.shape[0], : h0.shape[1]] * touching
+        total = float(p.double().sum())
+        if total > 0:
+            p = p * (sol.force / (total * grid.dx_mm ** 2))
     dA = grid.dx_mm ** 2
     contact = p > 0
     return PressResult(
         pressure=p, uz=uz, ux=ux, uy=uy, contact=contact, surface_z=grid.surface_z - uz,
-        probe_z=probe_z - offset, force_N=sol.force, depth_mm=sol.approach,
+        probe_z=final_probe, force_N=sol.force, depth_mm=sol.approach,
         contact_area_mm2=float(contact.sum()) * dA, max_pressure_kPa=float(p.max()) * 1e3,
         probe_offset_mm=offset, iterations=sol.iterations, converged=sol.converged)
 
 
-def _fields(solver, sol, grid, shear):
-    """uz, ux, uy on the whole grid from the window's pressure (zero beyond FIELD_MARGIN_MM of the window)."""
+def _fields(solver, sol, shape, shear):
+    """uz, ux, uy on the whole solve grid (`shape`) from the window's pressure (zero beyond FIELD_MARGIN_MM)."""
+    ny, nx = shape
     i0, i1, j0, j1 = sol.window
-    m = int(math.ceil(FIELD_MARGIN_MM / grid.dx_mm))
+    m = int(math.ceil(FIELD_MARGIN_MM / solver.dx))
     wy, wx = i1 - i0, j1 - j0
     dst = (wy + 2 * m, wx + 2 * m)
     f = solver.conv.expand(sol.pressure, dst)
@@ -109,9 +162,9 @@ def _fields(solver, sol, grid, shear):
         f["y"] = f["y"] + sy * unit
     out = []
     for k in ("n", "x", "y"):
-        padded = torch.zeros((grid.ny + 2 * m, grid.nx + 2 * m), dtype=torch.float32, device=f[k].device)
+        padded = torch.zeros((ny + 2 * m, nx + 2 * m), dtype=torch.float32, device=f[k].device)
         padded[i0: i0 + dst[0], j0: j0 + dst[1]] = f[k]   # padded coords: grid row i sits at i + m
-        out.append(padded[m: m + grid.ny, m: m + grid.nx].contiguous())
+        out.append(padded[m: m + ny, m: m + nx].contiguous())
     return out
 
 

@@ -89,10 +89,10 @@ class GantryJob:
                 "probes": [{"obj_idx": int(p.obj_idx), "name": p.name} for p in g.probes],
                 "split": "by press sequence"}
 
-    def label_schema(self, dataset):
+    def extra_meta(self, dataset):
         from tacsim.gantry import LABEL_SCHEMA
 
-        return LABEL_SCHEMA
+        return {"label_schema": LABEL_SCHEMA}
 
     def run_chunk(self, chunk):
         from tacsim.shards import assign_split
@@ -159,8 +159,10 @@ class FrankaJob:
                 "grip_force_N": self.args.grip_force, "val_fraction": self.args.val_fraction,
                 "jpeg_quality": self.args.jpeg_quality, "split": "by trajectory"}
 
-    def label_schema(self, dataset):
-        return FRANKA_LABEL_SCHEMA
+    def extra_meta(self, dataset):
+        """The label schema and the rig's set-up (object and grasp poses, mounting), enough to recompute labels."""
+        m = self.datasets[dataset]
+        return {"label_schema": FRANKA_LABEL_SCHEMA, "rig": self.rig(m["object"], m["init_pose"]).metadata()}
 
     def rig(self, tool, init_pose):
         from tacsim.franka import FrankaRig
@@ -303,7 +305,7 @@ def generate_one(args, sensor_name, log=print):
     background = job.sensor().background() if hasattr(job, "sensor") else job.setup().sensor.background()
     out = {}
     for name, w in writers.items():
-        w.finalize({"chunks": len(chunks), "label_schema": job.label_schema(name)}, background=background,
+        w.finalize({"chunks": len(chunks), **job.extra_meta(name)}, background=background,
                    expected_chunks=len(chunks))
         out[name] = str(w.dir)
     return out

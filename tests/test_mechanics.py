@@ -147,3 +147,19 @@ def test_no_contact_and_bad_input():
         shapes.heightfield(s.grid, "blob:r=2")
     with pytest.raises(UserError, match="allowed for sphere"):
         shapes.heightfield(s.grid, "sphere:r=2,q=3")
+
+
+@pytest.mark.parametrize("spec,depth_tol", [("sphere:r=4", 0.01), ("cylinder:r=3,l=6", 0.01),
+                                             ("dimples:r=3,pitch=0.8,depth=0.15,dimple_r=0.25", 0.05)])
+def test_block_solve_matches_full_grid_and_keeps_fine_texture(spec, depth_tol):
+    s = flat_gel(160, 160, 0.05, E=0.5, nu=NU, h=2.0)
+    probe = shapes.heightfield(s.grid, spec, x=0.3, y=-0.2)
+    full = press(s, probe, force=2.0, stride=1)
+    block = press(s, probe, force=2.0, stride=2)
+    assert abs(block.force_N / full.force_N - 1) < 1e-3
+    assert abs(block.depth_mm / full.depth_mm - 1) < depth_tol
+    assert abs(block.contact_area_mm2 / full.contact_area_mm2 - 1) < 0.08
+    # the dimples (0.25 mm, 5 cells) still show in the deformed surface: it follows the probe where touching
+    gap = block.probe_z - block.surface_z
+    assert float(gap[block.contact].abs().max()) < 1e-3
+    assert bool((torch.isfinite(block.probe_z) & ~block.contact).any())
