@@ -27,6 +27,12 @@ def ti_init():
             raise UserError("TACSIM_ARCH=cuda but no CUDA device is available")
     ti.init(arch=ti.cuda if arch == "cuda" else ti.cpu, default_fp=ti.f32, log_level=ti.WARN,
             offline_cache=True, random_seed=0)
+    if arch == "cpu":
+        # torch's OpenMP workers spin after each op and starve Taichi's thread pool on a small machine:
+        # measured 5-10x slower presses with 2 torch threads than with 1 beside Taichi on 2 cores.
+        import torch
+
+        torch.set_num_threads(int(os.environ.get("TACSIM_TORCH_THREADS", "1")))
     _state["arch"] = arch
     return arch
 

@@ -1,0 +1,130 @@
+"""The probe library: Probe objects built from YAML descriptions (gantry.yaml, tools.yaml, or a user's file)."""
+import functools
+import hashlib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import trimesh
+import yaml
+
+from tacsim.errors import UserError
+
+from .build import build_gantry_mesh, build_tool_mesh
+
+GANTRY_FILE = Path(__file__).with_name("gantry.yaml")
+TOOLS_FILE = Path(__file__).with_name("tools.yaml")
+SECTIONS = {"probes": ("gantry", build_gantry_mesh), "tools": ("tool", build_tool_mesh)}
+
+
+@dataclass
+class Probe:
+    """A rigid object to press: `mesh` in mm, in its own frame (see gantry.yaml / tools.yaml for the frames).
+
+    Meshes returned by the library are shared (built once, cached): copy before modifying.
+    """
+    name: str
+    obj_idx: int | None
+    mesh: trimesh.Trimesh
+    kind: str  # "gantry" | "tool" | "user"
+    description: str = ""
+    spec: dict = field(default_factory=dict)  # the description it was built from
+    source: str = ""  # the file it came from
+
+    def describe(self):
+        """JSON-ready summary for dataset metadata (enough to rebuild or recognise the mesh)."""
+        return {"name": self.name, "obj_idx": self.obj_idx, "kind": self.kind, "description": self.description,
+                "source": self.source, "spec": self.spec, "faces": int(len(self.mesh.faces)),
+                "bounds_mm": np.round(self.mesh.bounds, 4).tolist(), "mesh_sha1": mesh_digest(self.mesh)}
+
+    @property
+    def grasp_width_mm(self):
+        """Extent along y of the mesh's cross-section at x = 0 (what the Franka jaws close on)."""
+        section = self.mesh.section(plane_origin=[0, 0, 0], plane_normal=[1, 0, 0])
+        if section is None:
+            return None
+        return float(np.ptp(section.vertices[:, 1]))
+
+
+def mesh_digest(mesh):
+    h = hashlib.sha1()
+    h.update(np.ascontiguousarray(np.round(mesh.vertices, 6), dtype=np.float64).tobytes())
+    h.update(np.ascontiguousarray(mesh.faces, dtype=np.int64).tobytes())
+    return h.hexdigest()
+
+
+def read_yaml(path):
+    path = Path(path)
+    try:
+        with open(path) as f:
+            data = yaml.safe_load(f)
+    except OSError as e:
+        raise UserError(f"{path}: cannot read probe library ({e.strerror})") from None
+    except yaml.YAMLError as e:
+        raise UserError(f"{path}: not valid YAML ({e})") from None
+    if not isinstance(data, dict) or not any(k in data for k in SECTIONS):
+        raise UserError(f"{path}: a probe library needs a top-level list 'probes' (gantry) or 'tools'")
+    return data
+
+
+def load_library(path):
+    """All probes described in a YAML file (same format as gantry.yaml / tools.yaml), in file order."""
+    path = Path(path)
+    data = read_yaml(path)
+    out = []
+    for section, (kind, builder) in SECTIONS.items():
+        entries = data.get(section) or []
+        if not isinstance(entries, list):
+            raise UserError(f"{path}: '{section}' must be a list")
+        seen = set()
+        for idx, entry in enumerate(entries):
+            where = f"{path} {section}[{idx}]"
+            if not isinstance(entry, dict) or not isinstance(entry.get("name"), str) or not entry["name"]:
+                raise UserError(f"{where}: each entry needs a 'name' (string)")
+            name = entry["name"]
+            if name in seen:
+                raise UserError(f"{where}: duplicate name {name!r}")
+            seen.add(name)
+            where = f"{path} {section}[{idx}] ({name})"
+            out.append(Probe(name=name, obj_idx=idx, mesh=builder(entry, where), kind=kind,
+                             description=str(entry.get("description", "")), spec=entry, source=str(path)))
+    return out
+
+
+@functools.lru_cache(maxsize=None)
+def _builtin(path):
+    return tuple(load_library(path))
+
+
+def gantry_probes():
+    """The six built-in gantry probes, obj_idx 0-5 (`--probes N` takes the first N)."""
+    return list(_builtin(GANTRY_FILE))
+
+
+def tool_objects():
+    """The built-in Franka tool objects, obj_idx 0..len-1."""
+    return list(_builtin(TOOLS_FILE))
+
+
+def get_probe(name_or_idx, units="mm"):
+    """A gantry probe by obj_idx (int or digit string) or name, a tool object by name (or "tool:<name>"),
+    or a user mesh file (STL/OBJ/PLY/...; `units` applies, recentred into the probe frame)."""
+    from .user import MESH_SUFFIXES, user_probe
+
+    if isinstance(name_or_idx, (int, np.integer)) and not isinstance(name_or_idx, bool):
+        probes = gantry_probes()
+        if not 0 <= int(name_or_idx) < len(probes):
+            raise UserError(f"probe index {name_or_idx}: allowed 0..{len(probes) - 1}")
+        return probes[int(name_or_idx)]
+    key = str(name_or_idx)
+    if key.isdigit():
+        return get_probe(int(key))
+    if Path(key).suffix.lower() in MESH_SUFFIXES:
+        return user_probe(key, units=units)
+    wanted = key[5:] if key.startswith("tool:") else key
+    for probe in gantry_probes() + tool_objects():
+        if probe.name == wanted and (not key.startswith("tool:") or probe.kind == "tool"):
+            return probe
+    names = [p.name for p in gantry_probes()] + [p.name for p in tool_objects()]
+    raise UserError(f"unknown probe {key!r}; allowed: 0-{len(gantry_probes()) - 1}, {', '.join(names)}, "
+                    f"or a mesh file ({', '.join(sorted(MESH_SUFFIXES))})")

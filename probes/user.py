@@ -1,0 +1,52 @@
+"""User meshes: any STL/OBJ/PLY/OFF/GLB that trimesh reads, converted to mm."""
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from tacsim.errors import UserError
+
+from .library import Probe
+
+UNITS_TO_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "in": 25.4}
+MESH_SUFFIXES = {".stl", ".obj", ".ply", ".off", ".glb", ".gltf"}
+
+
+def load_mesh(path, units="mm"):
+    """Read a mesh file into a trimesh.Trimesh in mm (its own frame, unchanged otherwise).
+
+    Raises UserError naming the file for a missing, unreadable, empty or degenerate mesh, or unknown units.
+    """
+    if units not in UNITS_TO_MM:
+        raise UserError(f"units {units!r} for {path}: allowed {', '.join(UNITS_TO_MM)}")
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"{path}: mesh file not found")
+    try:
+        mesh = trimesh.load(str(path), force="mesh", process=True)
+    except Exception as e:  # trimesh raises many kinds of errors for bad files
+        raise UserError(f"{path}: unreadable mesh ({type(e).__name__}: {e}); "
+                        f"formats: {', '.join(sorted(MESH_SUFFIXES))}") from None
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+        raise UserError(f"{path}: the file holds no triangles (empty mesh)")
+    if not np.all(np.isfinite(mesh.vertices)):
+        raise UserError(f"{path}: degenerate mesh (non-finite vertex coordinates)")
+    mesh.update_faces(mesh.nondegenerate_faces())
+    mesh.remove_unreferenced_vertices()
+    extent = np.ptp(mesh.vertices, axis=0) if len(mesh.vertices) else np.zeros(3)
+    if len(mesh.faces) == 0 or mesh.area <= 1e-12 * max(float(extent.max()), 1e-30) ** 2:
+        raise UserError(f"{path}: degenerate mesh (all triangles have zero area)")
+    mesh.apply_scale(UNITS_TO_MM[units])
+    return mesh
+
+
+def user_probe(path, units="mm", name=None, obj_idx=None, recentre=True):
+    """A Probe from a mesh file. recentre=True moves it into the probe frame: bounding-box centre on the
+    z axis, lowest point at z = 0 (so it presses with its -z side, like the gantry probes)."""
+    mesh = load_mesh(path, units)
+    if recentre:
+        lo, hi = mesh.bounds
+        mesh.apply_translation([-(lo[0] + hi[0]) / 2, -(lo[1] + hi[1]) / 2, -lo[2]])
+    return Probe(name=name or Path(path).stem.replace(".", "_"), obj_idx=obj_idx, mesh=mesh, kind="user",
+                 description=f"user mesh {Path(path).name} ({units})",
+                 spec={"path": str(path), "units": units, "recentre": recentre}, source=str(path))
