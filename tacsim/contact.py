@@ -115,8 +115,6 @@ def winkler_approach(h0, force, dA, k):
 class ContactSolver:
     """Polonsky-Keer CG on a window around the probe; `solve(h0, force=...)` or `solve(h0, depth=...)`."""
 
-    COARSE_MIN_CELLS = 48 * 48  # windows larger than this start from a solve on a 2x coarser grid
-
     def __init__(self, dx, layer, tol=1e-4, max_iter=400):
         ti_init()
         from tacsim import contact_kernels as ck
@@ -128,7 +126,6 @@ class ContactSolver:
         self.max_iter = max_iter
         self.conv = Convolver(self.dx, layer)
         self.dev = device()
-        self._coarse = None
 
     def solve(self, h0, force=None, depth=None, p_init=None):
         """h0: [ny, nx] float32 gap geometry (probe underside minus gel surface, min 0, NO_PROBE where absent).
@@ -146,9 +143,6 @@ class ContactSolver:
             win = _window_for(h0, reach)
             if win is None:
                 return None
-            if p_init is None and (win[1] - win[0]) * (win[3] - win[2]) > self.COARSE_MIN_CELLS:
-                p_init, reach = self._coarse_start(h0, force, depth)
-                win = _window_for(h0, reach)
             sol = self._solve_window(h0, win, force, depth, p_init)
             delta = sol.approach
             # contact must not touch a window edge that is not the grid edge, nor exist outside the window
@@ -156,20 +150,6 @@ class ContactSolver:
                 return sol
             reach = max(reach * 1.5, 1.3 * delta + 2 * self.dx)
         return sol
-
-    def _coarse_start(self, h0, force, depth):
-        """Solve on every other cell (2 dx) and return (pressure upsampled to this grid, a tight reach)."""
-        if self._coarse is None:
-            self._coarse = ContactSolver(2 * self.dx, self.layer, tol=3 * self.tol, max_iter=self.max_iter)
-        hc = h0[::2, ::2].contiguous()
-        sol = self._coarse.solve(hc, force=force, depth=depth)
-        pc = torch.zeros_like(hc)
-        i0, i1, j0, j1 = sol.window
-        pc[i0:i1, j0:j1] = sol.pressure
-        p = pc.repeat_interleave(2, 0).repeat_interleave(2, 1)[: h0.shape[0], : h0.shape[1]].contiguous()
-        if force is not None and float(p.sum()) > 0:
-            p *= force / (self.dx * self.dx * float(p.sum()))
-        return p, 1.15 * sol.approach + 3 * self.dx
 
     def _needs_bigger(self, h0, sol, delta):
         i0, i1, j0, j1 = sol.window

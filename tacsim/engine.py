@@ -35,7 +35,7 @@ class PressResult:
 
 
 _solvers = {}
-DEFAULT_TOL = 3e-4  # relative pressure change per CG iteration; depth moves < 0.1 um beyond this
+DEFAULT_TOL = 1e-3  # relative pressure change per CG iteration; the depth moved < 0.1 um beyond this (Hertz, dimples)
 
 
 def layer_of(sensor):
