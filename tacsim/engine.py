@@ -7,11 +7,6 @@ import torch
 from tacsim.contact import NO_PROBE, ContactSolver, Layer
 from tacsim.errors import UserError
 
-# displacements are evaluated this far (mm) around the contact window; the bonded layer's response has
-# decayed to a few percent of its peak within ~2 thicknesses, and the shading only sees its gradient
-FIELD_MARGIN_MM = 4.0
-
-
 @dataclass
 class PressResult:
     pressure: torch.Tensor      # MPa, [ny, nx]
@@ -148,27 +143,21 @@ def press(sensor, probe_z, force=None, depth=None, shear=(0.0, 0.0), tol=DEFAULT
 
 
 def _fields(solver, sol, shape, shear):
-    """uz, ux, uy on the whole solve grid (`shape`) from the window's pressure (zero beyond FIELD_MARGIN_MM)."""
-    ny, nx = shape
+    """uz, ux, uy on the whole solve grid (`shape`) from the window's pressure: one zero-padded FFT convolution
+    over the grid (its kernel spectrum is cached per sensor), so the fields have no cut-off anywhere."""
     i0, i1, j0, j1 = sol.window
-    m = int(math.ceil(FIELD_MARGIN_MM / solver.dx))
-    wy, wx = i1 - i0, j1 - j0
-    dst = (wy + 2 * m, wx + 2 * m)
-    f = solver.conv.expand(sol.pressure, dst)
+    p = torch.zeros(shape, dtype=torch.float32, device=sol.pressure.device)
+    p[i0:i1, j0:j1] = sol.pressure
+    f = solver.conv.expand(p, shape)
     sx, sy = float(shear[0]), float(shear[1])
     if sx or sy:
-        unit = _stick_unit_field(solver, sol.pressure > 0, dst)
+        unit = _stick_unit_field(solver, sol, shape)
         f["x"] = f["x"] + sx * unit
         f["y"] = f["y"] + sy * unit
-    out = []
-    for k in ("n", "x", "y"):
-        padded = torch.zeros((ny + 2 * m, nx + 2 * m), dtype=torch.float32, device=f[k].device)
-        padded[i0: i0 + dst[0], j0: j0 + dst[1]] = f[k]   # padded coords: grid row i sits at i + m
-        out.append(padded[m: m + ny, m: m + nx].contiguous())
-    return out
+    return [f[k].contiguous() for k in ("n", "x", "y")]
 
 
-def _stick_unit_field(solver, contact, dst, iters=60, tol=1e-5):
+def _stick_unit_field(solver, sol, shape, iters=60, tol=1e-5):
     """In-plane displacement field for a unit tangential probe shift under full stick.
 
     Tangential traction q on the contact set such that the surface there moves with the probe (u_t = 1).
@@ -177,7 +166,7 @@ def _stick_unit_field(solver, contact, dst, iters=60, tol=1e-5):
     """
     nu = solver.layer.nu
     ratio = (2.0 - nu) / (2.0 * (1.0 - nu))
-    cm = contact.float()
+    cm = (sol.pressure > 0).float()
 
     def apply(q):
         return solver.conv.same(q) * ratio * cm
@@ -197,4 +186,7 @@ def _stick_unit_field(solver, contact, dst, iters=60, tol=1e-5):
             break
         d = r + (rr_new / rr) * d
         rr = rr_new
-    return solver.conv.expand(q, dst, which=("n",))["n"] * ratio
+    i0, i1, j0, j1 = sol.window
+    q_full = torch.zeros(shape, dtype=torch.float32, device=q.device)
+    q_full[i0:i1, j0:j1] = q
+    return solver.conv.expand(q_full, shape, which=("n",))["n"] * ratio

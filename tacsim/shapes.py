@@ -17,7 +17,7 @@ SHAPES = {
     "cylinder": ({"r"}, {"l": 10.0}),            # lying on its side, axis along x (before rot)
     "punch": ({"r"}, {}),                         # flat-ended cylinder pressed face-on
     "cone": ({"r"}, {"angle": 60.0}),             # angle = half-angle at the tip
-    "edge": ({}, {"l": 10.0, "angle": 90.0, "w": 6.0}),  # a box edge along y: included angle, length, width
+    "edge": (set(), {"l": 10.0, "angle": 90.0, "w": 6.0}),  # a box edge along y: included angle, length, width
     "dimples": ({"r"}, {"pitch": 1.0, "depth": 0.2, "dimple_r": 0.3}),  # punch with a dimple grid
 }
 

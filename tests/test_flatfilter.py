@@ -127,10 +127,7 @@ def test_rendered_contact_and_no_contact_frames():
     """tacsim's own frames: the mini sensor pressed by gantry probes at its lowest gantry force vs noise-only."""
     from tacsim.sensors import load_sensor
 
-    try:
-        from tacsim import press
-    except ImportError:  # the contract's `from tacsim import press`; the engine module until that exists
-        from tacsim.engine import press
+    from tacsim.engine import press
     from tacsim.probes import get_probe
     from tacsim.raster import heightfield, pose_matrix
 

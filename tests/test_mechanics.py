@@ -163,3 +163,11 @@ def test_block_solve_matches_full_grid_and_keeps_fine_texture(spec, depth_tol):
     gap = block.probe_z - block.surface_z
     assert float(gap[block.contact].abs().max()) < 1e-3
     assert bool((torch.isfinite(block.probe_z) & ~block.contact).any())
+
+
+def test_every_analytic_shape_parses_and_touches_at_zero():
+    s = half_space(61, 61, 0.1)  # odd: a cell centre sits under the probe axis
+    for name, (required, optional) in shapes.SHAPES.items():
+        spec = name + (":" + ",".join(f"{k}=2" for k in sorted(required)) if required else "")
+        z = shapes.heightfield(s.grid, spec)
+        assert float(z.min()) == pytest.approx(0.0, abs=1e-6), spec

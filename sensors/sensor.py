@@ -1,0 +1,180 @@
+"""The Sensor object: a validated spec turned into the mechanics grid, the camera lookup maps and the optics, with
+`render(press_result)` giving the tactile image."""
+import importlib.util
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from tacsim.errors import UserError
+from tacsim.sensors import geometry, optics as optics_mod
+from tacsim.sensors.optics import Optics
+
+
+@dataclass(frozen=True)
+class GelParams:
+    E_MPa: float
+    nu: float
+    thickness_mm: float
+    width_mm: float
+    height_mm: float
+
+
+def taxim_calib_dir(name):
+    """Folder of taxim's bundled calibration data (found without importing taxim, whose renderers pull in extra
+    packages)."""
+    spec = importlib.util.find_spec("taxim")
+    if spec is None or not spec.submodule_search_locations:
+        raise UserError(f"background 'taxim:{name}' needs the taxim package (pip install taxim)")
+    folder = Path(list(spec.submodule_search_locations)[0]) / "calib" / name
+    if not (folder / "dataPack.npz").is_file():
+        raise UserError(f"background 'taxim:{name}': {folder / 'dataPack.npz'} not found")
+    return folder
+
+
+def load_frame(background, size_hw):
+    """A real no-contact frame as float32 RGB [H, W, 3] at the camera resolution (area-resampled if needed)."""
+    import cv2
+
+    if background.startswith("taxim:"):
+        data = np.load(taxim_calib_dir(background.split(":", 1)[1]) / "dataPack.npz", allow_pickle=False)
+        frame = data["f0"][..., ::-1]  # taxim stores BGR
+    elif background.lower().endswith(".npy"):
+        frame = np.load(background, allow_pickle=False)
+    else:
+        frame = cv2.imread(background, cv2.IMREAD_COLOR)
+        if frame is None:
+            raise UserError(f"{background}: cannot decode the background image")
+        frame = frame[..., ::-1]
+    if frame.ndim != 3 or frame.shape[2] != 3:
+        raise UserError(f"{background}: a background frame must be an RGB image [H, W, 3], got shape {frame.shape}")
+    H, W = size_hw
+    if frame.shape[:2] != (H, W):
+        frame = cv2.resize(np.ascontiguousarray(frame), (W, H), interpolation=cv2.INTER_AREA)
+    return np.ascontiguousarray(frame, dtype=np.float32)
+
+
+class Sensor:
+    """One simulated sensor. Build with `tacsim.sensors.load_sensor(name_or_path)`."""
+
+    def __init__(self, spec, path=None):
+        from tacsim import runtime
+
+        runtime.ti_init()
+        self.device = runtime.device()
+        self.spec = spec
+        self.path = None if path is None else Path(path)
+        self.name = spec["name"]
+        self.encoder = spec["encoder"]
+        self.description = spec["description"]
+        self.geometry = spec["gel"]["shape"]
+        self.markers = spec["markers"] is not None
+        g = spec["gel"]
+        self.gel = GelParams(g["E_MPa"], g["nu"], g["thickness_mm"], g["width_mm"], g["height_mm"])
+        self.force_range_N = tuple(spec["mechanics"]["force_range_N"])
+        self.jpeg_quality = spec["optics"]["jpeg_quality"]
+        self.camera = geometry.Camera(spec["camera"])
+        self.image_size = (self.camera.H, self.camera.W)
+        self.grid = geometry.make_grid(spec, self.device)
+        self.view = geometry.view_maps(spec, self.camera, self.grid)
+        self._zeros = torch.zeros((self.grid.ny, self.grid.nx), dtype=torch.float32, device=self.device)
+        self._surf = torch.empty((self.grid.ny, self.grid.nx, optics_mod.N_SURF), dtype=torch.float32,
+                                 device=self.device)
+        self._frame = None
+        if spec["optics"]["background"] != "render":
+            self._frame = torch.from_numpy(load_frame(spec["optics"]["background"], self.image_size)).to(self.device)
+        self.set_optics(Optics.from_spec(spec))
+
+    def __repr__(self):
+        return f"Sensor({self.name!r}, {self.geometry}, {self.image_size[0]}x{self.image_size[1]})"
+
+    # -- optics -------------------------------------------------------------------------------------------------
+    def set_optics(self, optics):
+        """Use these optics parameters from now on (an `Optics`; rebuilds the background reference)."""
+        self.optics = optics
+        self._view = torch.from_numpy(self.view.packed(optics.vignetting)).to(self.device).contiguous()
+        self._leds = torch.from_numpy(optics.led_table()).to(self.device).contiguous()
+        self._prm = torch.from_numpy(optics.param_vector(self.camera.distance_mm, self.grid.dx_mm)).to(self.device)
+        H, W = self.image_size
+        if self._frame is None:
+            self._offset = torch.zeros((H, W, 3), dtype=torch.float32, device=self.device)
+        else:
+            # A real frame replaces the rendered background: out = frame + render(deformed) - render(undeformed).
+            self._offset = self._frame - self._linear(None)
+
+    def _fields(self, res):
+        if res is None:
+            return self._zeros, self._zeros, self._zeros
+        out = []
+        for name in ("uz", "ux", "uy"):
+            t = getattr(res, name)
+            if tuple(t.shape) != (self.grid.ny, self.grid.nx):
+                raise ValueError(f"PressResult.{name} has shape {tuple(t.shape)}, the grid of sensor {self.name!r} "
+                                 f"is {(self.grid.ny, self.grid.nx)}")
+            out.append(t.to(device=self.device, dtype=torch.float32).contiguous())
+        return out
+
+    def _pack(self, res):
+        uz, ux, uy = self._fields(res)
+        optics_mod.pack_surface(self.grid.surface_z, uz, ux, uy, self.grid.dx_mm, self._surf)
+        if self.optics.shadows:
+            self._prm[optics_mod.P_HMIN] = float(self._surf[..., 6].min())
+            # grid box within one shadow march of any deformation (pixels outside it cannot be shaded)
+            dented = uz > 1e-5
+            rows, cols = torch.nonzero(dented.any(dim=1)), torch.nonzero(dented.any(dim=0))
+            reach = int(optics_mod.SHADOW_STEPS * optics_mod.SHADOW_STEP_CELLS) + 1
+            box = ([rows.min() - reach, rows.max() + reach, cols.min() - reach, cols.max() + reach]
+                   if len(rows) else [1, 0, 1, 0])
+            self._prm[optics_mod.P_BOX:optics_mod.P_BOX + 4] = torch.tensor([float(b) for b in box])
+
+    def _linear(self, res):
+        self._pack(res)
+        out = torch.empty((*self.image_size, 3), dtype=torch.float32, device=self.device)
+        optics_mod.render_linear(self._surf, self._view, self._leds, self._prm, out)
+        return out
+
+    # -- rendering ----------------------------------------------------------------------------------------------
+    def render(self, res, rng=None, noise=True, jpeg_quality=None):
+        """The tactile image of a press (a PressResult, or None for no contact): uint8 [H, W, 3] RGB.
+        noise: add camera noise drawn from `rng` (a numpy Generator or a seed); jpeg_quality: if given, pass the
+        image through a JPEG round trip at that quality."""
+        self._pack(res)
+        seed = -1
+        if noise and self.optics.noise_std > 0:
+            if rng is None:
+                raise ValueError("render(noise=True) needs rng (a numpy Generator or a seed) for the camera noise")
+            # One draw from rng seeds the counter-based noise generator inside the kernel (fast, same on GPU).
+            seed = int(np.random.default_rng(rng).integers(0, 2**31 - 1))
+        out = torch.empty((*self.image_size, 3), dtype=torch.uint8, device=self.device)
+        optics_mod.render_image(self._surf, self._view, self._leds, self._prm, self._offset, seed, out)
+        image = out.cpu().numpy()
+        if jpeg_quality is not None:
+            image = optics_mod.jpeg_roundtrip(image, jpeg_quality)
+        return image
+
+    def render_float(self, res):
+        """Shading plus background (0..255 float32 [H, W, 3] numpy), without markers, noise or rounding: a smooth
+        function of the optics parameters, for fitting them to real frames."""
+        return (self._linear(res) + self._offset).cpu().numpy()
+
+    def background(self):
+        """The no-contact image without noise."""
+        return self.render(None, noise=False)
+
+    # -- camera helpers -----------------------------------------------------------------------------------------
+    def pixel_to_sensor(self, u, v):
+        """Pixel coordinates (u = column, v = row) -> the undeformed gel point they see (x, y, z in mm) and whether
+        the pixel sees the gel."""
+        points, valid = self.camera.cast(self.spec["gel"], np.asarray(u, float), np.asarray(v, float))
+        return points, valid
+
+    def sensor_to_pixel(self, points):
+        """Sensor-frame points [..., 3] -> pixel coordinates (u, v)."""
+        return self.camera.project(points)
+
+    def with_overrides(self, overrides):
+        """A new Sensor from this one's spec with dotted-path overrides (validated)."""
+        from tacsim.sensors.spec import validate
+
+        return Sensor(validate(self.spec, str(self.path or self.name), overrides), self.path)

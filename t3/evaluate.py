@@ -1,0 +1,174 @@
+"""Evaluation on the val splits: per-dataset loss, top-1/top-5 accuracy, RMSE (mm; degrees for rotation),
+and MAE reconstruction grids (PNG: rows of original | masked input | reconstruction).
+
+Pose RMSE is the root of the mean squared Euclidean translation error (mm, after undoing the target
+normalisation); rotation error is the geodesic angle between the predicted relative rotation (the 6 numbers
+made orthonormal by Gram-Schmidt) and the true one, RMS over samples, in degrees. `baseline_*` is the same
+error for always predicting the training mean target (the "dataset average" the paper compares with).
+"""
+from __future__ import annotations
+
+import contextlib
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from tacsim.t3.augment import denormalise, to_model_input
+from tacsim.t3.data import BatchDataset, d6_to_matrix, geodesic_deg, make_loader
+from tacsim.t3.model import mae_reconstruction
+from tacsim.t3.sampler import eval_specs
+
+EVAL_SEED = 1234
+
+
+def _pose_errors(pred: np.ndarray, true: np.ndarray, kind: str):
+    """Per-sample translation error (mm) and, for 6D, rotation error (degrees)."""
+    t_err = np.linalg.norm(pred[:, :3] - true[:, :3], axis=1)
+    if kind != "pose6":
+        return t_err, None
+    r_pred = d6_to_matrix(torch.as_tensor(pred[:, 3:9]))
+    r_true = d6_to_matrix(torch.as_tensor(true[:, 3:9]))
+    return t_err, geodesic_deg(r_pred, r_true).numpy()
+
+
+def _rms(x):
+    return float(np.sqrt(np.mean(np.square(x)))) if len(x) else float("nan")
+
+
+@torch.no_grad()
+def evaluate(model, cfg, data, device, precision: str = "bf16", max_batches: int | None = 50,
+             recon_dir: Path | None = None, recon_tag: str = "eval", recon_images: int = 8,
+             batch_size: int | None = None, workers: int | None = None, mask_ratio: float | None = None):
+    """-> list of rows {dataset, task, n, loss, [top1, top5 | rmse | rmse_mm, rmse_deg, baseline_*]}."""
+    was_training = model.training
+    model.eval()
+    entries = data.val
+    present = [i for i, e in enumerate(entries) if e is not None]
+    rows = []
+    if not present:
+        return rows
+    bs = batch_size or cfg.train["eval_batch_size"] or cfg.data["batch_size"]
+    sub = [entries[i] for i in present]
+    specs = eval_specs([e.split.pairable for e in sub], [e.split.is_pair for e in sub],
+                       lambda d, i, rng: sub[d].split.partner(i, rng), bs, max_batches, EVAL_SEED)
+    loader = make_loader(BatchDataset(sub), specs, cfg.data["workers"] if workers is None else workers,
+                         cfg.data["prefetch"])
+    mr = cfg.train["mask_ratio"] if mask_ratio is None else mask_ratio
+    acc = {d: {"loss": 0.0, "n": 0, "top1": 0, "top5": 0, "pred": [], "true": []} for d in range(len(sub))}
+    recon_done = set()
+    autocast = (torch.autocast(device.type, dtype=torch.bfloat16) if precision == "bf16"
+                else contextlib.nullcontext())
+    gen = torch.Generator(device=device)
+    for batch in loader:
+        if batch.get("error"):
+            from tacsim.errors import UserError
+
+            raise UserError(batch["error"])
+        d = batch["dataset"]
+        ds = cfg.datasets[present[d]]
+        norm = data.image_norm[ds.name]
+        x = to_model_input(batch["images"], None, norm["mean"], norm["std"], device)
+        if "images2" in batch:
+            x = (x, to_model_input(batch["images2"], None, norm["mean"], norm["std"], device))
+        kind = ds.decoder["type"]
+        n = len(batch["images"])
+        gen.manual_seed(EVAL_SEED + d)
+        with autocast:
+            out = model(x, encoder=ds.encoder, decoder=ds.task, mask_ratio=mr, generator=gen)
+        a = acc[d]
+        a["n"] += n
+        if kind == "mae":
+            a["loss"] += float(out["loss"]) * n
+            if recon_dir is not None and recon_images and d not in recon_done:
+                save_recon_grid(x[:recon_images].float(), out["pred"][:recon_images], out["mask"][:recon_images],
+                                norm["mean"], norm["std"],
+                                Path(recon_dir) / f"{recon_tag}_{ds.name.replace('/', '_')}.png",
+                                model.decoder_specs[ds.task].get("norm_pix", True))
+                recon_done.add(d)
+            continue
+        pred = out["pred"].float()
+        y = batch["target"].to(device)
+        if kind == "cls":
+            a["loss"] += float(F.cross_entropy(pred, y, reduction="sum"))
+            k = min(5, pred.shape[1])
+            topk = pred.topk(k, dim=1).indices
+            a["top1"] += int((topk[:, 0] == y).sum())
+            a["top5"] += int((topk == y[:, None]).any(1).sum())
+        else:
+            a["loss"] += float(F.mse_loss(pred, y, reduction="sum")) / pred.shape[1]
+            a["pred"].append(pred.cpu().numpy())
+            a["true"].append(y.cpu().numpy())
+    for d, a in acc.items():
+        ds = cfg.datasets[present[d]]
+        kind, label_kind = ds.decoder["type"], ds.label.kind
+        row = {"dataset": ds.name, "task": ds.task, "sensor": ds.sensor, "encoder": ds.encoder, "n": a["n"],
+               "loss": a["loss"] / max(1, a["n"])}
+        if kind == "cls":
+            row["top1"] = a["top1"] / max(1, a["n"])
+            row["top5"] = a["top5"] / max(1, a["n"])
+        elif kind in ("reg", "pose") and a["pred"]:
+            t = data.targets[ds.name]
+            mean, std = np.asarray(t["mean"]), np.asarray(t["std"])
+            pred = np.concatenate(a["pred"]) * std + mean
+            true = np.concatenate(a["true"]) * std + mean
+            base = np.broadcast_to(mean, true.shape)
+            if kind == "reg":
+                row["rmse"] = _rms(pred - true)
+                row["baseline_rmse"] = _rms(base - true)
+            else:
+                t_err, r_err = _pose_errors(pred, true, label_kind)
+                b_t, b_r = _pose_errors(np.array(base), true, label_kind)
+                row["rmse_mm"] = _rms(t_err)
+                row["baseline_rmse_mm"] = _rms(b_t)
+                if r_err is not None:
+                    row["rmse_deg"] = _rms(r_err)
+                    row["baseline_rmse_deg"] = _rms(b_r)
+        rows.append(row)
+    if was_training:
+        model.train()
+    return rows
+
+
+def save_recon_grid(x, pred, mask, mean, std, path: Path, norm_pix: bool = True):
+    """PNG grid: one row per image: original | masked input | reconstruction (visible patches kept)."""
+    recon = mae_reconstruction(x, pred, mask, norm_pix=norm_pix)
+    p = x.shape[-1] // int(round(math.sqrt(mask.shape[1])))
+    g = int(round(math.sqrt(mask.shape[1])))
+    m = mask.float().reshape(-1, 1, g, g)
+    m = F.interpolate(m, scale_factor=p, mode="nearest")
+    orig = denormalise(x.float(), mean, std)
+    masked = orig * (1 - m) + 0.5 * m        # hidden patches shown grey
+    rec = denormalise(recon.float(), mean, std)
+    rows = torch.cat([orig, masked, rec], dim=3)                 # [B, 3, S, 3S]
+    grid = torch.cat(list(rows), dim=1)                          # [3, B*S, 3S]
+    img = (grid.permute(1, 2, 0).cpu().numpy() * 255).round().astype(np.uint8)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(path), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+    return path
+
+
+def _fmt(v, pct=False):
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "-"
+    return f"{100 * v:.1f}%" if pct else f"{v:.4g}"
+
+
+def format_table(rows, title: str = "evaluation") -> str:
+    """A plain-text table of evaluate() rows."""
+    head = ["dataset", "task", "n", "loss", "top1", "top5", "rmse", "rmse_mm", "rmse_deg", "baseline"]
+    lines = []
+    for r in rows:
+        base = r.get("baseline_rmse_mm", r.get("baseline_rmse"))
+        if "baseline_rmse_deg" in r:
+            base = f"{_fmt(base)} mm / {_fmt(r['baseline_rmse_deg'])} deg"
+        lines.append([r["dataset"], r["task"], str(r["n"]), _fmt(r["loss"]), _fmt(r.get("top1"), True),
+                      _fmt(r.get("top5"), True), _fmt(r.get("rmse")), _fmt(r.get("rmse_mm")), _fmt(r.get("rmse_deg")),
+                      base if isinstance(base, str) else _fmt(base)])
+    widths = [max(len(h), *(len(l[i]) for l in lines)) if lines else len(h) for i, h in enumerate(head)]
+    out = [title, "  ".join(h.ljust(w) for h, w in zip(head, widths)), "  ".join("-" * w for w in widths)]
+    out += ["  ".join(c.ljust(w) for c, w in zip(l, widths)) for l in lines]
+    return "\n".join(out)

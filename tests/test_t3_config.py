@@ -1,0 +1,148 @@
+"""T3 config validation: every mistake fails before training with one message naming the dotted key."""
+import copy
+
+import pytest
+import yaml
+
+from test_t3_data_shards import config, write_dataset
+from tacsim.errors import UserError
+from tacsim.t3.config import apply_overrides, load_config, validate
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory):
+    r = tmp_path_factory.mktemp("cfgdata")
+    write_dataset(r, "gantry_svelte", "svelte", n_train=6, n_val=2)
+    write_dataset(r, "gantry_mini", "mini", n_train=6, n_val=2)
+    return r
+
+
+@pytest.fixture
+def base(root, tmp_path):
+    return config(root, tmp_path / "run", [{"folder": "gantry_svelte", "sensor": "svelte", "task": "cls_cnc"}],
+                  phase="multitask")
+
+
+def _err(raw, match, **kw):
+    with pytest.raises(UserError, match=match):
+        validate(raw, **kw)
+
+
+def test_valid_config_resolves_defaults(base):
+    cfg = validate(base)
+    ds = cfg.datasets[0]
+    assert ds.name == "gantry_svelte" and ds.encoder == "svelte" and ds.label.name == "obj_idx"
+    assert ds.decoder == {"type": "cls", "out": 6}
+    assert cfg.train["mask_ratio"] == 0.8 and cfg.data["weighting"] == "sqrt"
+    assert cfg.augment["jitter"] == {"brightness": 0.4, "contrast": 0.4, "saturation": 0.5, "hue": 0.3}
+
+
+def test_unknown_keys_name_the_dotted_path(base):
+    bad = copy.deepcopy(base)
+    bad["train"]["stepz"] = 3
+    _err(bad, r"^train.stepz: unknown key; allowed: \[")
+    bad = copy.deepcopy(base)
+    bad["data"]["datasets"][0]["sensr"] = "x"
+    _err(bad, r"^data.datasets\[0\].sensr: unknown key")
+    bad = copy.deepcopy(base)
+    bad["augment"] = {"jitter": {"hue": 0.1, "gamma": 2}}
+    _err(bad, r"^augment.jitter.gamma: unknown key")
+    bad = copy.deepcopy(base)
+    bad["model"]["decoders"] = {"cls_x": {"type": "cls", "out": 3, "pool": "mean"}}
+    _err(bad, r"^model.decoders.cls_x.pool: unknown key")
+
+
+def test_wrong_types_and_values(base):
+    bad = copy.deepcopy(base)
+    bad["train"]["steps"] = "many"
+    _err(bad, r"^train.steps: expected an integer, got 'many'")
+    bad = copy.deepcopy(base)
+    bad["train"]["freeze_trunk"] = 1
+    _err(bad, r"^train.freeze_trunk: expected true/false")
+    bad = copy.deepcopy(base)
+    bad["model"]["size"] = "huge"
+    _err(bad, r"^model.size: 'huge'; allowed: tiny, small, medium, large")
+    bad = copy.deepcopy(base)
+    bad["model"]["img_size"] = 50
+    _err(bad, r"^model.img_size: 50; allowed: a multiple of 16")
+    bad = copy.deepcopy(base)
+    bad["train"]["mask_ratio"] = 1.0
+    _err(bad, r"^train.mask_ratio")
+    bad = copy.deepcopy(base)
+    del bad["train"]["steps"]
+    _err(bad, r"^train.steps: required")
+
+
+def test_missing_dataset_folder(base):
+    bad = copy.deepcopy(base)
+    bad["data"]["datasets"][0]["folder"] = "cnc_Wedge"
+    _err(bad, r"^data.datasets\[0\].folder: .*cnc_Wedge not found")
+    bad["data"]["datasets"][0]["folder"] = "panda_*"
+    _err(bad, r"^data.datasets\[0\].folder: .*panda_\* matches no dataset folder")
+
+
+def test_task_without_decoder_and_label_mismatch(base):
+    bad = copy.deepcopy(base)
+    bad["data"]["datasets"][0]["task"] = "cls_probe_shape"
+    _err(bad, r"^data.datasets\[0\].task: 'cls_probe_shape' has no decoder; declare it as model.decoders.cls_probe_shape")
+    bad["model"]["decoders"] = {"cls_probe_shape": {"type": "cls", "out": 6}}
+    with pytest.raises(UserError, match=r"^data.datasets\[0\].label: required for task 'cls_probe_shape'"):
+        validate(bad)
+    bad["data"]["datasets"][0]["label"] = "xyz"
+    _err(bad, r"^data.datasets\[0\].label: xyz gives pose3 labels but task 'cls_probe_shape' has a cls decoder")
+    bad["data"]["datasets"][0]["label"] = "obj_idx"
+    assert validate(bad).datasets[0].decoder == {"type": "cls", "out": 6}
+
+
+def test_sensor_without_encoder_and_zero_shot_map(base):
+    raw = copy.deepcopy(base)
+    raw["model"]["encoders"] = ["wedge"]
+    _err(raw, r"^data.datasets\[0\].sensor: 'svelte' has no encoder; model.encoders is \['wedge'\]")
+    raw["model"]["sensor_map"] = {"svelte": "wedge"}
+    cfg = validate(raw)
+    assert cfg.datasets[0].encoder == "wedge" and cfg.encoders == ["wedge"]
+
+
+def test_phase_rules(base, root, tmp_path):
+    mae = copy.deepcopy(base)
+    mae["train"]["phase"] = "mae"
+    _err(mae, r"^data.datasets\[0\].task: 'cls_cnc' in train.phase mae")
+    two = config(root, tmp_path / "r", [{"folder": "gantry_svelte", "sensor": "svelte", "task": "cls_cnc"},
+                                        {"folder": "gantry_mini", "sensor": "mini", "task": "cls_cnc"}],
+                 phase="finetune")
+    _err(two, r"^data.datasets: train.phase finetune trains one sensor-task pair")
+    _err(base, r"^train.phase: 'multitask' is run by `t3 pretrain`", command="finetune")
+
+
+def test_yaml_file_env_expansion_globs_and_overrides(root, tmp_path, monkeypatch):
+    monkeypatch.setenv("T3_TEST_ROOT", str(root))
+    raw = config("${T3_TEST_ROOT}", tmp_path / "run", [{"folder": "gantry_*", "sensor": "svelte"}])
+    path = tmp_path / "c.yaml"
+    path.write_text(yaml.safe_dump(raw))
+    cfg = load_config(path, overrides=["train.steps=7", "data.batch_size=2"])
+    assert [d.name for d in cfg.datasets] == ["gantry_mini", "gantry_svelte"]
+    assert cfg.train["steps"] == 7 and cfg.data["batch_size"] == 2
+    with pytest.raises(UserError, match="expected KEY=VALUE"):
+        apply_overrides(raw, ["train.steps"])
+    with pytest.raises(UserError, match="no such file"):
+        load_config(tmp_path / "missing.yaml")
+
+
+def test_ready_configs_validate(tmp_path, monkeypatch):
+    """Every configs/*.yaml is valid against the schema (on stand-in folders with the names it expects)."""
+    from pathlib import Path
+
+    cfg_dir = Path(__file__).resolve().parents[1] / "configs"
+    files = sorted(cfg_dir.glob("*.yaml"))
+    assert len(files) >= 7
+    monkeypatch.setenv("FOTA_ROOT", str(tmp_path / "fota"))
+    monkeypatch.setenv("TACSIM_DATA", str(tmp_path / "tacsim"))
+    for f in files:
+        raw = yaml.safe_load(f.read_text())
+        base = Path(str(raw["data"]["root"]).replace("${FOTA_ROOT:-data/FoundationTactile}", str(tmp_path / "fota"))
+                    .replace("${TACSIM_DATA:-out/data}", str(tmp_path / "tacsim")))
+        for d in raw["data"]["datasets"]:
+            (base / d["folder"].replace("*", "x") / "train").mkdir(parents=True, exist_ok=True)
+        cfg = load_config(f, overrides=["model.init=null"])
+        assert cfg.datasets, f
+        assert cfg.train["phase"] in ("mae", "multitask", "finetune")

@@ -1,0 +1,161 @@
+"""T3 trainer: the three phases end to end, resume, export/import, eval CLI, bad data during training."""
+import copy
+import csv
+import json
+
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from test_t3_data_shards import config, write_dataset
+from tacsim.errors import UserError
+from tacsim.t3 import checkpoint as ckpt
+from tacsim.t3.cli import main as t3_main
+from tacsim.t3.config import validate
+from tacsim.t3.train import Trainer, train
+
+
+@pytest.fixture(autouse=True)
+def _cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("TACSIM_CACHE", str(tmp_path / "cache"))
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory):
+    r = tmp_path_factory.mktemp("t3data")
+    write_dataset(r, "gantry_svelte", "svelte", n_train=48, n_val=24, seed=1)
+    write_dataset(r, "gantry_mini", "mini", n_train=48, n_val=24, seed=2)
+    return r
+
+
+SVELTE_MAE = {"folder": "gantry_svelte", "sensor": "svelte"}
+MINI_MAE = {"folder": "gantry_mini", "sensor": "mini"}
+
+
+def test_three_phases_end_to_end(root, tmp_path):
+    # phase I: MAE over both sensors
+    raw = config(root, tmp_path / "p1", [SVELTE_MAE, MINI_MAE], steps=3, eval_every=0)
+    s1 = train(validate(raw), quiet=True)
+    assert s1["finished"] and (tmp_path / "p1" / "final" / "model.safetensors").exists()
+    assert {r["dataset"] for r in s1["eval"]} == {"gantry_svelte", "gantry_mini"}
+    assert len(list((tmp_path / "p1" / "recon").glob("*.png"))) == 2
+    assert (tmp_path / "p1" / "metrics.csv").exists() and list((tmp_path / "p1" / "tb").glob("events.*"))
+
+    # phase II: multi-task from I (classification, 3D pose within probe, a force regressor)
+    raw = config(root, tmp_path / "p2", [
+        {"folder": "gantry_svelte", "sensor": "svelte", "task": "cls_cnc"},
+        {"folder": "gantry_mini", "sensor": "mini", "task": "pose_estimation_3d", "pair_within": "obj_idx"},
+        {"folder": "gantry_mini", "sensor": "mini", "task": "force_reg", "label": "force"}], phase="multitask", steps=4)
+    raw["model"]["init"] = str(tmp_path / "p1" / "final")
+    raw["model"]["decoders"] = {"force_reg": {"type": "reg", "out": 1}}
+    s2 = train(validate(raw), quiet=True)
+    model, meta = ckpt.load_checkpoint(tmp_path / "p2" / "final")
+    assert set(model.decoders) == {"mae_recon_single", "cls_cnc", "pose_estimation_3d", "force_reg"}
+    assert meta["targets"]["gantry_mini"]["task"] in ("pose_estimation_3d", "force_reg")
+    rows = {r["task"]: r for r in s2["eval"]}
+    assert 0 <= rows["cls_cnc"]["top1"] <= rows["cls_cnc"]["top5"] <= 1
+    assert rows["pose_estimation_3d"]["rmse_mm"] > 0 and "baseline_rmse_mm" in rows["pose_estimation_3d"]
+    assert rows["force_reg"]["rmse"] > 0
+
+    # fine-tuning one sensor-task from II: trunk+encoder frozen, unfrozen at step 2, non-trunk lr scaled
+    raw = config(root, tmp_path / "ft", [{"folder": "gantry_svelte", "sensor": "svelte", "task": "cls_cnc"}],
+                 phase="finetune", steps=4, freeze_encoder=True, freeze_trunk=True, unfreeze_at=2,
+                 nontrunk_lr_scale=0.5, export_original=True)
+    raw["model"]["init"] = str(tmp_path / "p2" / "final")
+    trainer = Trainer(validate(raw), quiet=True)
+    before = {k: v.clone() for k, v in trainer.model.trunk.state_dict().items()}
+    assert not any(p.requires_grad for p in trainer.model.trunk.parameters())
+    lrs = {g["name"]: g["lr"] for g in trainer.optimizer.param_groups}
+    assert lrs["nontrunk_decay"] == pytest.approx(0.5 * lrs["trunk_decay"])
+    trainer.run(stop_at=2)
+    frozen_trunk = trainer.model.trunk.state_dict()
+    assert all(torch.equal(before[k], frozen_trunk[k]) for k in before)     # frozen for steps 0-1
+    s3 = Trainer(validate(raw), resume=True, quiet=True).run()
+    assert s3["finished"]
+    ft, _ = ckpt.load_checkpoint(tmp_path / "ft" / "final")
+    assert set(ft.encoders) == {"svelte"} and set(ft.decoders) == {"cls_cnc"}
+    assert not all(torch.equal(before[k], ft.trunk.state_dict()[k]) for k in before)   # trained after unfreeze
+    # the original component layout written at the end loads strictly
+    imported, report = ckpt.import_original(tmp_path / "ft" / "final_original", "tiny", img_size=32)
+    assert report["missing"] == [] and report["unexpected"] == []
+    for k, v in ft.state_dict().items():
+        assert torch.equal(v, imported.state_dict()[k])
+
+
+def test_loss_falls_on_a_learnable_task(root, tmp_path):
+    raw = config(root, tmp_path / "cls", [{"folder": "gantry_svelte", "sensor": "svelte", "task": "cls_cnc"}],
+                 phase="finetune", steps=30, lr=1e-3, warmup_steps=3)
+    raw["augment"] = {"jitter": None, "random_crop": False, "flips": False}
+    raw["data"]["batch_size"] = 12
+    s = train(validate(raw), quiet=True)
+    first, last = np.mean(s["losses"][:4]), np.mean(s["losses"][-4:])
+    assert last < 0.8 * first, (first, last)
+
+
+def test_resume_continues_the_same_trajectory(root, tmp_path):
+    datasets = [{"folder": "gantry_svelte", "sensor": "svelte", "task": "cls_cnc"},
+                {"folder": "gantry_mini", "sensor": "mini", "task": "pose_estimation_3d"}]
+    full = config(root, tmp_path / "full", datasets, phase="multitask", steps=4)
+    part = copy.deepcopy(full)
+    part["run"]["out_dir"] = str(tmp_path / "part")
+    a = train(validate(full), quiet=True)
+    b1 = Trainer(validate(part), quiet=True).run(stop_at=2)
+    assert not b1["finished"] and (tmp_path / "part" / "checkpoints" / "step_0000002").exists()
+    b2 = train(validate(part), resume=True, quiet=True)
+    assert b2["finished"]
+    assert np.allclose(a["losses"], b1["losses"] + b2["losses"], rtol=1e-4, atol=1e-6)
+    ma, _ = ckpt.load_checkpoint(tmp_path / "full" / "final")
+    mb, _ = ckpt.load_checkpoint(tmp_path / "part" / "final")
+    for k, v in ma.state_dict().items():
+        assert torch.allclose(v, mb.state_dict()[k], atol=1e-5), k
+    with pytest.raises(UserError, match="already holds a run"):
+        Trainer(validate(full), quiet=True)
+    fresh = copy.deepcopy(full)
+    fresh["run"]["out_dir"] = str(tmp_path / "nothing")
+    with pytest.raises(UserError, match="--resume: no checkpoint"):
+        Trainer(validate(fresh), resume=True, quiet=True)
+
+
+def test_bad_data_during_training(tmp_path):
+    write_dataset(tmp_path, "cnc_corrupt", n_train=16, n_val=4, corrupt_keys={"train00002", "train00005"})
+    write_dataset(tmp_path, "cnc_nolabel", n_train=16, n_val=4, drop_key="obj_idx", drop_at={3})
+    raw = config(tmp_path, tmp_path / "c", [{"folder": "cnc_corrupt", "sensor": "svelte", "task": "cls_cnc"}],
+                 phase="finetune", steps=4)
+    s = train(validate(raw), quiet=True)
+    assert s["finished"] and len(s["corrupt_images"]) >= 2
+    assert {w.rsplit(":", 1)[1] for w in s["corrupt_images"]} == {"train00002", "train00005"}
+    raw = config(tmp_path, tmp_path / "l", [{"folder": "cnc_nolabel", "sensor": "svelte", "task": "cls_cnc"}],
+                 phase="finetune", steps=8)
+    with pytest.raises(UserError, match=r"dataset cnc_nolabel: label key 'obj_idx' missing in .*train00003"):
+        train(validate(raw), quiet=True)
+
+
+def test_cli_pretrain_eval_json_and_config_errors(root, tmp_path, capsys):
+    raw = config(root, tmp_path / "cli", [{"folder": "gantry_svelte", "sensor": "svelte", "task": "cls_cnc"},
+                                          {"folder": "gantry_mini", "sensor": "mini", "task": "cls_cnc"}],
+                 phase="multitask", steps=2)
+    path = tmp_path / "c.yaml"
+    path.write_text(yaml.safe_dump(raw))
+    assert t3_main(["pretrain", "--config", str(path), "--quiet"]) == 0
+    capsys.readouterr()
+    # zero-shot: the svelte data through the mini encoder of the checkpoint
+    zs = copy.deepcopy(raw)
+    zs["model"]["sensor_map"] = {"svelte": "mini"}
+    zpath = tmp_path / "z.yaml"
+    zpath.write_text(yaml.safe_dump(zs))
+    assert t3_main(["eval", "--config", str(zpath), "--checkpoint", str(tmp_path / "cli" / "final"), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert [(r["dataset"], r["encoder"]) for r in out["results"]] == [("gantry_svelte", "mini"), ("gantry_mini", "mini")]
+    assert all(0 <= r["top1"] <= 1 and r["n"] == 24 for r in out["results"])
+    # metrics.csv has train and val rows
+    rows = list(csv.DictReader(open(tmp_path / "cli" / "metrics.csv")))
+    assert {"train", "val"} <= {r["split"] for r in rows}
+    # a bad config fails before training with exit code 2 and one line naming the key
+    raw["train"]["lr"] = "fast"
+    path.write_text(yaml.safe_dump(raw))
+    assert t3_main(["pretrain", "--config", str(path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: train.lr: expected an integer or a number") and "\n" not in err
+    assert t3_main(["finetune", "--config", str(zpath)]) == 2
+    assert "is run by `t3 pretrain`" in capsys.readouterr().err
