@@ -2,10 +2,10 @@
 for a classification step and an MAE step, fp32 and bf16 autocast, plus an fp32 matmul GFLOP/s for scale and the
 time of the AdamW step alone with torch's three CPU kernels (default single-tensor, foreach, fused).
 
-    .venv/bin/python bench/bench_t3_model.py [--size tiny] [--batch 32] [--img 224] [--steps 6] [--repeats 3]
+    .venv/bin/python bench/bench_t3_model.py [--size tiny] [--batch 32] [--img 224] [--steps 3] [--repeats 4]
 
-Each figure is the best of --repeats timed runs of --steps steps (after 2 warm-up steps); the machine's load average
-is printed because shared CPUs make single runs noisy."""
+Each figure is the best of --repeats timed runs of --steps steps (after 2 warm-up steps), the runs taken round-robin
+over the four configurations; the load average is printed because shared CPUs make single runs noisy."""
 import argparse
 import os
 import time
@@ -51,13 +51,12 @@ def adamw_ms(params, impl: str, repeats=3) -> float:
     return 1000 * best
 
 
-def step_rate(model, task, batch, img, bf16, steps, repeats, fused) -> float:
-    """Best images/s over `repeats` runs of `steps` training steps on one fixed random batch."""
+def make_step(model, task, batch, img, bf16, fused):
+    """One training step of `task` on a fixed random batch (its own AdamW), as a closure."""
     gen = torch.Generator().manual_seed(0)
     x = torch.randn(batch, 3, img, img, generator=gen)
     y = torch.randint(0, 6, (batch,), generator=gen)
     opt = torch.optim.AdamW(task_params(model, task), lr=1e-4, **({"fused": True} if fused else {}))
-    model.train()
 
     def one_step():
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
@@ -67,15 +66,11 @@ def step_rate(model, task, batch, img, bf16, steps, repeats, fused) -> float:
         loss.backward()
         opt.step()
 
-    for _ in range(2):
-        one_step()
-    best = float("inf")
-    for _ in range(repeats):
-        t = time.perf_counter()
-        for _ in range(steps):
-            one_step()
-        best = min(best, time.perf_counter() - t)
-    return steps * batch / best
+    return one_step
+
+
+def _load() -> str:
+    return " ".join(f"{v:.2f}" for v in os.getloadavg())
 
 
 def main():
@@ -83,33 +78,41 @@ def main():
     ap.add_argument("--size", default="tiny")
     ap.add_argument("--batch", type=int, default=32)
     ap.add_argument("--img", type=int, default=224)
-    ap.add_argument("--steps", type=int, default=6)
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--steps", type=int, default=3, help="timed steps per run")
+    ap.add_argument("--repeats", type=int, default=4, help="runs per configuration (round-robin; best kept)")
     ap.add_argument("--adamw", choices=["fused", "default"], default="fused",
-                    help="AdamW kernel for the step table (fused: torch's fused CPU kernel, ~9x faster here)")
+                    help="AdamW kernel for the step table (fused: torch's fused CPU kernel, much faster here)")
     args = ap.parse_args()
     torch.manual_seed(0)
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, load average before: "
-          f"{' '.join(f'{v:.2f}' for v in os.getloadavg())}")
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, load average before: {_load()}")
     print(f"fp32 {4096}x{4096} matmul: {matmul_gflops():.0f} GFLOP/s")
-    model = build_t3(args.size, ["wedge"], DECODERS, img_size=args.img)
+    model = build_t3(args.size, ["wedge"], DECODERS, img_size=args.img).train()
     print(f"\nAdamW step alone (ms), {args.size}: parameters trained by one step of each task")
     print(f"{'step':<6} {'params':>8} {'default':>8} {'foreach':>8} {'fused':>8}")
     for task in ("cls", "mae"):
         params = task_params(model, task)
         ms = [adamw_ms(params, impl) for impl in ("default", "foreach", "fused")]
         print(f"{task:<6} {sum(p.numel() for p in params) / 1e6:7.1f}M " + " ".join(f"{v:8.0f}" for v in ms))
-    rows = []
-    for task in ("cls", "mae"):
-        for bf16 in (False, True):
-            rate = step_rate(model, task, args.batch, args.img, bf16, args.steps, args.repeats, args.adamw == "fused")
-            rows.append((task, "bf16 autocast" if bf16 else "fp32", rate))
+    configs = [(task, bf16) for task in ("cls", "mae") for bf16 in (False, True)]
+    steps = {c: make_step(model, c[0], args.batch, args.img, c[1], args.adamw == "fused") for c in configs}
+    best = {c: float("inf") for c in configs}
+    for c in configs:  # warm-up (allocator, oneDNN kernels, optimizer state)
+        for _ in range(2):
+            steps[c]()
+    # round-robin over the configurations, so a burst of load from other jobs hits all of them, not one
+    for _ in range(args.repeats):
+        for c in configs:
+            t = time.perf_counter()
+            for _ in range(args.steps):
+                steps[c]()
+            best[c] = min(best[c], (time.perf_counter() - t) / args.steps)
     print(f"\nT3-{args.size}, batch {args.batch}, {args.img}x{args.img}, model-only train step "
-          f"(forward + backward + {args.adamw} AdamW), best of {args.repeats} x {args.steps} steps")
+          f"(forward + backward + {args.adamw} AdamW), best of {args.repeats} runs x {args.steps} steps")
     print(f"{'step':<6} {'precision':<14} {'images/s':>9} {'ms/step':>9}")
-    for task, prec, rate in rows:
-        print(f"{task:<6} {prec:<14} {rate:9.1f} {1000 * args.batch / rate:9.0f}")
-    print(f"load average after: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
+    for task, bf16 in configs:
+        sec = best[(task, bf16)]
+        print(f"{task:<6} {'bf16 autocast' if bf16 else 'fp32':<14} {args.batch / sec:9.1f} {1000 * sec:9.0f}")
+    print(f"fp32 {4096}x{4096} matmul again: {matmul_gflops():.0f} GFLOP/s; load average after: {_load()}")
 
 
 if __name__ == "__main__":

@@ -1,9 +1,7 @@
-"""`t3` command line: one sub-command per module; each module has add_arguments(parser) and run(args) -> int."""
-import argparse
-import importlib
+"""`t3` command line: one sub-command per module; each module has add_arguments(parser, name) and run(args) -> int."""
 import sys
 
-from tacsim.errors import UserError
+from tacsim.cli import build_parser, run_command
 
 COMMANDS = {
     "pretrain": ("tacsim.t3.cmd_train", "pre-train T3 (phase I: MAE, phase II: multi-task) from a YAML config"),
@@ -14,32 +12,8 @@ COMMANDS = {
 }
 
 
-def build_parser():
-    parser = argparse.ArgumentParser(prog="t3", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True)
-    for name, (module_name, help_text) in COMMANDS.items():
-        try:
-            module = importlib.import_module(module_name)
-        except ModuleNotFoundError as e:
-            if e.name != module_name:
-                raise
-            continue  # a command whose module is not written yet
-        p = sub.add_parser(name, help=help_text, description=help_text)
-        module.add_arguments(p, name)
-        p.set_defaults(_run=module.run)
-    return parser
-
-
 def main(argv=None):
-    args = build_parser().parse_args(argv)
-    try:
-        return int(args._run(args) or 0)
-    except UserError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
+    return run_command(build_parser("t3", __doc__.splitlines()[0], COMMANDS, pass_name=True), argv)
 
 
 if __name__ == "__main__":

@@ -15,6 +15,7 @@ from pathlib import Path
 import yaml
 
 from tacsim.errors import UserError
+from tacsim.t3.checkpoint import FOTA_DECODERS
 from tacsim.t3.data import LabelFn, default_label, get_label_fn
 from tacsim.t3.sampler import WEIGHTINGS
 
@@ -23,18 +24,7 @@ PHASES = ("mae", "multitask", "finetune")
 MAE_TASK = "mae_recon_single"
 
 # decoder specs of the tasks named by the released weights (FOTA_FORMAT.md)
-KNOWN_DECODERS = {
-    "mae_recon_single": {"type": "mae"},
-    "pose_estimation_3d": {"type": "pose", "out": 3},
-    "variance_estimation": {"type": "reg", "out": 1},
-    "cls_touch_and_go": {"type": "cls", "out": 22},
-    "cls_calandra17": {"type": "cls", "out": 106},
-    "cls_yuan18_textile_type": {"type": "cls", "out": 20},
-    "cls_yuan18_smoothness": {"type": "cls", "out": 5},
-    "cls_yuan18_fuzziness": {"type": "cls", "out": 4},
-    "cls_objectfolder": {"type": "cls", "out": 100},
-    "cls_cnc": {"type": "cls", "out": 6},
-}
+KNOWN_DECODERS = FOTA_DECODERS
 DECODER_TYPES = ("mae", "cls", "reg", "pose")
 LABEL_KIND_FOR_TYPE = {"mae": ("none",), "cls": ("cls",), "reg": ("reg",), "pose": ("pose3", "pose6")}
 

@@ -1,6 +1,6 @@
 """The main job's T3 part: a short MAE pre-training over the generated gantry datasets (two sensors), then
-fine-tuning the probe classifier (cls_cnc) on one sensor, evaluated on that sensor's held-out val split,
-next to the same fine-tuning from scratch. Prints the eval table and writes the MAE reconstruction grid.
+fine-tuning a 3D pose head (pose_estimation_3d: the probe displacement between two presses of one probe) on one
+sensor, evaluated on that sensor's held-out val split, next to the same fine-tuning from scratch. Prints the eval table and writes the MAE reconstruction grid.
 
     from tacsim.t3.demo import run_demo
     summary = run_demo("out/data", "out/t3_demo", minutes_budget=8)
@@ -73,38 +73,42 @@ def _time_step(raw: dict, n: int = 3) -> float:
     return (time.perf_counter() - t0) / n
 
 
-def run_demo(data_root, out_dir, minutes_budget: float = 8.0, img_size: int = 64, batch_size: int = 32,
-             target_sensor: str | None = None, workers: int = 2, threads: int | None = None) -> dict:
-    """MAE pre-training over every gantry dataset in data_root, then cls_cnc fine-tuning on one sensor (from the
-    MAE checkpoint and from scratch), evaluated on that sensor's val split. -> summary dict (also demo_summary.json)."""
+# The fine-tuning task. The probe classifier (cls_cnc) was measured to stay at chance (loss ln 6) for the few
+# hundred steps a CPU demo affords, from scratch and from a short MAE; the pose head learns within them
+# (200 steps on svelte: val RMSE 10.6 mm against the 16.2 mm dataset-mean baseline).
+DEMO_TASK = {"task": "pose_estimation_3d", "pair_within": "obj_idx"}
+
+
+def run_demo(data_root, out_dir, minutes_budget: float = 11.0, img_size: int = 64, batch_size: int = 32,
+             target_sensor: str | None = "svelte", workers: int = 2, threads: int | None = None) -> dict:
+    """MAE pre-training over every gantry dataset in data_root, then pose_estimation_3d fine-tuning on one sensor
+    (from the MAE checkpoint and from scratch), evaluated on that sensor's val split. -> summary dict (also
+    demo_summary.json). target_sensor: the sensor to fine-tune on (the first dataset when it is absent)."""
     t_start = time.time()
     data_root, out = Path(data_root), Path(out_dir)
     datasets = find_gantry_datasets(data_root)
     if not datasets:
         raise UserError(f"{data_root}: no gantry datasets (FoTa layout with train/ and val/, labels with obj_idx)")
-    sensors = [d["sensor"] for d in datasets]
-    target = next((d for d in datasets if d["sensor"] == target_sensor), None) if target_sensor else None
-    if target_sensor and target is None:
-        raise UserError(f"target_sensor {target_sensor!r}: no dataset of that sensor in {data_root} ({sensors})")
-    target = target or datasets[0]
+    target = next((d for d in datasets if d["sensor"] == target_sensor), datasets[0])
     os.environ.setdefault("TACSIM_CACHE", str(out / "cache"))
     out.mkdir(parents=True, exist_ok=True)
     say = lambda m: print(m, file=sys.stderr, flush=True)  # noqa: E731
-    say(f"T3 demo: MAE over {[d['folder'] for d in datasets]}, then cls_cnc on {target['folder']} "
+    say(f"T3 demo: MAE over {[d['folder'] for d in datasets]}, then {DEMO_TASK['task']} on {target['folder']} "
         f"({target['sensor']}), T3-tiny at {img_size}x{img_size}, budget {minutes_budget} min")
 
     mae_sets = [{"folder": d["folder"], "sensor": d["sensor"]} for d in datasets]
-    cls_set = [{"folder": target["folder"], "sensor": target["sensor"], "task": "cls_cnc"}]
-    # budget: timing ~10%, MAE 45%, fine-tune from MAE 22%, from scratch 22% (evaluation is cheap at this size)
+    cls_set = [{"folder": target["folder"], "sensor": target["sensor"], **DEMO_TASK}]
+    # budget: timing ~10%, MAE 36%, fine-tune from MAE 27%, from scratch 27% (evaluation is cheap at this size)
     probe_dir = out / "timing"
     t_mae = _time_step(_base(probe_dir, "mae", data_root, mae_sets[:1], "mae", 10, img_size, batch_size, 1e-3, 0,
                              threads))
-    t_cls = _time_step(_base(probe_dir, "cls", data_root, cls_set, "finetune", 10, img_size, batch_size, 1e-3, 0,
+    ft_batch = max(8, batch_size // 2)  # a pose sample is two images: half the batch, twice the steps
+    t_cls = _time_step(_base(probe_dir, "cls", data_root, cls_set, "finetune", 10, img_size, ft_batch, 1e-3, 0,
                              threads))
     budget_s = 60 * minutes_budget - (time.time() - t_start)
-    mae_steps = int(max(20, min(3000, 0.45 * budget_s / (t_mae * 1.15))))
-    cls_steps = int(max(20, min(3000, 0.22 * budget_s / (t_cls * 1.15))))
-    say(f"measured {t_mae:.2f} s per MAE step, {t_cls:.2f} s per classification step -> {mae_steps} MAE steps, "
+    mae_steps = int(max(20, min(3000, 0.36 * budget_s / (t_mae * 1.15))))
+    cls_steps = int(max(20, min(3000, 0.27 * budget_s / (t_cls * 1.15))))
+    say(f"measured {t_mae:.2f} s per MAE step, {t_cls:.2f} s per fine-tuning step -> {mae_steps} MAE steps, "
         f"{cls_steps} fine-tuning steps")
 
     from tacsim.t3.evaluate import format_table
@@ -113,11 +117,11 @@ def run_demo(data_root, out_dir, minutes_budget: float = 8.0, img_size: int = 64
     runs = {}
     raw = _base(out, "pretrain_mae", data_root, mae_sets, "mae", mae_steps, img_size, batch_size, 1.5e-3, workers,
                 threads)
-    raw["train"]["time_limit_min"] = 0.55 * minutes_budget
+    raw["train"]["time_limit_min"] = 0.42 * minutes_budget
     runs["pretrain_mae"] = train(validate(raw))
     mae_ckpt = runs["pretrain_mae"]["checkpoint"]
     for name, init in (("finetune_from_mae", mae_ckpt), ("finetune_from_scratch", None)):
-        raw = _base(out, name, data_root, cls_set, "finetune", cls_steps, img_size, batch_size, 1e-3, workers, threads)
+        raw = _base(out, name, data_root, cls_set, "finetune", cls_steps, img_size, ft_batch, 1e-3, workers, threads)
         raw["model"]["init"] = init
         raw["train"]["time_limit_min"] = 0.3 * minutes_budget
         runs[name] = train(validate(raw))
@@ -159,7 +163,7 @@ def main(argv=None):
     p.add_argument("out_dir")
     p.add_argument("--minutes", type=float, default=8.0)
     p.add_argument("--img-size", type=int, default=64)
-    p.add_argument("--sensor", default=None)
+    p.add_argument("--sensor", default="svelte", help="sensor to fine-tune on")
     a = p.parse_args(argv)
     try:
         run_demo(a.data_root, a.out_dir, a.minutes, a.img_size, target_sensor=a.sensor)

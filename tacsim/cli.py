@@ -16,32 +16,39 @@ COMMANDS = {
 }
 
 
-def build_parser():
-    parser = argparse.ArgumentParser(prog="tacsim", description=__doc__.splitlines()[0])
+def build_parser(prog, description, commands, pass_name=False):
+    """A parser with one sub-command per entry of `commands` ({name: (module, help)}); a module that is not
+    there yet is left out. pass_name: call add_arguments(p, name) (one module serving several commands)."""
+    parser = argparse.ArgumentParser(prog=prog, description=description)
     sub = parser.add_subparsers(dest="command", required=True)
-    for name, (module_name, help_text) in COMMANDS.items():
+    for name, (module_name, help_text) in commands.items():
         try:
             module = importlib.import_module(module_name)
         except ModuleNotFoundError as e:
             if e.name != module_name:
                 raise
-            continue  # a command whose module is not written yet
+            continue
         p = sub.add_parser(name, help=help_text, description=help_text)
-        module.add_arguments(p)
+        module.add_arguments(p, name) if pass_name else module.add_arguments(p)
         p.set_defaults(_run=module.run)
     return parser
 
 
-def main(argv=None):
-    args = build_parser().parse_args(argv)
+def run_command(parser, argv=None):
+    """Parse and run; bad input (UserError) becomes one `error: ...` line and exit status 2."""
+    args = parser.parse_args(argv)
     try:
         return int(args._run(args) or 0)
     except UserError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
+        print("interrupted (a rerun of the same command resumes where it stopped)", file=sys.stderr)
         return 130
+
+
+def main(argv=None):
+    return run_command(build_parser("tacsim", __doc__.splitlines()[0], COMMANDS), argv)
 
 
 if __name__ == "__main__":

@@ -1,8 +1,9 @@
 """Taichi kernels for the pointwise half of the Polonsky-Keer conjugate-gradient contact iteration.
 
 The FFT convolutions (u = K*p, r = K*t) run in torch between these kernels. Reductions are deterministic:
-each row is summed serially into `rows` (rows in parallel), then one serial pass adds the rows, so the same
-input gives the same bits whatever the thread count.
+each row is summed serially into its slot of `A` (rows in parallel), then one serial pass adds the rows, so the
+same input gives the same bits whatever the thread count. Accumulators are float64, declared as ti.f64(0.0):
+a bare 0.0 literal would be float32 under default_fp=f32.
 
 All window arrays travel as planes of one float32 tensor `S` [N_PLANES, wy, wx] and the row sums and scalars as
 one float64 tensor `A` [wy + 1, N_SCALARS] (rows 0..wy-1: per-row partial sums; row wy: the scalars below), because
@@ -23,8 +24,8 @@ def gap_and_direction(S: ti.types.ndarray(dtype=ti.f32, ndim=3), A: ti.types.nda
     t = g + beta t on the contact set (conjugate direction), 0 elsewhere."""
     ny, nx = S.shape[1], S.shape[2]
     for i in range(ny):
-        s = 0.0
-        c = 0.0
+        s = ti.f64(0.0)
+        c = ti.f64(0.0)
         for j in range(nx):
             if S[P, i, j] > 0:
                 s += ti.cast(S[U, i, j], ti.f64) + ti.cast(S[H0, i, j], ti.f64)
@@ -33,8 +34,8 @@ def gap_and_direction(S: ti.types.ndarray(dtype=ti.f32, ndim=3), A: ti.types.nda
         A[i, 1] = c
     ti.loop_config(serialize=True)
     for _ in range(1):
-        s = 0.0
-        c = 0.0
+        s = ti.f64(0.0)
+        c = ti.f64(0.0)
         for i in range(ny):
             s += A[i, 0]
             c += A[i, 1]
@@ -46,7 +47,7 @@ def gap_and_direction(S: ti.types.ndarray(dtype=ti.f32, ndim=3), A: ti.types.nda
             A[ny, SHIFT] = A[ny, DEPTH]
     for i in range(ny):
         shift = ti.cast(A[ny, SHIFT], ti.f32)
-        gg = 0.0
+        gg = ti.f64(0.0)
         for j in range(nx):
             gij = S[U, i, j] + S[H0, i, j] - shift
             S[G, i, j] = gij
@@ -55,10 +56,10 @@ def gap_and_direction(S: ti.types.ndarray(dtype=ti.f32, ndim=3), A: ti.types.nda
         A[i, 2] = gg
     ti.loop_config(serialize=True)
     for _ in range(1):
-        G = 0.0
+        G = ti.f64(0.0)
         for i in range(ny):
             G += A[i, 2]
-        beta = 0.0
+        beta = ti.f64(0.0)
         if A[ny, G_OLD] > 0:
             beta = A[ny, FLAG] * G / A[ny, G_OLD]
         A[ny, G_OLD] = G
@@ -78,14 +79,14 @@ def step_and_project(S: ti.types.ndarray(dtype=ti.f32, ndim=3), A: ti.types.ndar
     (p = 0, g < 0), rescale to the target load (load control), and the relative change eps."""
     ny, nx = S.shape[1], S.shape[2]
     for i in range(ny):
-        sr = 0.0
+        sr = ti.f64(0.0)
         for j in range(nx):
             if S[P, i, j] > 0:
                 sr += S[R, i, j]
         A[i, 0] = sr
     ti.loop_config(serialize=True)
     for _ in range(1):
-        sr = 0.0
+        sr = ti.f64(0.0)
         for i in range(ny):
             sr += A[i, 0]
         rbar = ti.cast(0.0, ti.f64)
@@ -94,8 +95,8 @@ def step_and_project(S: ti.types.ndarray(dtype=ti.f32, ndim=3), A: ti.types.ndar
         A[ny, TAU] = rbar  # temporarily holds the mean of r
     for i in range(ny):
         rbar = ti.cast(A[ny, TAU], ti.f32)
-        sgt = 0.0
-        srt = 0.0
+        sgt = ti.f64(0.0)
+        srt = ti.f64(0.0)
         for j in range(nx):
             if S[P, i, j] > 0:
                 sgt += ti.cast(S[G, i, j], ti.f64) * S[T, i, j]
@@ -104,19 +105,19 @@ def step_and_project(S: ti.types.ndarray(dtype=ti.f32, ndim=3), A: ti.types.ndar
         A[i, 1] = srt
     ti.loop_config(serialize=True)
     for _ in range(1):
-        sgt = 0.0
-        srt = 0.0
+        sgt = ti.f64(0.0)
+        srt = ti.f64(0.0)
         for i in range(ny):
             sgt += A[i, 0]
             srt += A[i, 1]
-        tau = 0.0
+        tau = ti.f64(0.0)
         if srt != 0:
             tau = sgt / srt
         A[ny, TAU] = tau
     for i in range(ny):
         tau = ti.cast(A[ny, TAU], ti.f32)
-        sp = 0.0
-        nol = 0.0
+        sp = ti.f64(0.0)
+        nol = ti.f64(0.0)
         for j in range(nx):
             po = S[P, i, j]
             S[POLD, i, j] = po
@@ -132,8 +133,8 @@ def step_and_project(S: ti.types.ndarray(dtype=ti.f32, ndim=3), A: ti.types.ndar
         A[i, 1] = nol
     ti.loop_config(serialize=True)
     for _ in range(1):
-        sp = 0.0
-        nol = 0.0
+        sp = ti.f64(0.0)
+        nol = ti.f64(0.0)
         for i in range(ny):
             sp += A[i, 0]
             nol += A[i, 1]
@@ -146,8 +147,8 @@ def step_and_project(S: ti.types.ndarray(dtype=ti.f32, ndim=3), A: ti.types.ndar
         A[ny, BETA] = scale  # temporarily holds the load scale
     for i in range(ny):
         scale = ti.cast(A[ny, BETA], ti.f32)
-        d = 0.0
-        s = 0.0
+        d = ti.f64(0.0)
+        s = ti.f64(0.0)
         for j in range(nx):
             pn = S[P, i, j] * scale
             S[P, i, j] = pn
@@ -157,8 +158,8 @@ def step_and_project(S: ti.types.ndarray(dtype=ti.f32, ndim=3), A: ti.types.ndar
         A[i, 1] = s
     ti.loop_config(serialize=True)
     for _ in range(1):
-        d = 0.0
-        s = 0.0
+        d = ti.f64(0.0)
+        s = ti.f64(0.0)
         for i in range(ny):
             d += A[i, 0]
             s += A[i, 1]

@@ -37,9 +37,13 @@ def main():
     step("preview gallery", ["preview", "--sensor", *sensors, "--out", os.path.join(out, "preview")])
     print(f"\ngeneration part took {time.perf_counter() - t0:.0f} s")
     if os.environ.get("TACSIM_DEMO_T3", "1") != "0":
+        import shutil
+
         from tacsim.t3.demo import run_demo
 
-        run_demo(data, os.path.join(out, "t3"))
+        t3_out = os.path.join(out, "t3")
+        shutil.rmtree(t3_out, ignore_errors=True)  # the demo's own runs: start them afresh on every demo
+        run_demo(data, t3_out)
     print(f"\ndemo done in {time.perf_counter() - t0:.0f} s; outputs under {out}/")
 
 
