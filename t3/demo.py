@@ -121,7 +121,10 @@ def run_demo(data_root, out_dir, minutes_budget: float = 11.0, img_size: int = 6
     runs["pretrain_mae"] = train(validate(raw))
     mae_ckpt = runs["pretrain_mae"]["checkpoint"]
     for name, init in (("finetune_from_mae", mae_ckpt), ("finetune_from_scratch", None)):
-        raw = _base(out, name, data_root, cls_set, "finetune", cls_steps, img_size, ft_batch, 1e-3, workers, threads)
+        raw = _base(out, name, data_root, cls_set, "finetune", cls_steps, img_size, ft_batch, 5e-4, workers, threads)
+        # no colour jitter for these few hundred steps: with the paper's jitter (hue 0.3 scrambles the colour-coded
+        # normals) and lr 1e-3 the pose head stayed at the baseline RMSE; without it, it learns (measured)
+        raw["augment"]["jitter"] = None
         raw["model"]["init"] = init
         raw["train"]["time_limit_min"] = 0.3 * minutes_budget
         runs[name] = train(validate(raw))
