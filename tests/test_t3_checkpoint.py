@@ -16,15 +16,6 @@ SMALL_DECODERS = {"cls_cnc": {"type": "cls", "out": 6}, "variance_estimation": {
                   "pose_estimation_3d": {"type": "pose", "out": 3}}
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_torch_thread():
-    """Tiny tensors gain nothing from threads, and on shared cores OpenMP spin-waiting made these tests ~5x slower."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 def images(n=2, seed=0, size=IMG):
     return torch.randn(n, 3, size, size, generator=torch.Generator().manual_seed(seed))
 

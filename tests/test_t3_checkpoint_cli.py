@@ -16,15 +16,6 @@ NORM = {"cnc_mini": {"sensor": "mini", "mean": [0.3, 0.4, 0.5], "std": [0.2, 0.2
         "panda_mini": {"sensor": "mini", "mean": [0.5, 0.4, 0.3], "std": [0.3, 0.25, 0.2]}}
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_torch_thread():
-    """Tiny tensors gain nothing from threads, and on shared cores OpenMP spin-waiting made these tests ~5x slower."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 @pytest.fixture(scope="module")
 def checkpoints(tmp_path_factory):
     root = tmp_path_factory.mktemp("t3cli")

@@ -15,15 +15,6 @@ DECODERS = {"mae_recon_single": {"type": "mae"}, "cls_cnc": {"type": "cls", "out
             "pose_estimation_6d_wedge": {"type": "pose", "out": 9}}
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_torch_thread():
-    """Tiny tensors gain nothing from threads, and on shared cores OpenMP spin-waiting made these tests ~5x slower."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 @pytest.fixture(scope="module")
 def model():
     torch.manual_seed(0)
