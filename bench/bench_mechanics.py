@@ -86,8 +86,7 @@ def speed(n_frames):
     print("  ".join(s.ljust(w) for s, w in zip(("probe", "mech ms", "optics ms", "jpeg ms", "frames/s", "CG it"),
                                                  (32, 9, 10, 8, 9, 6))))
     for name, make in cases:
-        make(0.0, 0.0, 0.0)
-        press(sensor, make(0.0, 0.0, 0.0), force=lo)  # warm-up: kernels compiled, FFT kernels cached
+        sensor.render(press(sensor, make(0.0, 0.0, 0.0), force=lo), rng=rng)  # warm-up: kernels compiled, caches
         tm = to = tj = 0.0
         its = []
         for _ in range(n_frames):

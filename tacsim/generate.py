@@ -234,7 +234,10 @@ def _worker_init(job_cls, args, sensor_name):
     global _worker_job
     import torch
 
-    torch.set_num_threads(1)  # one process per core
+    # one process per core: K workers with 2 Taichi threads each oversubscribed the 2 cores (2 workers were no
+    # faster than 1, measured)
+    os.environ["TACSIM_TI_THREADS"] = "1"
+    torch.set_num_threads(1)
     _worker_job = job_cls(args, sensor_name)
     _worker_job.plan()
 

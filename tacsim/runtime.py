@@ -25,8 +25,11 @@ def ti_init():
             from tacsim.errors import UserError
 
             raise UserError("TACSIM_ARCH=cuda but no CUDA device is available")
+    kw = {}
+    if arch == "cpu" and os.environ.get("TACSIM_TI_THREADS"):
+        kw["cpu_max_num_threads"] = int(os.environ["TACSIM_TI_THREADS"])  # generate's workers: one core each
     ti.init(arch=ti.cuda if arch == "cuda" else ti.cpu, default_fp=ti.f32, log_level=ti.WARN,
-            offline_cache=True, random_seed=0)
+            offline_cache=True, random_seed=0, **kw)
     if arch == "cpu":
         # torch's OpenMP workers spin after each op and starve Taichi's thread pool on a small machine:
         # measured 5-10x slower presses with 2 torch threads than with 1 beside Taichi on 2 cores.
