@@ -127,23 +127,25 @@ class ContactSolver:
         self.conv = Convolver(self.dx, layer)
         self.dev = device()
 
-    def solve(self, h0, force=None, depth=None, p_init=None):
+    def solve(self, h0, force=None, depth=None):
         """h0: [ny, nx] float32 gap geometry (probe underside minus gel surface, min 0, NO_PROBE where absent).
         Exactly one of force (N) / depth (mm, approach from first touch)."""
         if (force is None) == (depth is None):
             raise ValueError("give exactly one of force, depth")
         dA = self.dx * self.dx
         if force is not None:
-            guess = winkler_approach(h0, force, dA, self.layer.winkler_k)
+            # the start's approach; every cell below it lies inside any window searched, so it is final
+            start = winkler_approach(h0, force, dA, self.layer.winkler_k)
             # a softer layer penetrates deeper than the constrained-compression estimate: look further
-            reach = 3.0 * guess + 2 * self.dx
+            reach = 3.0 * start + 2 * self.dx
         else:
+            start = depth
             reach = 1.5 * depth + 2 * self.dx
         for _attempt in range(6):
             win = _window_for(h0, reach)
             if win is None:
                 return None
-            sol = self._solve_window(h0, win, force, depth, p_init)
+            sol = self._solve_window(h0, win, force, depth, start)
             delta = sol.approach
             # contact must not touch a window edge that is not the grid edge, nor exist outside the window
             if not self._needs_bigger(h0, sol, delta):
@@ -163,27 +165,22 @@ class ContactSolver:
         outside[i0:i1, j0:j1] = False
         return bool(outside.any())
 
-    def _solve_window(self, h0_full, win, force, depth, p_init):
+    def _solve_window(self, h0_full, win, force, depth, start):
+        """CG on one window, started from a uniform pressure over the cells below the `start` approach."""
         ck = self.ck
         i0, i1, j0, j1 = win
         h0 = h0_full[i0:i1, j0:j1].contiguous()
         wy, wx = h0.shape
         dA = self.dx * self.dx
         f32 = dict(dtype=torch.float32, device=self.dev)
-        if p_init is not None:
-            p = p_init[i0:i1, j0:j1].clone().float().contiguous()
+        inside = h0 < max(start, 1e-6)
+        if not bool(inside.any()):
+            inside = h0 <= h0.min()
+        p = torch.where(inside, torch.full_like(h0, 1.0), torch.zeros_like(h0))
+        if force is not None:
+            p *= force / (dA * float(p.sum()))
         else:
-            p = torch.zeros((wy, wx), **f32)
-        if not bool((p > 0).any()):
-            d0 = depth if depth is not None else winkler_approach(h0, force, dA, self.layer.winkler_k)
-            inside = h0 < max(d0, 1e-6)
-            if not bool(inside.any()):
-                inside = h0 <= h0.min()
-            p = torch.where(inside, torch.full_like(h0, 1.0), torch.zeros_like(h0))
-            if force is not None:
-                p *= force / (dA * float(p.sum()))
-            else:
-                p *= self.layer.estar * max(depth, 1e-6) / (wx * self.dx)
+            p *= self.layer.estar * max(depth, 1e-6) / (wx * self.dx)
         S = torch.zeros((ck.N_PLANES, wy, wx), **f32)
         S[ck.H0] = h0
         S[ck.P] = p
