@@ -18,7 +18,7 @@ $(STAMP): pyproject.toml | $(BIN)/python
 install: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/python -m tacsim.demo
+	$(BIN)/python -m tacsim.cli.demo
 
 test: $(STAMP)
 	$(BIN)/python -m pytest tests

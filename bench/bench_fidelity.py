@@ -17,11 +17,11 @@ import time
 import numpy as np
 from tqdm import tqdm
 
-from tacsim import shapes
+from tacsim.mechanics import shapes
 from tacsim.sensors import load_sensor
 from tacsim.sensors.sensor import taxim_calib_dir
 
-from tacsim.engine import press
+from tacsim.mechanics.engine import press
 
 BALL_RADIUS_MM = 2.0
 # (sensor, taxim calibration set, the MAE of taxim's own calibrated renderer on it, from the issue)

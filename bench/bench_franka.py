@@ -14,8 +14,8 @@ import time
 import numpy as np
 import torch
 
-from tacsim import franka
-from tacsim.franka_robot import PandaRobot
+from tacsim.protocols import franka
+from tacsim.protocols.franka_robot import PandaRobot
 from tacsim.probes import tool_objects
 from tacsim.sensors import load_sensor
 

@@ -18,8 +18,8 @@ import torch
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
 from flatgel import flat_gel  # noqa: E402
 
-from tacsim import shapes  # noqa: E402
-from tacsim.engine import press  # noqa: E402
+from tacsim.mechanics import shapes  # noqa: E402
+from tacsim.mechanics.engine import press  # noqa: E402
 
 
 def row(*cols, widths=(34, 14, 14, 10)):
@@ -65,7 +65,7 @@ def validation():
 def speed(n_frames):
     import cv2
 
-    from tacsim import raster
+    from tacsim.probes import raster
     from tacsim.probes import gantry_probes
     from tacsim.sensors import load_sensor
 

@@ -15,7 +15,7 @@ import trimesh
 
 from tacsim import runtime
 from tacsim.probes import gantry_probes
-from tacsim.raster import heightfield, pose_matrix
+from tacsim.probes.raster import heightfield, pose_matrix
 
 
 def make_grid(ny, nx, dx):

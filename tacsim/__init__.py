@@ -5,13 +5,17 @@ __version__ = "0.1.0"
 def __getattr__(name):
     # Lazy so that `import tacsim` stays cheap (torch/taichi load on first use).
     if name == "press":
-        from tacsim.engine import press
+        from tacsim.mechanics.engine import press
 
         return press
     if name == "PressResult":
-        from tacsim.engine import PressResult
+        from tacsim.mechanics.engine import PressResult
 
         return PressResult
+    if name == "shapes":
+        from tacsim.mechanics import shapes
+
+        return shapes
     if name == "load_sensor":
         from tacsim.sensors import load_sensor
 

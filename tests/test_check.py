@@ -6,9 +6,9 @@ import tarfile
 import numpy as np
 from PIL import Image
 
-from tacsim.check import check_path
+from tacsim.dataset.check import check_path
 from tacsim.cli import main
-from tacsim.shards import DatasetWriter
+from tacsim.dataset.shards import DatasetWriter
 
 SCHEMA = {"family": "gantry", "required": ["x_mm", "y_mm", "z_mm", "obj_idx"],
           "keys": {"obj_idx": {"type": "integer"}, "probe": {"type": "string"}}}

@@ -11,8 +11,8 @@ from PIL import Image
 
 import taxim
 from tacsim.cli import main
-from tacsim.flatfilter import THRESHOLDS, flat_reference, is_flat, paper_score, robust_score
-from tacsim.shards import DatasetWriter
+from tacsim.dataset.flatfilter import THRESHOLDS, flat_reference, is_flat, paper_score, robust_score
+from tacsim.dataset.shards import DatasetWriter
 
 CALIB = Path(taxim.__file__).parent / "calib"
 
@@ -127,9 +127,9 @@ def test_rendered_contact_and_no_contact_frames():
     """tacsim's own frames: the mini sensor pressed by gantry probes at its lowest gantry force vs noise-only."""
     from tacsim.sensors import load_sensor
 
-    from tacsim.engine import press
+    from tacsim.mechanics.engine import press
     from tacsim.probes import get_probe
-    from tacsim.raster import heightfield, pose_matrix
+    from tacsim.probes.raster import heightfield, pose_matrix
 
     sensor = load_sensor("mini")
     rng = np.random.default_rng(0)

@@ -5,11 +5,11 @@ import numpy as np
 import pytest
 import torch
 
-from tacsim import franka
+from tacsim.protocols import franka
 from tacsim.errors import UserError
-from tacsim.franka_robot import FINGER_LINKS, GRASP_LINK, SENSOR_LINKS, SIDES, finger_T_sensor
+from tacsim.protocols.franka_robot import FINGER_LINKS, GRASP_LINK, SENSOR_LINKS, SIDES, finger_T_sensor
 from tacsim.probes import tool_objects
-from tacsim.raster import heightfield
+from tacsim.probes.raster import heightfield
 from tacsim.sensors import load_sensor
 
 
@@ -28,7 +28,7 @@ def _gap(sensor, probe_z):
 @pytest.fixture(scope="module")
 def robot():
     """One pybullet Panda shared by the tests' rigs (loading the URDF is the slow part of a rig)."""
-    from tacsim.franka_robot import PandaRobot
+    from tacsim.protocols.franka_robot import PandaRobot
 
     r = PandaRobot()
     yield r

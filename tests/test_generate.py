@@ -79,9 +79,9 @@ def read_samples(ds):
 
 
 def test_labels_recomputed_from_metadata(dataset, small_spec):
-    from tacsim import raster
-    from tacsim.engine import press
-    from tacsim.gantry import Gantry, GantryParams
+    from tacsim.probes import raster
+    from tacsim.mechanics.engine import press
+    from tacsim.protocols.gantry import Gantry, GantryParams
     from tacsim.probes import gantry_probes
     from tacsim.sensors import load_sensor
 
@@ -153,7 +153,7 @@ def test_bad_input_gets_one_clear_message(small_spec, dataset, capsys):
 
 
 def test_folder_holding_a_different_dataset_is_refused(small_spec, tmp_path, capsys):
-    from tacsim.shards import DatasetWriter
+    from tacsim.dataset.shards import DatasetWriter
 
     DatasetWriter(tmp_path, "cnc_mini_small", {"another": "run"})  # an unfinished run with other arguments
     assert gen(small_spec, tmp_path) == 2
@@ -178,7 +178,7 @@ def test_press_cli_json(small_spec, tmp_path, capsys):
 
 
 def test_franka_dataset_labels_round_trip(small_spec, tmp_path):
-    from tacsim.franka import FrankaRig, labels_to_pose, press_step
+    from tacsim.protocols.franka import FrankaRig, labels_to_pose, press_step
 
     assert tacsim(["generate", "--protocol", "franka", "--sensor", str(small_spec), "--tools", "screwdriver",
                    "-n", "4", "--steps", "2", "--out", str(tmp_path), "--seed", "2"]) == 0

@@ -6,8 +6,9 @@ import pytest
 import torch
 
 from flatgel import flat_gel
-from tacsim import layer_kernel, shapes
-from tacsim.engine import press
+from tacsim.mechanics import layer_kernel
+from tacsim.mechanics import shapes
+from tacsim.mechanics.engine import press
 
 ESTAR = 0.3   # MPa
 NU = 0.45

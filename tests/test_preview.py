@@ -3,7 +3,7 @@ import cv2
 import numpy as np
 import pytest
 
-from tacsim import preview
+from tacsim.cli import preview
 from tacsim.sensors import SPEC_DIR, load_sensor
 
 

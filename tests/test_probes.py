@@ -40,7 +40,7 @@ def test_six_gantry_probes_in_the_probe_frame():
 
 def test_gantry_textures_are_at_gantry_scale():
     """Texture = rasterised underside minus the untextured body surface: 0.1-0.5 mm deep over part of the face."""
-    from tacsim.raster import heightfield
+    from tacsim.probes.raster import heightfield
 
     g = grid(161, 161, 0.05)
     xx, yy = np.meshgrid(g.x.numpy(), g.y.numpy())

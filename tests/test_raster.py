@@ -7,7 +7,7 @@ import torch
 import trimesh
 
 from tacsim.errors import UserError
-from tacsim.raster import RasterMesh, heightfield, pose_matrix, prepare
+from tacsim.probes.raster import RasterMesh, heightfield, pose_matrix, prepare
 
 
 def grid(ny, nx, dx):

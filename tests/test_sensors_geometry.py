@@ -90,14 +90,14 @@ def test_dome_image_is_round():
 
 
 def _press():
-    from tacsim.engine import press
+    from tacsim.mechanics.engine import press
 
     return press
 
 
 def test_penetration_is_measured_against_the_curved_surface():
     """On a dome a probe above (x0, 0) first touches at surface_z(x0, 0) < 0: the press depth counts from there."""
-    from tacsim import shapes
+    from tacsim.mechanics import shapes
 
     press = _press()
     s = load_sensor("gelsight_r15", {"mechanics.dx_mm": 0.118, "camera.resolution": [60, 80]})

@@ -14,7 +14,7 @@ import webdataset as wds
 from PIL import Image
 
 from tacsim.errors import UserError
-from tacsim.shards import DatasetWriter, assign_split, list_shards, read_count, shard_url
+from tacsim.dataset.shards import DatasetWriter, assign_split, list_shards, read_count, shard_url
 
 META = {"sensor": "mini", "protocol": "gantry", "seed": 7, "n": 23, "tool_version": "0.1.0"}
 
@@ -151,7 +151,7 @@ def test_assign_split_is_deterministic_and_by_group():
 CHILD = r"""
 import sys, io, numpy as np
 from PIL import Image
-from tacsim.shards import DatasetWriter
+from tacsim.dataset.shards import DatasetWriter
 root = sys.argv[1]
 w = DatasetWriter(root, "ds", {"seed": 1})
 rng = np.random.default_rng(0)

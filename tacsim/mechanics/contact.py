@@ -1,10 +1,10 @@
 """Frictionless normal contact of a rigid probe on an elastic layer: FFT-accelerated conjugate gradients
-(Polonsky & Keer 1999) with the bonded-layer influence kernel (tacsim.layer_kernel).
+(Polonsky & Keer 1999) with the bonded-layer influence kernel (tacsim.mechanics.layer_kernel).
 
 Unknown: the contact pressure p >= 0 on a window of the gel's surface grid. Gap g = h0 - delta + u(p) >= 0,
 p g = 0 (no interpenetration, no adhesion). Load control enforces sum(p) dA = F in every iteration and
 returns the rigid approach delta; depth control prescribes delta. FFTs run in torch (CPU now, cuFFT on a GPU),
-the pointwise work and reductions in Taichi kernels (tacsim.contact_kernels) on the same tensors.
+the pointwise work and reductions in Taichi kernels (tacsim.mechanics.contact_kernels) on the same tensors.
 """
 import math
 from dataclasses import dataclass
@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from tacsim import layer_kernel
+from tacsim.mechanics import layer_kernel
 from tacsim.runtime import device, ti_init
 
 NO_PROBE = 1.0e3  # gap value standing for "no probe above this cell" (mm); far beyond any reachable depth
@@ -117,7 +117,7 @@ class ContactSolver:
 
     def __init__(self, dx, layer, tol=1e-4, max_iter=400):
         ti_init()
-        from tacsim import contact_kernels as ck
+        from tacsim.mechanics import contact_kernels as ck
 
         self.ck = ck
         self.dx = float(dx)

@@ -27,13 +27,13 @@ def add_arguments(p):
 
 def probe_heightfield(sensor, probe, x=0.0, y=0.0, rot=0.0, units="mm"):
     """Underside height field of an analytic shape spec, a library probe (name or index) or a mesh file."""
-    from tacsim import shapes
+    from tacsim.mechanics import shapes
     from tacsim.errors import UserError
 
     name = probe.partition(":")[0]
     if name in shapes.SHAPES:
         return shapes.heightfield(sensor.grid, probe, x=x, y=y, rot=rot)
-    from tacsim import raster
+    from tacsim.probes import raster
     from tacsim import probes as library
 
     if os.path.splitext(probe)[1].lower() in (".stl", ".obj", ".ply", ".off", ".glb"):
@@ -51,7 +51,7 @@ def run(args):
     import cv2
     import numpy as np
 
-    from tacsim.engine import press
+    from tacsim.mechanics.engine import press
     from tacsim.errors import UserError
     from tacsim.sensors import load_sensor
 

@@ -1,4 +1,4 @@
-"""Taichi kernels of the mesh z-buffer rasteriser (tacsim.raster holds the Python side)."""
+"""Taichi kernels of the mesh z-buffer rasteriser (tacsim.probes.raster holds the Python side)."""
 import taichi as ti
 
 

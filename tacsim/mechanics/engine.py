@@ -4,7 +4,7 @@ from dataclasses import dataclass
 
 import torch
 
-from tacsim.contact import NO_PROBE, ContactSolver, Layer
+from tacsim.mechanics.contact import NO_PROBE, ContactSolver, Layer
 from tacsim.errors import UserError
 
 @dataclass

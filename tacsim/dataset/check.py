@@ -42,7 +42,7 @@ def family_of(path, metadata):
 
 def required_keys(metadata, family):
     """(required key list, {key: type}) from metadata's label_schema, else the family's keys."""
-    from tacsim.shards import FAMILY_KEYS
+    from tacsim.dataset.shards import FAMILY_KEYS
 
     schema = (metadata or {}).get("label_schema")
     if isinstance(schema, dict) and isinstance(schema.get("required"), list):
@@ -60,7 +60,7 @@ TYPE_OK = {
 
 
 def check_path(path, progress=True):
-    from tacsim.shards import find_datasets
+    from tacsim.dataset.shards import find_datasets
 
     root = Path(path)
     if not root.exists():
@@ -79,7 +79,7 @@ def check_dataset(ds, root, progress=True):
     import numpy as np
     from tqdm import tqdm
 
-    from tacsim.shards import MAX_SHARD_SIZE, META_FILE, PARTS_DIR, SHARD_RE, SPLITS, iter_samples, \
+    from tacsim.dataset.shards import MAX_SHARD_SIZE, META_FILE, PARTS_DIR, SHARD_RE, SPLITS, iter_samples, \
         list_shards, read_count
 
     rel = str(ds.relative_to(root)) if ds != root else ds.name
@@ -154,7 +154,7 @@ def check_dataset(ds, root, progress=True):
 
 
 def check_sample(where, key, members, required, types, keys_seen, sizes, problem, cv2, np):
-    from tacsim.shards import is_finite_number
+    from tacsim.dataset.shards import is_finite_number
 
     name = f"{where}: sample {key!r}"
     if key in keys_seen:

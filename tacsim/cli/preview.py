@@ -24,7 +24,7 @@ def add_arguments(p):
 
 
 def _press():
-    from tacsim.engine import press
+    from tacsim.mechanics.engine import press
 
     return press
 
@@ -59,7 +59,7 @@ def _stack(rows, gap=4):
 
 def sensor_gallery(sensor, rng, progress=None):
     """(gallery image, overview row) for one sensor: uint8 RGB arrays."""
-    from tacsim import shapes
+    from tacsim.mechanics import shapes
 
     press = _press()
     lo, hi = sensor.force_range_N

@@ -46,7 +46,7 @@ class GantryJob:
     """One sensor's gantry dataset: chunk c = sequences [c*K, (c+1)*K)."""
 
     def __init__(self, args, sensor_name):
-        from tacsim.gantry import GantryParams
+        from tacsim.protocols.gantry import GantryParams
 
         self.args = args
         self.sensor_name = sensor_name
@@ -56,7 +56,7 @@ class GantryJob:
         self._gantry = None
 
     def setup(self):
-        from tacsim.gantry import Gantry
+        from tacsim.protocols.gantry import Gantry
         from tacsim.probes import gantry_probes
         from tacsim.sensors import load_sensor
 
@@ -90,12 +90,12 @@ class GantryJob:
                 "split": "by press sequence"}
 
     def extra_meta(self, dataset):
-        from tacsim.gantry import LABEL_SCHEMA
+        from tacsim.protocols.gantry import LABEL_SCHEMA
 
         return {"label_schema": LABEL_SCHEMA}
 
     def run_chunk(self, chunk):
-        from tacsim.shards import assign_split
+        from tacsim.dataset.shards import assign_split
 
         g = self.setup()
         k = GANTRY_CHUNK_SEQUENCES
@@ -129,7 +129,7 @@ class FrankaJob:
         return self._sensor
 
     def plan(self):
-        from tacsim.franka import INIT_POSES, dataset_name
+        from tacsim.protocols.franka import INIT_POSES, dataset_name
         from tacsim.probes import tool_objects
 
         if self.args.steps <= 0:
@@ -165,7 +165,7 @@ class FrankaJob:
         return {"label_schema": FRANKA_LABEL_SCHEMA, "rig": self.rig(m["object"], m["init_pose"]).metadata()}
 
     def rig(self, tool, init_pose):
-        from tacsim.franka import FrankaRig
+        from tacsim.protocols.franka import FrankaRig
 
         key = (tool, init_pose)
         if key not in self._rigs:
@@ -176,8 +176,8 @@ class FrankaJob:
     def run_chunk(self, chunk):
         import numpy as np
 
-        from tacsim.franka import dataset_name, press_step
-        from tacsim.shards import assign_split
+        from tacsim.protocols.franka import dataset_name, press_step
+        from tacsim.dataset.shards import assign_split
 
         tool, init_pose, traj = chunk
         rig = self.rig(tool, init_pose)
@@ -267,7 +267,7 @@ def generate_one(args, sensor_name, log=print):
     """Generate the dataset(s) of one sensor; returns {dataset name: folder}."""
     from tqdm import tqdm
 
-    from tacsim.shards import DatasetWriter
+    from tacsim.dataset.shards import DatasetWriter
 
     job_cls = GantryJob if args.protocol == "gantry" else FrankaJob
     job = job_cls(args, sensor_name)

@@ -8,11 +8,11 @@ from tacsim.errors import UserError
 # sub-command -> module implementing it (modules keep heavy imports inside run()).
 COMMANDS = {
     "sensors": ("tacsim.sensors.cli", "list the built-in sensors"),
-    "press": ("tacsim.press_cli", "simulate one press and render its image"),
-    "preview": ("tacsim.preview", "render a gallery of presses for a person to look at"),
-    "generate": ("tacsim.generate", "generate a FoTa-format dataset (gantry or franka protocol)"),
-    "check": ("tacsim.check", "validate a FoTa-format dataset"),
-    "flat-filter": ("tacsim.flatfilter", "score frames for contact / no contact"),
+    "press": ("tacsim.cli.press", "simulate one press and render its image"),
+    "preview": ("tacsim.cli.preview", "render a gallery of presses for a person to look at"),
+    "generate": ("tacsim.dataset.generate", "generate a FoTa-format dataset (gantry or franka protocol)"),
+    "check": ("tacsim.dataset.check", "validate a FoTa-format dataset"),
+    "flat-filter": ("tacsim.dataset.flatfilter", "score frames for contact / no contact"),
 }
 
 

@@ -93,7 +93,7 @@ def add_arguments(p):
 
 
 def run(args):
-    from tacsim.shards import find_datasets
+    from tacsim.dataset.shards import find_datasets
 
     root = Path(args.dir)
     if not root.exists():
@@ -131,7 +131,7 @@ def decode_jpg(data):
 
 def iter_dataset(ds):
     """(split, shard name, key, jpg bytes, labels dict) for every sample of a dataset."""
-    from tacsim.shards import SPLITS, iter_samples, list_shards
+    from tacsim.dataset.shards import SPLITS, iter_samples, list_shards
 
     for split in SPLITS:
         for shard in list_shards(ds / split):
@@ -145,7 +145,7 @@ def iter_dataset(ds):
 
 def find_flat(ds, flat_given, flat_path):
     """The reference image and where it came from."""
-    from tacsim.shards import META_FILE
+    from tacsim.dataset.shards import META_FILE
 
     if flat_given is not None:
         return flat_given, f"--flat {flat_path}"

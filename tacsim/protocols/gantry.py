@@ -110,8 +110,8 @@ class Gantry:
 
     def frames(self, sequence):
         """Yield (image RGB uint8, labels dict) for each recorded frame of a sequence."""
-        from tacsim import raster
-        from tacsim.engine import press
+        from tacsim.probes import raster
+        from tacsim.mechanics.engine import press
 
         pl = self.placement(sequence)
         probe = self.probes[pl.probe_index]

@@ -30,7 +30,7 @@ import numpy as np
 import torch
 
 from tacsim.errors import UserError
-from tacsim.franka_robot import FINGER_TRAVEL_M, N_ARM, READY_Q, SIDES, PandaRobot, finger_T_sensor
+from tacsim.protocols.franka_robot import FINGER_TRAVEL_M, N_ARM, READY_Q, SIDES, PandaRobot, finger_T_sensor
 
 # Initial grasp variants, in the tool's frame (tools.yaml: origin at the grasp point, jaws closing along y,
 # fingers coming down from +z, the object along x): where along x the gel centres sit, and a pitch of the
@@ -300,7 +300,7 @@ class FrankaRig:
         return T
 
     def _heightfield(self, T_sensor_object):
-        from tacsim.raster import heightfield
+        from tacsim.probes.raster import heightfield
 
         return heightfield(self.sensor.grid, self.tool.mesh, T_sensor_object)
 

@@ -76,7 +76,7 @@ def prepare(mesh_or_arrays):
 def heightfield(grid, mesh_or_arrays, pose=None):
     """Underside height field [grid.ny, grid.nx] (torch float32 on runtime.device(); +inf = not covered)
     of the mesh posed by `pose` (4x4 probe->sensor transform, numpy; identity if None)."""
-    from tacsim import raster_kernels as rk
+    from tacsim.probes import raster_kernels as rk
 
     runtime.ti_init()
     rm = prepare(mesh_or_arrays)
