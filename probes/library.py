@@ -6,9 +6,9 @@ from pathlib import Path
 
 import numpy as np
 import trimesh
-import yaml
 
 from tacsim.errors import UserError
+from tacsim.io import load_yaml
 
 from .build import build_gantry_mesh, build_tool_mesh
 
@@ -55,13 +55,7 @@ def mesh_digest(mesh):
 
 def read_yaml(path):
     path = Path(path)
-    try:
-        with open(path) as f:
-            data = yaml.safe_load(f)
-    except OSError as e:
-        raise UserError(f"{path}: cannot read probe library ({e.strerror})") from None
-    except yaml.YAMLError as e:
-        raise UserError(f"{path}: not valid YAML ({e})") from None
+    data = load_yaml(path, "probe library")
     if not isinstance(data, dict) or not any(k in data for k in SECTIONS):
         raise UserError(f"{path}: a probe library needs a top-level list 'probes' (gantry) or 'tools'")
     return data

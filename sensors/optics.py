@@ -20,6 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 import taichi as ti
 
+from tacsim.io import decode_jpeg, encode_jpeg
+
 # Channels of the packed surface field [ny, nx, 7] and of the per-pixel view map [H, W, 8].
 N_SURF = 7      # normal x, y, z (out of the gel), uz, ux, uy, deformed height
 N_VIEW = 8      # grid_i, grid_j, x, y, z, footprint_mm, vignette, valid
@@ -356,9 +358,4 @@ def render_image(surf: ti.types.ndarray(dtype=ti.f32, ndim=3), view: ti.types.nd
 
 def jpeg_roundtrip(image_rgb, quality):
     """Encode to JPEG at `quality` (1..100) and decode again: the artefacts the data writer will bake in."""
-    import cv2
-
-    ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(image_rgb[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
-    if not ok:
-        raise RuntimeError("cv2.imencode failed")
-    return cv2.imdecode(buf, cv2.IMREAD_COLOR)[..., ::-1].copy()
+    return decode_jpeg(encode_jpeg(image_rgb, quality))

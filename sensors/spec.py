@@ -68,9 +68,9 @@ import math
 import os
 from pathlib import Path
 
-import yaml
 
 from tacsim.errors import UserError
+from tacsim.io import load_yaml
 
 _REQUIRED = object()
 
@@ -186,23 +186,6 @@ SCHEMA = Section({
 })
 
 TAXIM_FRAMES = ("taxim:gelsight", "taxim:gelsight_mini")
-
-
-class _StrictLoader(yaml.SafeLoader):
-    """SafeLoader that refuses duplicate keys (otherwise the first value would be silently ignored)."""
-
-
-def _mapping_no_duplicates(loader, node, deep=False):
-    seen = set()
-    for key_node, _ in node.value:
-        key = loader.construct_object(key_node, deep=deep)
-        if key in seen:
-            raise yaml.constructor.ConstructorError(None, None, f"duplicate key {key!r}", key_node.start_mark)
-        seen.add(key)
-    return loader.construct_mapping(node, deep=deep)
-
-
-_StrictLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _mapping_no_duplicates)
 
 
 def _fail(src, path, msg):
@@ -429,17 +412,7 @@ def validate(data, src="<spec>", overrides=None):
 def load_spec(path, overrides=None):
     """Read and validate one spec YAML file."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as e:
-        raise UserError(f"{path}: cannot read sensor spec ({e.strerror})")
-    try:
-        data = yaml.load(text, Loader=_StrictLoader)
-    except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None) or getattr(e, "context_mark", None)
-        where = f" at line {mark.line + 1}" if mark is not None else ""
-        problem = getattr(e, "problem", None) or str(e)
-        raise UserError(f"{path}: not valid YAML{where}: {problem}")
+    data = load_yaml(path, "sensor spec")
     if not isinstance(data, dict):
         raise UserError(f"{path}: a sensor spec must be a YAML mapping with keys {', '.join(SCHEMA.fields)}")
     return validate(data, str(path), overrides)

@@ -11,18 +11,15 @@ It stores no architecture: the size is named by the user and checked against the
 """
 import datetime
 import json
-import os
-import shutil
 import sys
-import time
 from pathlib import Path
 
-import numpy as np
 import torch
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
 from tacsim.errors import UserError
+from tacsim.io import json_default, write_dir_atomically
 from tacsim.t3.model import (DEFAULT_IMG_SIZE, ENCODER_DEPTH, MAE_WIDTH, PATCH, SIZES, TRUNK_DEPTH, T3, build_t3,
                              resize_pos_embed)
 
@@ -53,65 +50,6 @@ FOTA_DECODERS = {
 _POS_KEYS = ("pos_embed", "decoder_pos_embed")
 
 
-# ----------------------------------------------------------------------------------------------------------
-# atomic directory writes
-# ----------------------------------------------------------------------------------------------------------
-def _fsync(path: Path):
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def _umask() -> int:
-    """The process umask, read without changing it (os.umask can only set it; other threads may be writing)."""
-    try:
-        for line in Path("/proc/self/status").read_text().splitlines():
-            if line.startswith("Umask:"):
-                return int(line.split()[1], 8)
-    except OSError:
-        pass
-    return 0o022
-
-
-def _write_dir_atomically(path: Path, marker: str, write):
-    """Run write(tmp_dir), then swap tmp_dir in at `path`; a crash at any point leaves the old one or the new one.
-
-    An existing `path` is replaced only if it holds `marker` (a checkpoint of the same kind) or is empty."""
-    path = Path(path)
-    if path.exists():
-        if not path.is_dir():
-            raise UserError(f"{path}: exists and is not a directory; refusing to replace it with a checkpoint")
-        if any(path.iterdir()) and not (path / marker).exists():
-            raise UserError(f"{path}: exists and is not a checkpoint (no {marker}); refusing to replace it")
-    parent = path.absolute().parent
-    parent.mkdir(parents=True, exist_ok=True)
-    tmp = parent / f".{path.name}.tmp-{os.getpid()}-{time.time_ns()}"
-    tmp.mkdir()  # (not tempfile.mkdtemp: its 0700 mode would become the checkpoint's)
-    old = None
-    try:
-        write(tmp)
-        umask = _umask()
-        for item in sorted(tmp.rglob("*"), key=lambda p: -len(p.parts)):  # files first, then their folders
-            if item.is_file():
-                os.chmod(item, 0o666 & ~umask)  # some writers create 0600 files; a checkpoint is for sharing
-            _fsync(item)
-        _fsync(tmp)
-        if path.exists():
-            old = parent / f".{path.name}.old-{os.getpid()}-{time.time_ns()}"
-            os.rename(path, old)
-        os.rename(tmp, path)
-        _fsync(parent)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        if old is not None and not path.exists():
-            os.rename(old, path)  # put the previous checkpoint back
-        raise
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
-
-
 def _resolve(path) -> Path:
     """The checkpoint directory; if a crash left only the renamed-away previous one, use that (with a warning)."""
     path = Path(path)
@@ -126,14 +64,6 @@ def _resolve(path) -> Path:
     raise UserError(f"{path}: checkpoint directory not found")
 
 
-def _jsonable(value):
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, (np.ndarray, torch.Tensor)):
-        return value.tolist()
-    if isinstance(value, Path):
-        return str(value)
-    raise TypeError(f"checkpoint meta: {type(value).__name__} value {value!r} cannot be stored in JSON")
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -149,7 +79,7 @@ def save_checkpoint(path, model: T3, meta: dict, train_state: dict | None = None
     doc = {"format": FORMAT, "version": VERSION, "architecture": architecture(model), "meta": meta or {},
            "written": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
            "torch": torch.__version__}
-    text = json.dumps(doc, indent=1, default=_jsonable)  # fail before touching the disk
+    text = json.dumps(doc, indent=1, default=json_default)  # fail before touching the disk
     weights = {k: v.detach().to("cpu").contiguous() for k, v in model.state_dict().items()}
 
     def write(tmp: Path):
@@ -158,7 +88,7 @@ def save_checkpoint(path, model: T3, meta: dict, train_state: dict | None = None
             torch.save(train_state, tmp / TRAIN_STATE)
         (tmp / ARCH_FILE).write_text(text)
 
-    _write_dir_atomically(Path(path), ARCH_FILE, write)
+    write_dir_atomically(Path(path), ARCH_FILE, write)
 
 
 def read_checkpoint_json(path) -> dict:
@@ -284,7 +214,7 @@ def export_original(model: T3, out_dir):
             (tmp / rel).parent.mkdir(parents=True, exist_ok=True)
             torch.save(state, tmp / rel)
 
-    _write_dir_atomically(Path(out_dir), "trunk.pth", write)
+    write_dir_atomically(Path(out_dir), "trunk.pth", write)
 
 
 def _read_pth(file: Path) -> dict:

@@ -12,9 +12,9 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import yaml
 
 from tacsim.errors import UserError
+from tacsim.io import load_yaml, parse_yaml
 from tacsim.t3.checkpoint import FOTA_DECODERS
 from tacsim.t3.data import LabelFn, default_label, get_label_fn
 from tacsim.t3.sampler import WEIGHTINGS
@@ -196,7 +196,7 @@ def apply_overrides(raw: dict, overrides: list[str]) -> dict:
             node = node.setdefault(p, {})
             if not isinstance(node, dict):
                 raise UserError(f"--set {key}: {p} is not a section")
-        node[parts[-1]] = yaml.safe_load(value)
+        node[parts[-1]] = parse_yaml(value, f"--set {key}")
     return raw
 
 
@@ -259,10 +259,7 @@ def load_config(path, overrides=None, command: str | None = None) -> Config:
     path = Path(path)
     if not path.exists():
         raise UserError(f"--config {path}: no such file")
-    try:
-        raw = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as e:
-        raise UserError(f"{path}: not valid YAML ({e})")
+    raw = load_yaml(path, "config")
     cfg = validate(apply_overrides(raw or {}, overrides), command=command, source=str(path))
     if cfg.run["name"] is None:
         cfg.run["name"] = path.stem

@@ -1,7 +1,6 @@
 """`tacsim preview`: the gallery of presses is built and written for a (small) sensor."""
 import cv2
 import numpy as np
-import pytest
 
 from tacsim.cli import preview
 from tacsim.sensors import SPEC_DIR, load_sensor

@@ -4,7 +4,7 @@ import copy
 import pytest
 import yaml
 
-from test_t3_data_shards import config, write_dataset
+from t3_shards import config, write_dataset
 from tacsim.errors import UserError
 from tacsim.t3.config import apply_overrides, load_config, validate
 

@@ -1,9 +1,10 @@
 """T3 data: shard index, label functions, pose pairs/targets, augmentation, mixture sampler, loader."""
 import numpy as np
 import pytest
+import webdataset as wds
 import torch
 
-from test_t3_data_shards import draw, encode, write_dataset, write_split
+from t3_shards import draw, encode, write_dataset
 from tacsim.errors import UserError
 from tacsim.t3 import augment as A
 from tacsim.t3.data import (LABELS, BatchDataset, LoaderEntry, MissingLabel, SplitData, d6_to_matrix, geodesic_deg,
@@ -234,3 +235,14 @@ def test_pose_batches_hold_two_images_and_normalised_targets(tmp_path):
                      for i, j in zip(spec.indices, spec.partners)]) / 2.0
     assert np.allclose(batch["target"].numpy(), want, atol=1e-5)
     assert all(i != j for i, j in zip(spec.indices, spec.partners))
+
+
+def test_helper_shards_decode_with_plain_webdataset(tmp_path):
+    """The self-made shards are FoTa layout: the original loader's brace-expanded webdataset pipeline reads them."""
+    folder = write_dataset(tmp_path, "cnc_x", n_train=12, n_val=4, shard_size=5)
+    assert (folder / "train" / "count.txt").read_text().split()[0] == "12"
+    url = str(folder / "train" / "data-{000000..000002}.tar")
+    items = list(wds.WebDataset(url, shardshuffle=False).decode("rgb8").to_tuple("jpg", "json"))
+    assert len(items) == 12
+    img, lab = items[0]
+    assert img.shape == (48, 64, 3) and lab["obj_idx"] == 0 and lab["sensor"] == "svelte"

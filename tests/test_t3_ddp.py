@@ -6,7 +6,7 @@ import socket
 import torch
 import torch.multiprocessing as mp
 
-from test_t3_data_shards import config, write_dataset
+from t3_shards import config, write_dataset
 
 
 def _free_port():

@@ -8,7 +8,7 @@ import pytest
 import torch
 import yaml
 
-from test_t3_data_shards import config, write_dataset
+from t3_shards import config, write_dataset
 from tacsim.errors import UserError
 from tacsim.t3 import checkpoint as ckpt
 from tacsim.t3.cli import main as t3_main

@@ -12,6 +12,7 @@ import time
 
 from tacsim import __version__
 from tacsim.errors import UserError
+from tacsim.io import encode_jpeg
 
 GANTRY_CHUNK_SEQUENCES = 25
 
@@ -215,15 +216,6 @@ FRANKA_LABEL_SCHEMA = {
         "sensor": _key("string", "sensor name"),
     },
 }
-
-
-def encode_jpeg(image_rgb, quality):
-    import cv2
-
-    ok, buf = cv2.imencode(".jpg", cv2.cvtColor(image_rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
-    if not ok:
-        raise RuntimeError("JPEG encoding failed")
-    return buf.tobytes()
 
 
 # --------------------------------------------------------------------------------------------- workers

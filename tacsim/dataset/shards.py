@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from tacsim.errors import UserError
+from tacsim.io import atomic_write, canonical_json, fsync_path, json_default
 
 SPLITS = ("train", "val")
 MAX_SHARD_SIZE = 10_000  # FoTa's limit per shard
@@ -54,14 +55,6 @@ def assign_split(group_id, seed, val_fraction=0.2):
     return "val" if u < float(val_fraction) else "train"
 
 
-def canonical_json(obj, what):
-    """obj after a JSON round trip (tuples -> lists, ...); UserError naming `what` if it is not JSON data."""
-    try:
-        return json.loads(json.dumps(obj, allow_nan=False, sort_keys=True))
-    except (TypeError, ValueError) as e:
-        raise UserError(f"{what}: not JSON-serialisable with finite numbers ({e})") from None
-
-
 def differing_keys(old, new, prefix=""):
     """Dotted paths where two JSON trees differ."""
     if isinstance(old, dict) and isinstance(new, dict):
@@ -76,37 +69,7 @@ def differing_keys(old, new, prefix=""):
     return [] if old == new else [prefix.rstrip(".") or "(root)"]
 
 
-# --------------------------------------------------------------------------------------- atomic file writing
-def fsync_dir(path):
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
-def atomic_write(path, write):
-    """write(fileobj) into a temp file beside `path`, fsync, then os.replace: readers and a rerun after a
-    kill see either the old file or the complete new one, never a truncated one."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        with open(tmp, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    fsync_dir(path.parent)
-
-
+# ------------------------------------------------------------------------------------------------ shard files
 def tar_add(tar, name, data):
     info = tarfile.TarInfo(name)
     info.size = len(data)
@@ -136,7 +99,7 @@ class ShardSink:
         os.fsync(self.file.fileno())
         self.file.close()
         os.replace(self.tmp, self.path)
-        fsync_dir(self.path.parent)
+        fsync_path(self.path.parent)
 
 
 # -------------------------------------------------------------------------------------------- shard reading
@@ -283,7 +246,7 @@ class DatasetWriter:
             if not isinstance(labels, dict):
                 raise ValueError(f"sample {key}: labels must be a dict")
             try:
-                text = json.dumps(labels, allow_nan=False, default=plain_json)
+                text = json.dumps(labels, allow_nan=False, default=json_default)
             except (TypeError, ValueError) as e:
                 raise ValueError(f"sample {key}: labels not JSON with finite numbers ({e})") from None
             encoded.append((key, split, bytes(jpg), text.encode()))
@@ -412,15 +375,6 @@ class DatasetWriter:
         buf = io.BytesIO()
         Image.fromarray(arr).save(buf, format="PNG")
         atomic_write(self.dir / BACKGROUND_FILE, lambda f: f.write(buf.getvalue()))
-
-
-def plain_json(value):
-    """json.dumps fallback: numpy scalars/arrays as plain numbers/lists."""
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    raise TypeError(f"{type(value).__name__} is not JSON data")
 
 
 def is_finite_number(value):

@@ -5,7 +5,6 @@ position is (x_mm, y_mm) and whose brightness follows the depth, on a sensor-col
 """
 from __future__ import annotations
 
-import io
 import json
 from pathlib import Path
 
@@ -106,14 +105,3 @@ def config(root: Path, out_dir: Path, datasets, phase="mae", steps=4, img=32, **
             "model": {"size": "tiny", "img_size": img},
             "data": {"root": str(root), "datasets": datasets, "batch_size": 4, "workers": 0},
             "train": t}
-
-
-def test_helper_shards_decode_with_plain_webdataset(tmp_path):
-    """The self-made shards are FoTa layout: the original loader's brace-expanded webdataset pipeline reads them."""
-    folder = write_dataset(tmp_path, "cnc_x", n_train=12, n_val=4, shard_size=5)
-    assert (folder / "train" / "count.txt").read_text().split()[0] == "12"
-    url = str(folder / "train" / "data-{000000..000002}.tar")
-    items = list(wds.WebDataset(url, shardshuffle=False).decode("rgb8").to_tuple("jpg", "json"))
-    assert len(items) == 12
-    img, lab = items[0]
-    assert img.shape == (48, 64, 3) and lab["obj_idx"] == 0 and lab["sensor"] == "svelte"

@@ -1,0 +1,212 @@
+"""File I/O shared by every part: safe YAML reading, atomic file and folder writes, JSON of numpy data, JPEG.
+
+One implementation each, so that the shard writer, the checkpoints, the caches and the spec/config readers
+agree on what "written" and "valid YAML" mean.
+"""
+import json
+import os
+import re
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from tacsim.errors import UserError
+
+# A spec or config is a few kB; anything far larger is a mistake or an attack (e.g. a YAML alias bomb).
+MAX_YAML_BYTES = 1 << 20
+
+
+# --------------------------------------------------------------------------------------------------- YAML
+class _StrictLoader(yaml.SafeLoader):
+    """SafeLoader that refuses duplicate keys and anchors/aliases, and reads numbers as YAML 1.2 does."""
+
+    def compose_node(self, parent, index):
+        if self.check_event(yaml.AliasEvent):
+            event = self.peek_event()
+            raise yaml.composer.ComposerError(None, None, "YAML aliases (*name) are not allowed", event.start_mark)
+        event = self.peek_event()
+        if getattr(event, "anchor", None) is not None:
+            raise yaml.composer.ComposerError(None, None, "YAML anchors (&name) are not allowed", event.start_mark)
+        return super().compose_node(parent, index)
+
+
+def _mapping_no_duplicates(loader, node, deep=False):
+    seen = set()
+    for key_node, _ in node.value:
+        key = loader.construct_object(key_node, deep=deep)
+        if key in seen:
+            raise yaml.constructor.ConstructorError(None, None, f"duplicate key {key!r}", key_node.start_mark)
+        seen.add(key)
+    return loader.construct_mapping(node, deep=deep)
+
+
+_StrictLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _mapping_no_duplicates)
+# YAML 1.1 (PyYAML) reads `1e-3` as a string; people write it meaning a number, as YAML 1.2 does.
+_FLOAT_12 = re.compile(r"""^(?:[-+]?(?:\.[0-9]+|[0-9]+(?:\.[0-9]*)?)(?:[eE][-+]?[0-9]+)?
+                          |[-+]?\.(?:inf|Inf|INF)|\.(?:nan|NaN|NAN))$""", re.X)
+_StrictLoader.yaml_implicit_resolvers = {k: [(t, r) for t, r in v if t != "tag:yaml.org,2002:float"]
+                                         for k, v in yaml.SafeLoader.yaml_implicit_resolvers.items()}
+_StrictLoader.add_implicit_resolver("tag:yaml.org,2002:float", _FLOAT_12, list("-+0123456789."))
+
+
+def parse_yaml(text, source):
+    """YAML text -> data; any problem -> UserError naming `source` and the line."""
+    if isinstance(text, bytes):
+        if len(text) > MAX_YAML_BYTES:
+            raise UserError(f"{source}: {len(text)} bytes; a YAML file here is at most {MAX_YAML_BYTES} bytes")
+        try:
+            text = text.decode("utf-8")
+        except UnicodeDecodeError as e:
+            raise UserError(f"{source}: not UTF-8 text (byte {e.start})") from None
+    try:
+        return yaml.load(text, Loader=_StrictLoader)
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None) or getattr(e, "context_mark", None)
+        where = f" at line {mark.line + 1}" if mark is not None else ""
+        problem = getattr(e, "problem", None) or type(e).__name__
+        raise UserError(f"{source}: not valid YAML{where}: {problem}") from None
+    except (ValueError, RecursionError) as e:  # e.g. a float the constructor cannot read, absurd nesting
+        raise UserError(f"{source}: not valid YAML: {type(e).__name__}") from None
+
+
+def load_yaml(path, what="file"):
+    """Read and parse one YAML file (UserError naming the file on any problem)."""
+    path = Path(path)
+    try:
+        if path.is_file() and path.stat().st_size > MAX_YAML_BYTES:
+            raise UserError(f"{path}: {path.stat().st_size} bytes; a {what} is at most {MAX_YAML_BYTES} bytes")
+        data = path.read_bytes()
+    except OSError as e:
+        raise UserError(f"{path}: cannot read {what} ({e.strerror or e})") from None
+    return parse_yaml(data, str(path))
+
+
+def short_repr(value, limit=80):
+    """repr for error messages, never unbounded."""
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
+# --------------------------------------------------------------------------------------------------- JSON
+def json_default(value):
+    """json.dumps fallback: numpy scalars/arrays (and tensors, paths) as plain JSON data."""
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray) or type(value).__name__ == "Tensor":
+        return value.tolist()
+    if isinstance(value, Path):
+        return str(value)
+    raise TypeError(f"{type(value).__name__} is not JSON data")
+
+
+def canonical_json(obj, what):
+    """obj after a JSON round trip (tuples -> lists, numpy -> plain); UserError naming `what` if it is not JSON
+    data with finite numbers."""
+    try:
+        return json.loads(json.dumps(obj, allow_nan=False, sort_keys=True, default=json_default))
+    except (TypeError, ValueError) as e:
+        raise UserError(f"{what}: not JSON-serialisable with finite numbers ({e})") from None
+
+
+# ------------------------------------------------------------------------------------------- atomic writes
+def fsync_path(path):
+    """fsync a file or folder; best effort (some file systems refuse folders)."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def atomic_write(path, write):
+    """write(fileobj) into a temp file beside `path`, fsync, then os.replace: readers and a rerun after a kill
+    see either the old file or the complete new one, never a truncated one. `write` may be bytes or str too."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}-{time.time_ns()}")
+    if isinstance(write, str):
+        write = write.encode()
+    if isinstance(write, bytes):
+        data, write = write, (lambda f: f.write(data))
+    try:
+        # O_EXCL: never write through a file or link someone put at the temp name.
+        with os.fdopen(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644), "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists() or tmp.is_symlink():
+            tmp.unlink()
+    fsync_path(path.parent)
+
+
+def _umask():
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def write_dir_atomically(path, marker, write, what="checkpoint"):
+    """Run write(tmp_dir), then swap tmp_dir in at `path`; a crash at any point leaves the old folder or the new.
+
+    An existing `path` is replaced only if it holds `marker` (a `what` folder, the same kind) or is empty."""
+    path = Path(path)
+    if path.is_symlink():
+        raise UserError(f"{path}: is a symbolic link; refusing to replace it")
+    if path.exists():
+        if not path.is_dir():
+            raise UserError(f"{path}: exists and is not a directory; refusing to replace it with a {what}")
+        if any(path.iterdir()) and not (path / marker).exists():
+            raise UserError(f"{path}: exists and is not a {what} (no {marker}); refusing to replace it")
+    parent = path.absolute().parent
+    parent.mkdir(parents=True, exist_ok=True)
+    tmp = parent / f".{path.name}.tmp-{os.getpid()}-{time.time_ns()}"
+    tmp.mkdir()  # (not tempfile.mkdtemp: its 0700 mode would become the folder's)
+    old = None
+    try:
+        write(tmp)
+        umask = _umask()
+        for item in sorted(tmp.rglob("*"), key=lambda p: -len(p.parts)):  # files first, then their folders
+            if item.is_file():
+                os.chmod(item, 0o666 & ~umask)  # some writers create 0600 files; these folders are for sharing
+            fsync_path(item)
+        fsync_path(tmp)
+        if path.exists():
+            old = parent / f".{path.name}.old-{os.getpid()}-{time.time_ns()}"
+            os.rename(path, old)
+        os.rename(tmp, path)
+        fsync_path(parent)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        if old is not None and not path.exists():
+            os.rename(old, path)  # put the previous one back
+        raise
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+# --------------------------------------------------------------------------------------------------- JPEG
+def encode_jpeg(image_rgb, quality):
+    """uint8 RGB [H, W, 3] -> JPEG bytes at `quality` (1..100)."""
+    import cv2
+
+    ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(image_rgb[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    if not ok:
+        raise RuntimeError("JPEG encoding failed")
+    return buf.tobytes()
+
+
+def decode_jpeg(data):
+    """JPEG (or PNG) bytes -> uint8 RGB [H, W, 3]; None if the bytes are not an image."""
+    import cv2
+
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    return None if img is None else np.ascontiguousarray(img[..., ::-1])
