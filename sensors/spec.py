@@ -63,127 +63,91 @@ gel surface, x right in the image, y down in the image, z out of the gel towards
 (e.g. {"camera.resolution": [480, 640]}) and is validated like the file.
 """
 import copy
-import difflib
 import math
 import os
 from pathlib import Path
-
+from typing import Annotated, Literal, Optional
 
 from tacsim.errors import UserError
 from tacsim.io import load_yaml
+from tacsim.schema import RGB, Field, Schema, Vec3, check
 
-_REQUIRED = object()
-
-
-class Field:
-    """One leaf of the schema: type, allowed range, default and a short description for error messages."""
-
-    def __init__(self, kind, default=_REQUIRED, doc="", lo=None, hi=None, lo_open=False, hi_open=False,
-                 choices=None, length=None, allow_none=False):
-        self.kind, self.default, self.doc = kind, default, doc
-        self.lo, self.hi, self.lo_open, self.hi_open = lo, hi, lo_open, hi_open
-        self.choices, self.length, self.allow_none = choices, length, allow_none
-
-    def allowed(self):
-        if self.kind == "enum":
-            return "one of " + ", ".join(self.choices)
-        if self.kind == "str":
-            return "a string"
-        if self.kind == "bool":
-            return "true or false"
-        what = {"float": "a number", "int": "an integer", "vec": f"a list of {self.length} numbers",
-                "ivec": f"a list of {self.length} integers"}[self.kind]
-        if self.lo is not None or self.hi is not None:
-            left = "(" if self.lo_open or self.lo is None else "["
-            right = ")" if self.hi_open or self.hi is None else "]"
-            lo = "-inf" if self.lo is None else f"{self.lo:g}"
-            hi = "inf" if self.hi is None else f"{self.hi:g}"
-            what += (" each" if self.kind in ("vec", "ivec") else "") + f" in {left}{lo}, {hi}{right}"
-        return what
+Pos = Annotated[float, Field(gt=0.0)]
+Pos2 = Annotated[list[Pos], Field(min_length=2, max_length=2)]
 
 
-class Section:
-    """A mapping of named fields/sections; `optional` sections may be omitted or null."""
-
-    def __init__(self, fields, optional=False, doc=""):
-        self.fields, self.optional, self.doc = fields, optional, doc
-
-
-class SectionList:
-    """A non-empty list of sections (the LEDs)."""
-
-    def __init__(self, item, doc=""):
-        self.item, self.doc = item, doc
+class LED(Schema):
+    colour: RGB = Field(description="LED colour")
+    intensity: float = Field(1.0, gt=0.0, description="LED intensity")
+    position_mm: Optional[Vec3] = Field(None, description="point light position")
+    direction: Optional[Vec3] = Field(None, description="direction towards a distant light")
+    half_distance_mm: Optional[float] = Field(None, gt=0.0, description="distance at which the light halves")
+    strip_end_mm: Optional[Vec3] = Field(None, description="end of an LED strip")
+    count: Optional[int] = Field(None, ge=2, le=64, description="number of LEDs in the strip")
 
 
-def _num(**kw):
-    return Field("float", **kw)
+class Gel(Schema):
+    shape: Literal["flat", "dome", "finger"] = Field(description="gel geometry")
+    outline: Literal["rect", "ellipse"] = Field("rect", description="gel footprint")
+    width_mm: float = Field(gt=0.0, le=500.0, description="gel width along x")
+    height_mm: float = Field(gt=0.0, le=500.0, description="gel height along y")
+    thickness_mm: float = Field(gt=0.0, le=100.0, description="gel thickness h")
+    E_MPa: float = Field(gt=0.0, le=1000.0, description="Young's modulus")
+    nu: float = Field(ge=0.0, lt=0.5, description="Poisson's ratio")
+    dome_radius_mm: Optional[float] = Field(None, gt=0.0, description="dome radius")
+    finger_radius_x_mm: Optional[float] = Field(None, gt=0.0, description="finger radius across x")
+    finger_radius_y_mm: Optional[float] = Field(None, gt=0.0, description="finger radius across y")
 
 
-RGB = dict(length=3, lo=0.0, hi=1.0)
+class Mechanics(Schema):
+    dx_mm: float = Field(ge=0.001, le=5.0, description="mechanics grid spacing")
+    solve_stride: int = Field(2, ge=1, le=8, description="contact solve on n x n blocks of grid cells")
+    active_area_mm: Optional[Pos2] = Field(None, description="gantry area [w, h]")
+    force_range_N: Pos2 = Field([0.3, 2.1], description="gantry force range [lo, hi]")
 
-LED = Section({
-    "colour": Field("vec", doc="LED colour", **RGB),
-    "intensity": _num(default=1.0, lo=0.0, lo_open=True, doc="LED intensity"),
-    "position_mm": Field("vec", default=None, length=3, doc="point light position"),
-    "direction": Field("vec", default=None, length=3, doc="direction towards a distant light"),
-    "half_distance_mm": _num(default=None, lo=0.0, lo_open=True, doc="distance at which the light halves"),
-    "strip_end_mm": Field("vec", default=None, length=3, doc="end of an LED strip"),
-    "count": Field("int", default=None, lo=2, hi=64, doc="number of LEDs in the strip"),
-})
 
-SCHEMA = Section({
-    "name": Field("str", doc="sensor name"),
-    "encoder": Field("str", doc="FoTa encoder name"),
-    "description": Field("str", default=""),
-    "gel": Section({
-        "shape": Field("enum", choices=["flat", "dome", "finger"], doc="gel geometry"),
-        "outline": Field("enum", default="rect", choices=["rect", "ellipse"], doc="gel footprint"),
-        "width_mm": _num(lo=0.0, lo_open=True, hi=500.0, doc="gel width along x"),
-        "height_mm": _num(lo=0.0, lo_open=True, hi=500.0, doc="gel height along y"),
-        "thickness_mm": _num(lo=0.0, lo_open=True, hi=100.0, doc="gel thickness h"),
-        "E_MPa": _num(lo=0.0, lo_open=True, hi=1000.0, doc="Young's modulus"),
-        "nu": _num(lo=0.0, hi=0.5, hi_open=True, doc="Poisson's ratio"),
-        "dome_radius_mm": _num(default=None, lo=0.0, lo_open=True, doc="dome radius"),
-        "finger_radius_x_mm": _num(default=None, lo=0.0, lo_open=True, doc="finger radius across x"),
-        "finger_radius_y_mm": _num(default=None, lo=0.0, lo_open=True, doc="finger radius across y"),
-    }),
-    "mechanics": Section({
-        "dx_mm": _num(lo=0.001, hi=5.0, doc="mechanics grid spacing"),
-        "solve_stride": Field("int", default=2, lo=1, hi=8, doc="contact solve on n x n blocks of grid cells"),
-        "active_area_mm": Field("vec", default=None, length=2, lo=0.0, lo_open=True, doc="gantry area [w, h]"),
-        "force_range_N": Field("vec", default=[0.3, 2.1], length=2, lo=0.0, lo_open=True,
-                               doc="gantry force range [lo, hi]"),
-    }),
-    "camera": Section({
-        "resolution": Field("ivec", length=2, lo=1, hi=8192, doc="image size [H, W]"),
-        "distance_mm": _num(lo=0.0, lo_open=True, hi=1000.0, doc="camera distance below the gel apex"),
-        "fov_deg": _num(default=None, lo=0.0, lo_open=True, hi=170.0, doc="horizontal field of view"),
-        "view_width_mm": _num(default=None, lo=0.0, lo_open=True, doc="width seen at z = 0"),
-        "k1": _num(default=0.0, lo=-2.0, hi=2.0, doc="radial distortion r^2 term"),
-        "k2": _num(default=0.0, lo=-2.0, hi=2.0, doc="radial distortion r^4 term"),
-    }),
-    "optics": Section({
-        "leds": SectionList(LED, doc="light sources"),
-        "albedo": Field("vec", default=[1.0, 1.0, 1.0], doc="membrane albedo", **RGB),
-        "specular": _num(default=0.0, lo=0.0, hi=10.0, doc="specular strength"),
-        "shininess": _num(default=20.0, lo=1.0, hi=1000.0, doc="specular exponent"),
-        "ambient": Field("vec", default=[0.0, 0.0, 0.0], doc="ambient light", **RGB),
-        "vignetting": _num(default=0.0, lo=0.0, hi=1.0, hi_open=True, doc="corner brightness loss"),
-        "shadows": Field("bool", default=False, doc="cast shadows"),
-        "noise_std": _num(default=0.0, lo=0.0, hi=50.0, doc="camera noise std (grey levels)"),
-        "jpeg_quality": Field("int", default=90, lo=1, hi=100, doc="JPEG quality"),
-        "housing_colour": Field("vec", default=[0.03, 0.03, 0.03], doc="colour outside the gel", **RGB),
-        "background": Field("str", default="render", doc="background"),
-    }),
-    "markers": Section({
-        "pitch_mm": _num(lo=0.0, lo_open=True, hi=50.0, doc="marker spacing"),
-        "radius_mm": _num(lo=0.0, lo_open=True, doc="marker radius"),
-        "colour": Field("vec", default=[0.05, 0.05, 0.05], doc="marker colour", **RGB),
-        "jitter": _num(default=0.0, lo=0.0, hi=0.45, doc="marker position jitter (fraction of pitch)"),
-        "seed": Field("int", default=0, lo=0, hi=2**31 - 1, doc="marker jitter seed"),
-    }, optional=True),
-})
+class Camera(Schema):
+    resolution: Annotated[list[Annotated[int, Field(ge=1, le=8192)]], Field(min_length=2, max_length=2)] = Field(
+        description="image size [H, W]")
+    distance_mm: float = Field(gt=0.0, le=1000.0, description="camera distance below the gel apex")
+    fov_deg: Optional[float] = Field(None, gt=0.0, le=170.0, description="horizontal field of view")
+    view_width_mm: Optional[float] = Field(None, gt=0.0, description="width seen at z = 0")
+    k1: float = Field(0.0, ge=-2.0, le=2.0, description="radial distortion r^2 term")
+    k2: float = Field(0.0, ge=-2.0, le=2.0, description="radial distortion r^4 term")
+
+
+class Optics(Schema):
+    leds: Annotated[list[LED], Field(min_length=1)] = Field(description="light sources, a non-empty list")
+    albedo: RGB = Field([1.0, 1.0, 1.0], description="membrane albedo")
+    specular: float = Field(0.0, ge=0.0, le=10.0, description="specular strength")
+    shininess: float = Field(20.0, ge=1.0, le=1000.0, description="specular exponent")
+    ambient: RGB = Field([0.0, 0.0, 0.0], description="ambient light")
+    vignetting: float = Field(0.0, ge=0.0, lt=1.0, description="corner brightness loss")
+    shadows: bool = Field(False, description="cast shadows")
+    noise_std: float = Field(0.0, ge=0.0, le=50.0, description="camera noise std (grey levels)")
+    jpeg_quality: int = Field(90, ge=1, le=100, description="JPEG quality")
+    housing_colour: RGB = Field([0.03, 0.03, 0.03], description="colour outside the gel")
+    background: str = Field("render", description="background")
+
+
+class Markers(Schema):
+    pitch_mm: float = Field(gt=0.0, le=50.0, description="marker spacing")
+    radius_mm: float = Field(gt=0.0, description="marker radius")
+    colour: RGB = Field([0.05, 0.05, 0.05], description="marker colour")
+    jitter: float = Field(0.0, ge=0.0, le=0.45, description="marker position jitter (fraction of pitch)")
+    seed: int = Field(0, ge=0, le=2**31 - 1, description="marker jitter seed")
+
+
+class SensorSpec(Schema):
+    name: str = Field(description="sensor name")
+    encoder: str = Field(description="FoTa encoder name")
+    description: str = ""
+    gel: Gel
+    mechanics: Mechanics
+    camera: Camera
+    optics: Optics
+    markers: Optional[Markers] = None
+
 
 TAXIM_FRAMES = ("taxim:gelsight", "taxim:gelsight_mini")
 
@@ -191,84 +155,6 @@ TAXIM_FRAMES = ("taxim:gelsight", "taxim:gelsight_mini")
 def _fail(src, path, msg):
     where = f"field '{path}'" if path else "top level"
     raise UserError(f"{src}: {where}: {msg}")
-
-
-def _is_number(v):
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-
-
-def _check_range(src, path, f, v):
-    bad = (f.lo is not None and (v < f.lo or (f.lo_open and v == f.lo))) or \
-          (f.hi is not None and (v > f.hi or (f.hi_open and v == f.hi)))
-    if bad:
-        _fail(src, path, f"{v!r} is out of range; allowed: {f.allowed()}" + (f" ({f.doc})" if f.doc else ""))
-
-
-def _check_leaf(src, path, f, v):
-    if v is None:
-        if f.default is None or f.allow_none:
-            return None
-        _fail(src, path, f"null is not allowed; allowed: {f.allowed()}")
-    if f.kind == "str":
-        if not isinstance(v, str):
-            _fail(src, path, f"{v!r} has the wrong type; allowed: {f.allowed()}")
-        return v
-    if f.kind == "enum":
-        if v not in f.choices:
-            _fail(src, path, f"{v!r} is not allowed; allowed: {f.allowed()}")
-        return v
-    if f.kind == "bool":
-        if not isinstance(v, bool):
-            _fail(src, path, f"{v!r} has the wrong type; allowed: {f.allowed()}")
-        return v
-    if f.kind in ("float", "int"):
-        if not _is_number(v) or (f.kind == "int" and not float(v).is_integer()):
-            _fail(src, path, f"{v!r} has the wrong type; allowed: {f.allowed()}")
-        v = int(v) if f.kind == "int" else float(v)
-        _check_range(src, path, f, v)
-        return v
-    # vec / ivec
-    if not isinstance(v, (list, tuple)) or len(v) != f.length or not all(_is_number(x) for x in v) or \
-            (f.kind == "ivec" and not all(float(x).is_integer() for x in v)):
-        _fail(src, path, f"{v!r} has the wrong type; allowed: {f.allowed()}")
-    out = [int(x) if f.kind == "ivec" else float(x) for x in v]
-    for k, x in enumerate(out):
-        _check_range(src, f"{path}[{k}]", f, x)
-    return out
-
-
-def _validate_section(src, path, sec, data):
-    if data is None and sec.optional:
-        return None
-    if not isinstance(data, dict):
-        _fail(src, path, f"expected a mapping of keys ({', '.join(sec.fields)}), got {type(data).__name__}")
-    out = {}
-    for key in data:
-        if key not in sec.fields:
-            hint = difflib.get_close_matches(str(key), list(sec.fields), n=1)
-            where = f"in '{path}'" if path else "at the top level"
-            raise UserError(f"{src}: unknown key '{(path + '.') if path else ''}{key}'"
-                            + (f" (did you mean '{hint[0]}'?)" if hint else "")
-                            + f"; allowed keys {where}: {', '.join(sec.fields)}")
-    for key, f in sec.fields.items():
-        sub = f"{path}.{key}" if path else key
-        if isinstance(f, Section):
-            if key not in data and f.optional:
-                out[key] = None
-                continue
-            out[key] = _validate_section(src, sub, f, data.get(key, {} if not f.optional else None))
-        elif isinstance(f, SectionList):
-            items = data.get(key)
-            if not isinstance(items, list) or not items:
-                _fail(src, sub, f"expected a non-empty list ({f.doc})")
-            out[key] = [_validate_section(src, f"{sub}[{k}]", f.item, it) for k, it in enumerate(items)]
-        elif key in data:
-            out[key] = _check_leaf(src, sub, f, data[key])
-        elif f.default is _REQUIRED:
-            _fail(src, sub, f"missing; required: {f.allowed()}" + (f" ({f.doc})" if f.doc else ""))
-        else:
-            out[key] = copy.deepcopy(f.default)
-    return out
 
 
 def cap_depth(gel, x, y):
@@ -404,7 +290,7 @@ def _apply_overrides(data, overrides):
 def validate(data, src="<spec>", overrides=None):
     """Validate a parsed spec (plus dotted overrides); returns the complete spec dict or raises UserError."""
     data = _apply_overrides(copy.deepcopy(data), overrides)
-    spec = _validate_section(src, "", SCHEMA, data)
+    spec = check(SensorSpec, data, src).model_dump()
     _cross_checks(src, spec)
     return spec
 
@@ -414,5 +300,5 @@ def load_spec(path, overrides=None):
     path = Path(path)
     data = load_yaml(path, "sensor spec")
     if not isinstance(data, dict):
-        raise UserError(f"{path}: a sensor spec must be a YAML mapping with keys {', '.join(SCHEMA.fields)}")
+        raise UserError(f"{path}: a sensor spec must be a YAML mapping with keys {', '.join(SensorSpec.model_fields)}")
     return validate(data, str(path), overrides)
