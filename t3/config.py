@@ -382,6 +382,11 @@ def validate(raw: dict, command: str | None = None, source: str = "<dict>") -> C
                 raise UserError(f"{where}.folder: {pattern} has no {e['train_split']}/ split folder")
         task = e["task"]
         dec = decoders.get(task) or known_decoder(task)
+        if dec is None and isinstance(e["label"], dict):
+            # a regression label names its outputs: the decoder follows from it
+            lab = get_label_fn(f"{where}.label", e["label"])
+            if lab.kind == "reg":
+                dec = {"type": "reg", "out": lab.out}
         if dec is None:
             raise UserError(f"{where}.task: {task!r} has no decoder; declare it as model.decoders.{task}: "
                             f"{{type: cls|reg|pose|mae, out: N}} (known tasks: {sorted(KNOWN_DECODERS)} "

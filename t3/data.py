@@ -332,16 +332,30 @@ def default_label(task: str) -> str | None:
 
 
 def generic_label(where: str, spec: dict) -> LabelFn:
-    """`{key: K, kind: cls|reg, classes: [...]}`: a label read from one json key (classes map strings to ids)."""
-    allowed = {"key", "kind", "classes"}
+    """`{key: K, kind: cls|reg, classes: [...]}`: a label read from one json key (classes map strings to ids);
+    `{keys: [K1, K2, ...], kind: reg}`: a regression with one output per key (e.g. contact location x_mm, y_mm)."""
+    allowed = {"key", "keys", "kind", "classes"}
     unknown = set(spec) - allowed
     if unknown:
         raise UserError(f"{where}.{sorted(unknown)[0]}: unknown key; allowed: {sorted(allowed)}")
-    key, kind = spec.get("key"), spec.get("kind", "cls")
-    if not isinstance(key, str) or not key:
-        raise UserError(f"{where}.key: required, the json key to read (a string)")
+    kind = spec.get("kind", "cls" if "keys" not in spec else "reg")
     if kind not in ("cls", "reg"):
         raise UserError(f"{where}.kind: {kind!r}; allowed: cls, reg")
+    if "keys" in spec:
+        keys = spec["keys"]
+        if "key" in spec:
+            raise UserError(f"{where}: give key (one) or keys (a list), not both")
+        if not isinstance(keys, list) or not keys or not all(isinstance(k, str) and k for k in keys) \
+                or len(set(keys)) != len(keys):
+            raise UserError(f"{where}.keys: a non-empty list of distinct json keys (strings), got {keys!r}")
+        if kind != "reg":
+            raise UserError(f"{where}.kind: keys (several outputs) needs kind reg, got {kind!r}")
+        keys = tuple(keys)
+        return LabelFn(f"keys:{','.join(keys)}", "reg", len(keys), keys,
+                       lambda m, keys=keys: [_num(m, k) for k in keys])
+    key = spec.get("key")
+    if not isinstance(key, str) or not key:
+        raise UserError(f"{where}.key: required, the json key to read (a string); or keys: [a list] for kind reg")
     classes = spec.get("classes")
     if classes is not None:
         if kind != "cls" or not isinstance(classes, list) or not classes:

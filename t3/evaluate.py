@@ -35,6 +35,12 @@ def _pose_errors(pred: np.ndarray, true: np.ndarray, kind: str):
     return t_err, geodesic_deg(r_pred, r_true).numpy()
 
 
+def label_unit(keys) -> str | None:
+    """The unit the label keys share by their suffix (`x_mm, y_mm` -> mm, `force_N` -> N), else None."""
+    units = {k.rsplit("_", 1)[1] for k in keys if "_" in k}
+    return units.pop() if len(units) == 1 and all("_" in k for k in keys) else None
+
+
 def _rms(x):
     return float(np.sqrt(np.mean(np.square(x)))) if len(x) else float("nan")
 
@@ -111,14 +117,27 @@ def evaluate(model, cfg, data, device, precision: str = "bf16", max_batches: int
             row["top1"] = a["top1"] / max(1, a["n"])
             row["top5"] = a["top5"] / max(1, a["n"])
         elif kind in ("reg", "pose") and a["pred"]:
-            t = data.targets[ds.name]
-            mean, std = np.asarray(t["mean"]), np.asarray(t["std"])
+            t = data.target_norm(ds)
+            mean, std = np.asarray(t["mean"], float), np.asarray(t["std"], float)
+            if mean.shape != (a["pred"][0].shape[1],):
+                raise ValueError(f"target normalisation of ({ds.name}, {ds.task}) has {mean.size} values for "
+                                 f"{a['pred'][0].shape[1]} outputs")
             pred = np.concatenate(a["pred"]) * std + mean
             true = np.concatenate(a["true"]) * std + mean
             base = np.broadcast_to(mean, true.shape)
             if kind == "reg":
-                row["rmse"] = _rms(pred - true)
-                row["baseline_rmse"] = _rms(base - true)
+                # rmse: RMS over samples of the error vector's length (one output: its absolute error), in the
+                # label's unit; rmse_<key>: per output
+                row["rmse"] = _rms(np.linalg.norm(pred - true, axis=1))
+                row["baseline_rmse"] = _rms(np.linalg.norm(base - true, axis=1))
+                keys = ds.label.keys if len(ds.label.keys) == pred.shape[1] else ()
+                if len(keys) > 1:
+                    for k, key in enumerate(keys):
+                        row[f"rmse_{key}"] = _rms(pred[:, k] - true[:, k])
+                        row[f"baseline_rmse_{key}"] = _rms(base[:, k] - true[:, k])
+                unit = label_unit(keys)
+                if unit:
+                    row["unit"] = unit
             else:
                 t_err, r_err = _pose_errors(pred, true, label_kind)
                 b_t, b_r = _pose_errors(np.array(base), true, label_kind)
@@ -165,8 +184,11 @@ def format_table(rows, title: str = "evaluation") -> str:
         base = r.get("baseline_rmse_mm", r.get("baseline_rmse"))
         if "baseline_rmse_deg" in r:
             base = f"{_fmt(base)} mm / {_fmt(r['baseline_rmse_deg'])} deg"
+        rmse = _fmt(r.get("rmse")) + (f" {r['unit']}" if r.get("unit") and "rmse" in r else "")
+        if "baseline_rmse" in r and r.get("unit"):
+            base = f"{_fmt(base)} {r['unit']}"
         lines.append([r["dataset"], r["task"], str(r["n"]), _fmt(r["loss"]), _fmt(r.get("top1"), True),
-                      _fmt(r.get("top5"), True), _fmt(r.get("rmse")), _fmt(r.get("rmse_mm")), _fmt(r.get("rmse_deg")),
+                      _fmt(r.get("top5"), True), rmse, _fmt(r.get("rmse_mm")), _fmt(r.get("rmse_deg")),
                       base if isinstance(base, str) else _fmt(base)])
     widths = [max(len(h), *(len(l[i]) for l in lines)) if lines else len(h) for i, h in enumerate(head)]
     out = [title, "  ".join(h.ljust(w) for h, w in zip(head, widths)), "  ".join("-" * w for w in widths)]

@@ -94,16 +94,20 @@ def default_threads(local_world: int = 1) -> int:
 # data set-up: indexes, label checks, image and target normalisation, loader entries
 # ----------------------------------------------------------------------------------------------
 class DataSetup:
-    """The config's datasets made ready for loading: one LoaderEntry per dataset and split."""
+    """The config's datasets made ready for loading: one LoaderEntry per dataset and split.
+
+    Image normalisation is per dataset (its images); target normalisation is per (dataset, task), since one
+    dataset may feed two tasks (e.g. 3D pose and a force regression on the same gantry data)."""
 
     def __init__(self, cfg: Config, norms: dict | None = None, splits=("train", "val"), log=print,
                  device_type: str = "cpu"):
-        d, aug, img = cfg.data, cfg.augment, cfg.model["img_size"]
+        d, img = cfg.data, cfg.model["img_size"]
         norms = norms or {}
-        known_images, known_targets = norms.get("image_norm", {}), norms.get("targets", {})
+        known_images = norms.get("image_norm", {})
+        known_targets = target_table(norms.get("targets", {}))
         self.specs = cfg.datasets
         self.train, self.val = [], []
-        self.image_norm, self.targets, self.info = {}, {}, {}
+        self.image_norm, self.targets, self.info = {}, {}, []
         for ds in cfg.datasets:
             tr = SplitData(ds.name, ds.path / ds.train_split, ds.label, ds.pair_within) if "train" in splits else None
             va = None
@@ -128,19 +132,10 @@ class DataSetup:
                     src = f"{min(d['image_stats_samples'], ref.n)} images"
                 mean, std = stats
             self.image_norm[ds.name] = {"sensor": ds.sensor, "mean": list(mean), "std": list(std)}
-            kind = ds.label.kind
-            if kind in ("reg", "pose3", "pose6"):
-                t = known_targets.get(ds.name)
-                if t is None or t.get("task") != ds.task:
-                    t = self._fallback_target(ds, known_targets)
-                if t is None:
-                    if tr is None:
-                        tr_fit = SplitData(ds.name, ds.path / ds.train_split, ds.label, ds.pair_within)
-                    else:
-                        tr_fit = tr
-                    mean_t, std_t = fit_target_norm(tr_fit, seed=cfg.run["seed"])
-                    t = {"task": ds.task, "kind": kind, "mean": mean_t, "std": std_t, "from": "train split"}
-                self.targets[ds.name] = t
+            t = {}
+            if ds.label.kind in ("reg", "pose3", "pose6"):
+                t = self._target_norm(ds, known_targets, tr, cfg.run["seed"])
+                self.targets[(ds.name, ds.task)] = t
             size_hint = image_size_of(ref)
             jitter_on_loader = aug_jitter_on_loader(ds.augment, device_type)
             pose = ds.decoder["type"] == "pose"
@@ -148,37 +143,70 @@ class DataSetup:
                                  crop_scale=tuple(ds.augment["crop_scale"]),
                                  hflip=0.5 if ds.augment["flips"] and not pose else 0.0,
                                  vflip=0.5 if ds.augment["flips"] and not pose else 0.0)
-            t = self.targets.get(ds.name, {})
             if tr is not None:
                 self.train.append(LoaderEntry(tr, train_geo, ds.augment["jitter"], jitter_on_loader, size_hint,
                                               t.get("mean"), t.get("std")))
             self.val.append(None if va is None else
                             LoaderEntry(va, Geometry(img), None, True, size_hint, t.get("mean"), t.get("std")))
-            self.info[ds.name] = {"sensor": ds.sensor, "encoder": ds.encoder, "task": ds.task,
-                                  "label": ds.label.name, "train_size": tr.n if tr else None,
-                                  "val_size": va.n if va else None, "image_size": list(size_hint),
-                                  "image_norm_from": src}
+            self.info.append({"dataset": ds.name, "sensor": ds.sensor, "encoder": ds.encoder, "task": ds.task,
+                              "label": ds.label.name, "train_size": tr.n if tr else None,
+                              "val_size": va.n if va else None, "image_size": list(size_hint),
+                              "image_norm_from": src})
             n_tr = f"{tr.n} train" if tr else ""
             n_va = f"{va.n} val" if va else "no val"
             log(f"dataset {ds.name}: sensor {ds.sensor} -> encoder {ds.encoder}, task {ds.task}, "
                 f"{', '.join(x for x in (n_tr, n_va) if x)}, images {size_hint[1]}x{size_hint[0]}, "
                 f"mean/std from {src}")
 
-    def _fallback_target(self, ds, known: dict):
-        """Zero-shot eval of a dataset the checkpoint never saw: the stats of a dataset with the same task."""
-        same = [(n, t) for n, t in known.items() if t.get("task") == ds.task]
-        if not same:
-            return None
-        enc = [(n, t) for n, t in same if t.get("encoder") == ds.encoder]
-        name, t = (enc or same)[0]
-        return {**t, "from": f"checkpoint ({name})"}
+    def _target_norm(self, ds, known: dict, tr, seed: int) -> dict:
+        """Target mean/std of (dataset, task): from the checkpoint, else (zero-shot) a checkpoint entry of the same
+        task, else fitted on the train split. Its length must be the decoder's output size."""
+        out = ds.decoder["out"]
+        t = known.get((ds.name, ds.task))
+        if t is not None and len(t["mean"]) != out:
+            raise UserError(f"checkpoint meta targets[{ds.name!r}][{ds.task!r}]: {len(t['mean'])} values, but "
+                            f"decoder {ds.task!r} has {out} outputs")
+        if t is None:
+            same = [(n, e) for (n, task), e in known.items() if task == ds.task and len(e["mean"]) == out]
+            enc = [(n, e) for n, e in same if e.get("encoder") == ds.encoder]
+            if same:    # zero-shot eval of a dataset the checkpoint never saw
+                name, e = (enc or same)[0]
+                t = {**e, "from": f"checkpoint ({name})"}
+        if t is None:
+            fit_on = tr if tr is not None else SplitData(ds.name, ds.path / ds.train_split, ds.label, ds.pair_within)
+            mean, std = fit_target_norm(fit_on, seed=seed)
+            t = {"kind": ds.label.kind, "mean": mean, "std": std, "from": "train split"}
+        if len(t["mean"]) != out or len(t["std"]) != out:
+            raise UserError(f"dataset {ds.name}: target normalisation has {len(t['mean'])} values, decoder "
+                            f"{ds.task!r} has {out} outputs")
+        return {**t, "task": ds.task, "encoder": ds.encoder}
+
+    def target_norm(self, ds) -> dict:
+        return self.targets[(ds.name, ds.task)]
 
     def meta(self) -> dict:
+        """What a checkpoint stores: image_norm {dataset: ...}, targets {dataset: {task: ...}}, datasets [...]."""
         targets = {}
-        for ds in self.specs:
-            if ds.name in self.targets:
-                targets[ds.name] = {**self.targets[ds.name], "encoder": ds.encoder}
+        for (name, task), t in self.targets.items():
+            targets.setdefault(name, {})[task] = t
         return {"image_norm": self.image_norm, "targets": targets, "datasets": self.info}
+
+
+def target_table(stored: dict) -> dict:
+    """{(dataset, task): entry} from a checkpoint's targets: {dataset: {task: entry}}, or the older
+    {dataset: entry-with-task} (one task per dataset)."""
+    table = {}
+    for name, v in (stored or {}).items():
+        if not isinstance(v, dict):
+            continue
+        if "mean" in v:      # older checkpoints
+            if v.get("task"):
+                table[(name, v["task"])] = v
+            continue
+        for task, e in v.items():
+            if isinstance(e, dict) and "mean" in e and "std" in e:
+                table[(name, task)] = e
+    return table
 
 
 def aug_jitter_on_loader(aug: dict, device_type: str) -> bool:

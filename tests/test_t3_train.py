@@ -52,7 +52,7 @@ def test_three_phases_end_to_end(root, tmp_path):
     s2 = train(validate(raw), quiet=True)
     model, meta = ckpt.load_checkpoint(tmp_path / "p2" / "final")
     assert set(model.decoders) == {"mae_recon_single", "cls_cnc", "pose_estimation_3d", "force_reg"}
-    assert meta["targets"]["gantry_mini"]["task"] in ("pose_estimation_3d", "force_reg")
+    assert set(meta["targets"]["gantry_mini"]) == {"pose_estimation_3d", "force_reg"}
     rows = {r["task"]: r for r in s2["eval"]}
     assert 0 <= rows["cls_cnc"]["top1"] <= rows["cls_cnc"]["top5"] <= 1
     assert rows["pose_estimation_3d"]["rmse_mm"] > 0 and "baseline_rmse_mm" in rows["pose_estimation_3d"]
@@ -159,3 +159,75 @@ def test_cli_pretrain_eval_json_and_config_errors(root, tmp_path, capsys):
     assert err.startswith("error: train.lr: expected an integer or a number") and "\n" not in err
     assert t3_main(["finetune", "--config", str(zpath)]) == 2
     assert "is run by `t3 pretrain`" in capsys.readouterr().err
+
+
+def _split_labels(folder, split="train"):
+    """Every sample's json of one split, read straight from the tars (independent of the t3 reader)."""
+    import tarfile
+
+    out = []
+    for shard in sorted((folder / split).glob("data-*.tar")):
+        with tarfile.open(shard) as tf:
+            out += [json.loads(tf.extractfile(m).read()) for m in tf if m.name.endswith(".json")]
+    return out
+
+
+def test_target_norm_is_per_dataset_and_task(root, tmp_path):
+    """One dataset feeding two tasks: each task keeps its own target mean/std (training, checkpoint, eval)."""
+    from tacsim.t3.cmd_eval import evaluate_checkpoint
+
+    raw = config(root, tmp_path / "two", [
+        {"folder": "gantry_mini", "sensor": "mini", "task": "force_reg", "label": "force"},
+        {"folder": "gantry_mini", "sensor": "mini", "task": "pose_estimation_3d", "pair_within": "obj_idx"}],
+        phase="multitask", steps=2, eval_batches=None)
+    raw["model"]["decoders"] = {"force_reg": {"type": "reg", "out": 1}}
+    s = train(validate(raw), quiet=True)
+    force_tr = np.array([m["force_N"] for m in _split_labels(root / "gantry_mini")])
+    force_va = np.array([m["force_N"] for m in _split_labels(root / "gantry_mini", "val")])
+    # evaluation de-normalises each task with its own entry: the mean predictor's error is exactly this
+    expect = np.sqrt(np.mean((force_va - force_tr.mean()) ** 2))
+    rows = {r["task"]: r for r in s["eval"]}
+    assert rows["force_reg"]["n"] == 24
+    assert rows["force_reg"]["baseline_rmse"] == pytest.approx(expect, rel=1e-5)
+    assert rows["force_reg"]["unit"] == "N"
+    _, meta = ckpt.load_checkpoint(tmp_path / "two" / "final")
+    stored = meta["targets"]["gantry_mini"]
+    assert stored["force_reg"]["mean"] == pytest.approx([force_tr.mean()], abs=1e-9)
+    assert stored["force_reg"]["std"] == pytest.approx([force_tr.std()], abs=1e-9)
+    assert len(stored["pose_estimation_3d"]["mean"]) == 3
+    again, _ = evaluate_checkpoint(validate(raw), tmp_path / "two" / "final", log=lambda m: None)
+    again = {r["task"]: r for r in again}
+    assert again["force_reg"]["baseline_rmse"] == pytest.approx(expect, rel=1e-5)
+    assert again["force_reg"]["rmse"] == pytest.approx(rows["force_reg"]["rmse"], rel=1e-5)
+
+
+def test_multi_output_regression_label(root, tmp_path, capsys):
+    """label {keys: [x_mm, y_mm], kind: reg}: a 2-output regressor (decoder inferred), RMSE in mm per key."""
+    raw = config(root, tmp_path / "loc", [{"folder": "gantry_svelte", "sensor": "svelte", "task": "contact_xy",
+                                           "label": {"keys": ["x_mm", "y_mm"], "kind": "reg"}}],
+                 phase="finetune", steps=2, eval_batches=None)
+    cfg = validate(raw)
+    assert cfg.decoders["contact_xy"] == {"type": "reg", "out": 2}
+    train(cfg, quiet=True)
+    tr = np.array([[m["x_mm"], m["y_mm"]] for m in _split_labels(root / "gantry_svelte")])
+    va = np.array([[m["x_mm"], m["y_mm"]] for m in _split_labels(root / "gantry_svelte", "val")])
+    _, meta = ckpt.load_checkpoint(tmp_path / "loc" / "final")
+    assert meta["targets"]["gantry_svelte"]["contact_xy"]["mean"] == pytest.approx(tr.mean(0).tolist(), abs=1e-9)
+    path = tmp_path / "loc.yaml"
+    path.write_text(yaml.safe_dump(raw))
+    assert t3_main(["eval", "--config", str(path), "--checkpoint", str(tmp_path / "loc" / "final"), "--json"]) == 0
+    (row,) = json.loads(capsys.readouterr().out)["results"]
+    err = va - tr.mean(0)
+    assert row["unit"] == "mm" and row["n"] == 24
+    assert row["baseline_rmse_x_mm"] == pytest.approx(np.sqrt(np.mean(err[:, 0] ** 2)), rel=1e-5)
+    assert row["baseline_rmse_y_mm"] == pytest.approx(np.sqrt(np.mean(err[:, 1] ** 2)), rel=1e-5)
+    assert row["baseline_rmse"] == pytest.approx(np.sqrt(np.mean((err ** 2).sum(1))), rel=1e-5)
+    assert row["rmse"] > 0 and {"rmse_x_mm", "rmse_y_mm"} <= set(row)
+    # bad forms are one clear line
+    for bad, msg in (({"keys": [], "kind": "reg"}, "keys: a non-empty list"),
+                     ({"keys": ["x_mm"], "kind": "cls"}, "needs kind reg"),
+                     ({"keys": ["x_mm"], "key": "y_mm"}, "not both")):
+        raw2 = copy.deepcopy(raw)
+        raw2["data"]["datasets"][0]["label"] = bad
+        with pytest.raises(UserError, match=msg):
+            validate(raw2)
