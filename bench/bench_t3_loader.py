@@ -29,7 +29,9 @@ def main():
     ap.add_argument("--n", type=int, default=512)
     args = ap.parse_args()
     from tacsim.t3 import augment as A
-    from tacsim.t3.data import LABELS, BatchDataset, LoaderEntry, SplitData, decode_image, make_loader
+    from tacsim.t3.batches import BatchDataset, LoaderEntry, SplitData, make_loader
+    from tacsim.t3.fota import decode_image
+    from tacsim.t3.labels import LABELS
     from tacsim.t3.sampler import MixtureSampler
 
     tmp = Path(tempfile.mkdtemp(prefix="bench_t3_loader_"))

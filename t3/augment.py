@@ -6,9 +6,11 @@ plus horizontal/vertical flips, except for pose tasks, which keep the evaluation
 computed first and only the crop is resized, so there is one resize per image, and libjpeg decodes at a
 reduced scale whenever the crop is large enough.
 
-Colour (per batch, on the training device, torch ops on [B,3,S,S]): brightness, contrast, saturation and
-hue jitter with per-image random factors (torchvision's ColorJitter semantics, one random order per batch),
-then the dataset's mean/std normalisation. Hue is an exact HSV rotation done in closed form.
+Colour: brightness, contrast, saturation and hue jitter with per-image random factors (torchvision's
+ColorJitter semantics, one random order per batch). Where it runs is `augment.jitter_on`: on a CPU in the loader
+workers on uint8 images (OpenCV, `jitter_uint8`, ~18x cheaper here), on a GPU on the training device (torch ops
+on [B,3,S,S], `apply_jitter`; hue is an exact HSV rotation in closed form); then the dataset's mean/std
+normalisation (`to_model_input`).
 """
 from __future__ import annotations
 
@@ -19,7 +21,7 @@ import cv2
 import numpy as np
 import torch
 
-from tacsim.t3.data import decode_image
+from tacsim.t3.fota import decode_image
 
 JITTER_KEYS = ("brightness", "contrast", "saturation", "hue")
 PAPER_JITTER = {"brightness": 0.4, "contrast": 0.4, "saturation": 0.5, "hue": 0.3}

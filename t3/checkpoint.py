@@ -25,6 +25,7 @@ from safetensors.torch import load_file, save_file
 from tacsim.errors import UserError
 from tacsim.t3.model import (DEFAULT_IMG_SIZE, ENCODER_DEPTH, MAE_WIDTH, PATCH, SIZES, TRUNK_DEPTH, T3, build_t3,
                              resize_pos_embed)
+from tacsim.t3.tasks import TASKS
 
 FORMAT = "tacsim-t3"
 VERSION = 1
@@ -35,21 +36,7 @@ TRAIN_STATE = "train_state.pt"
 # Names used by the released weights (shared/FOTA_FORMAT.md).
 FOTA_ENCODERS = ("gs_360_v2", "gs_green", "gs_black", "gs_tag", "digit", "mini", "wedge", "finray", "svelte",
                  "densetact")
-FOTA_DECODERS = {
-    "pose_estimation_6d_mini": {"type": "pose", "out": 9},
-    "pose_estimation_6d_wedge": {"type": "pose", "out": 9},
-    "pose_estimation_6d_digit": {"type": "pose", "out": 9},
-    "pose_estimation_3d": {"type": "pose", "out": 3},
-    "variance_estimation": {"type": "reg", "out": 1},
-    "cls_touch_and_go": {"type": "cls", "out": 22},
-    "cls_calandra17": {"type": "cls", "out": 106},
-    "cls_yuan18_textile_type": {"type": "cls", "out": 20},
-    "cls_yuan18_smoothness": {"type": "cls", "out": 5},
-    "cls_yuan18_fuzziness": {"type": "cls", "out": 4},
-    "cls_objectfolder": {"type": "cls", "out": 100},
-    "cls_cnc": {"type": "cls", "out": 6},
-    "mae_recon_single": {"type": "mae", "norm_pix": True},
-}
+FOTA_DECODERS = {name: task.decoder for name, task in TASKS.items()}   # the released decoders' specs
 _POS_KEYS = ("pos_embed", "decoder_pos_embed")
 
 
@@ -210,8 +197,13 @@ def load_train_state(path) -> dict | None:
     file = _resolve(path) / TRAIN_STATE
     if not file.exists():
         return None
-    # our own file: it holds numpy RNG states and other plain objects, so the full unpickler is needed
-    return torch.load(file, map_location="cpu", weights_only=False)
+    # tensors, numbers, strings and lists only (the RNG is reseeded from (seed, step, rank) every step): the
+    # safe unpickler reads it
+    try:
+        return torch.load(file, map_location="cpu", weights_only=True)
+    except Exception as e:  # noqa: BLE001 - e.g. a train state of an older version holding numpy RNG states
+        raise UserError(f"{file}: cannot read this train state ({_first_line(e)}); start a new run with "
+                        f"model.init: {_resolve(path)} instead of --resume") from None
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -318,12 +310,8 @@ def _infer_decoder(name: str, state: dict, width: int, file: Path, notes: list) 
         if got != width:
             raise UserError(f"{file}: model.0 takes {got} inputs, a size with D={width} needs {width}")
         out = int(state["model.8.weight"].shape[0])
-        if name in FOTA_DECODERS:
-            kind = FOTA_DECODERS[name]["type"]
-        elif name.startswith("cls_"):
-            kind = "cls"
-        else:
-            kind = "cls"
+        kind = FOTA_DECODERS.get(name, {}).get("type", "cls")
+        if name not in FOTA_DECODERS and not name.startswith("cls_"):
             notes.append(f"decoder {name!r}: an MLP head; assumed a classifier on the cls token (pass "
                          f"decoder_specs={{{name!r}: {{'type': 'reg', 'out': {out}}}}} for a pooled regressor)")
         return {"type": kind, "out": out}

@@ -15,24 +15,13 @@ from pathlib import Path
 import yaml
 
 from tacsim.errors import UserError
-from tacsim.t3.checkpoint import FOTA_DECODERS
-from tacsim.t3.data import LabelFn, default_label, get_label_fn
+from tacsim.t3.labels import LabelFn, get_label_fn
 from tacsim.t3.sampler import WEIGHTINGS
+from tacsim.t3.tasks import LABEL_KINDS, MAE_TASK, TASKS, default_label, known_decoder
 
 SIZES = ("tiny", "small", "medium", "large")
 PHASES = ("mae", "multitask", "finetune")
-MAE_TASK = "mae_recon_single"
-
-# decoder specs of the tasks named by the released weights (FOTA_FORMAT.md)
-KNOWN_DECODERS = FOTA_DECODERS
-DECODER_TYPES = ("mae", "cls", "reg", "pose")
-LABEL_KIND_FOR_TYPE = {"mae": ("none",), "cls": ("cls",), "reg": ("reg",), "pose": ("pose3", "pose6")}
-
-
-def known_decoder(task: str):
-    if task.startswith("pose_estimation_6d"):
-        return {"type": "pose", "out": 9}
-    return copy.deepcopy(KNOWN_DECODERS.get(task))
+DECODER_TYPES = tuple(LABEL_KINDS)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -389,7 +378,7 @@ def validate(raw: dict, command: str | None = None, source: str = "<dict>") -> C
                 dec = {"type": "reg", "out": lab.out}
         if dec is None:
             raise UserError(f"{where}.task: {task!r} has no decoder; declare it as model.decoders.{task}: "
-                            f"{{type: cls|reg|pose|mae, out: N}} (known tasks: {sorted(KNOWN_DECODERS)} "
+                            f"{{type: cls|reg|pose|mae, out: N}} (known tasks: {sorted(TASKS)} "
                             f"and pose_estimation_6d_<sensor>)")
         decoders.setdefault(task, dec)
         label_spec = e["label"] if e["label"] is not None else default_label(task)
@@ -400,7 +389,7 @@ def validate(raw: dict, command: str | None = None, source: str = "<dict>") -> C
                 raise UserError(f"{where}.label: required for task {task!r} (a label function name or "
                                 f"{{key: <json key>, kind: cls|reg}})")
         label = get_label_fn(f"{where}.label", label_spec)
-        if label.kind not in LABEL_KIND_FOR_TYPE[dec["type"]]:
+        if label.kind not in LABEL_KINDS[dec["type"]]:
             raise UserError(f"{where}.label: {label.name} gives {label.kind} labels but task {task!r} has a "
                             f"{dec['type']} decoder")
         if dec["type"] == "pose" and (label.kind == "pose3") != (dec["out"] == 3):

@@ -17,7 +17,9 @@ from pathlib import Path
 
 from tacsim.errors import UserError
 from tacsim.t3.config import validate
-from tacsim.t3.data import SplitData, find_shards, get_label_fn
+from tacsim.t3.batches import SplitData
+from tacsim.t3.fota import find_shards
+from tacsim.t3.labels import get_label_fn
 
 
 def find_gantry_datasets(data_root: Path) -> list[dict]:
@@ -58,7 +60,7 @@ def _time_step(raw: dict, n: int = 3) -> float:
     tr.model.train()
     ds = tr.cfg.datasets[0]
     entry = tr.data.train[0]
-    from tacsim.t3.data import BatchDataset
+    from tacsim.t3.batches import BatchDataset
     from tacsim.t3.sampler import eval_specs
 
     spec = eval_specs([entry.split.pairable], [entry.split.is_pair], lambda d, i, rng: entry.split.partner(i, rng),

@@ -17,10 +17,13 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from tacsim.t3.augment import denormalise, to_model_input
-from tacsim.t3.data import BatchDataset, d6_to_matrix, geodesic_deg, make_loader
+from tacsim.errors import UserError
+from tacsim.t3.augment import denormalise
+from tacsim.t3.batches import BatchDataset, make_loader
+from tacsim.t3.labels import d6_to_matrix, geodesic_deg
 from tacsim.t3.model import mae_reconstruction
 from tacsim.t3.sampler import eval_specs
+from tacsim.t3.tasks import forward_loss
 
 EVAL_SEED = 1234
 
@@ -71,24 +74,18 @@ def evaluate(model, cfg, data, device, precision: str = "bf16", max_batches: int
     gen = torch.Generator(device=device)
     for batch in loader:
         if batch.get("error"):
-            from tacsim.errors import UserError
-
             raise UserError(batch["error"])
         d = batch["dataset"]
         ds = cfg.datasets[present[d]]
         norm = data.image_norm[ds.name]
-        x = to_model_input(batch["images"], None, norm["mean"], norm["std"], device)
-        if "images2" in batch:
-            x = (x, to_model_input(batch["images2"], None, norm["mean"], norm["std"], device))
         kind = ds.decoder["type"]
         n = len(batch["images"])
         gen.manual_seed(EVAL_SEED + d)
-        with autocast:
-            out = model(x, encoder=ds.encoder, decoder=ds.task, mask_ratio=mr, generator=gen)
+        loss, out, x, y = forward_loss(model, batch, ds, norm, device, mr, autocast, generator=gen)
         a = acc[d]
         a["n"] += n
+        a["loss"] += float(loss) * n          # the batch's mean loss (the training objective)
         if kind == "mae":
-            a["loss"] += float(out["loss"]) * n
             if recon_dir is not None and recon_images and d not in recon_done:
                 save_recon_grid(x[:recon_images].float(), out["pred"][:recon_images], out["mask"][:recon_images],
                                 norm["mean"], norm["std"],
@@ -97,15 +94,12 @@ def evaluate(model, cfg, data, device, precision: str = "bf16", max_batches: int
                 recon_done.add(d)
             continue
         pred = out["pred"].float()
-        y = batch["target"].to(device)
         if kind == "cls":
-            a["loss"] += float(F.cross_entropy(pred, y, reduction="sum"))
             k = min(5, pred.shape[1])
             topk = pred.topk(k, dim=1).indices
             a["top1"] += int((topk[:, 0] == y).sum())
             a["top5"] += int((topk == y[:, None]).any(1).sum())
         else:
-            a["loss"] += float(F.mse_loss(pred, y, reduction="sum")) / pred.shape[1]
             a["pred"].append(pred.cpu().numpy())
             a["true"].append(y.cpu().numpy())
     for d, a in acc.items():

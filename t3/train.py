@@ -27,18 +27,17 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.distributed as dist
-import torch.nn.functional as F
 import yaml
 from tqdm import tqdm
 
 from tacsim.errors import UserError
 from tacsim.t3 import checkpoint as ckpt
-from tacsim.t3.augment import Geometry, to_model_input
+from tacsim.t3 import tasks
+from tacsim.t3.batches import BatchDataset, make_loader
 from tacsim.t3.config import Config
-from tacsim.t3.data import (BatchDataset, LoaderEntry, SplitData, cached_image_stats, fit_target_norm,
-                            image_size_of, make_loader, tacsim_image_stats)
 from tacsim.t3.model import build_t3
-from tacsim.t3.sampler import MixtureSampler, eval_specs, mixture_weights
+from tacsim.t3.setup import DataSetup
+from tacsim.t3.sampler import MixtureSampler, mixture_weights
 
 
 # ----------------------------------------------------------------------------------------------
@@ -91,135 +90,6 @@ def default_threads(local_world: int = 1) -> int:
 
 
 # ----------------------------------------------------------------------------------------------
-# data set-up: indexes, label checks, image and target normalisation, loader entries
-# ----------------------------------------------------------------------------------------------
-class DataSetup:
-    """The config's datasets made ready for loading: one LoaderEntry per dataset and split.
-
-    Image normalisation is per dataset (its images); target normalisation is per (dataset, task), since one
-    dataset may feed two tasks (e.g. 3D pose and a force regression on the same gantry data)."""
-
-    def __init__(self, cfg: Config, norms: dict | None = None, splits=("train", "val"), log=print,
-                 device_type: str = "cpu"):
-        d, img = cfg.data, cfg.model["img_size"]
-        norms = norms or {}
-        known_images = norms.get("image_norm", {})
-        known_targets = target_table(norms.get("targets", {}))
-        self.specs = cfg.datasets
-        self.train, self.val = [], []
-        self.image_norm, self.targets, self.info = {}, {}, []
-        for ds in cfg.datasets:
-            tr = SplitData(ds.name, ds.path / ds.train_split, ds.label, ds.pair_within) if "train" in splits else None
-            va = None
-            if "val" in splits:
-                if (ds.path / ds.val_split).is_dir():
-                    va = SplitData(ds.name, ds.path / ds.val_split, ds.label, ds.pair_within)
-                else:
-                    log(f"note: dataset {ds.name}: no {ds.val_split}/ split; it is not evaluated")
-            ref = tr if tr is not None else va
-            if ref is None:
-                raise UserError(f"{ds.where}.folder: {ds.path} has no {ds.val_split}/ split to evaluate")
-            ref.check_labels()
-            if ds.image_stats is not None:
-                mean, std, src = ds.image_stats["mean"], ds.image_stats["std"], "config"
-            elif ds.name in known_images:
-                mean, std, src = known_images[ds.name]["mean"], known_images[ds.name]["std"], "checkpoint"
-            else:
-                stats = tacsim_image_stats(ds.path)
-                src = "tacsim metadata"
-                if stats is None:
-                    stats = cached_image_stats(ref, d["image_stats_samples"])
-                    src = f"{min(d['image_stats_samples'], ref.n)} images"
-                mean, std = stats
-            self.image_norm[ds.name] = {"sensor": ds.sensor, "mean": list(mean), "std": list(std)}
-            t = {}
-            if ds.label.kind in ("reg", "pose3", "pose6"):
-                t = self._target_norm(ds, known_targets, tr, cfg.run["seed"])
-                self.targets[(ds.name, ds.task)] = t
-            size_hint = image_size_of(ref)
-            jitter_on_loader = aug_jitter_on_loader(ds.augment, device_type)
-            pose = ds.decoder["type"] == "pose"
-            train_geo = Geometry(img, random_crop=ds.augment["random_crop"] and not pose,
-                                 crop_scale=tuple(ds.augment["crop_scale"]),
-                                 hflip=0.5 if ds.augment["flips"] and not pose else 0.0,
-                                 vflip=0.5 if ds.augment["flips"] and not pose else 0.0)
-            if tr is not None:
-                self.train.append(LoaderEntry(tr, train_geo, ds.augment["jitter"], jitter_on_loader, size_hint,
-                                              t.get("mean"), t.get("std")))
-            self.val.append(None if va is None else
-                            LoaderEntry(va, Geometry(img), None, True, size_hint, t.get("mean"), t.get("std")))
-            self.info.append({"dataset": ds.name, "sensor": ds.sensor, "encoder": ds.encoder, "task": ds.task,
-                              "label": ds.label.name, "train_size": tr.n if tr else None,
-                              "val_size": va.n if va else None, "image_size": list(size_hint),
-                              "image_norm_from": src})
-            n_tr = f"{tr.n} train" if tr else ""
-            n_va = f"{va.n} val" if va else "no val"
-            log(f"dataset {ds.name}: sensor {ds.sensor} -> encoder {ds.encoder}, task {ds.task}, "
-                f"{', '.join(x for x in (n_tr, n_va) if x)}, images {size_hint[1]}x{size_hint[0]}, "
-                f"mean/std from {src}")
-
-    def _target_norm(self, ds, known: dict, tr, seed: int) -> dict:
-        """Target mean/std of (dataset, task): from the checkpoint, else (zero-shot) a checkpoint entry of the same
-        task, else fitted on the train split. Its length must be the decoder's output size."""
-        out = ds.decoder["out"]
-        t = known.get((ds.name, ds.task))
-        if t is not None and len(t["mean"]) != out:
-            raise UserError(f"checkpoint meta targets[{ds.name!r}][{ds.task!r}]: {len(t['mean'])} values, but "
-                            f"decoder {ds.task!r} has {out} outputs")
-        if t is None:
-            same = [(n, e) for (n, task), e in known.items() if task == ds.task and len(e["mean"]) == out]
-            enc = [(n, e) for n, e in same if e.get("encoder") == ds.encoder]
-            if same:    # zero-shot eval of a dataset the checkpoint never saw
-                name, e = (enc or same)[0]
-                t = {**e, "from": f"checkpoint ({name})"}
-        if t is None:
-            fit_on = tr if tr is not None else SplitData(ds.name, ds.path / ds.train_split, ds.label, ds.pair_within)
-            mean, std = fit_target_norm(fit_on, seed=seed)
-            t = {"kind": ds.label.kind, "mean": mean, "std": std, "from": "train split"}
-        if len(t["mean"]) != out or len(t["std"]) != out:
-            raise UserError(f"dataset {ds.name}: target normalisation has {len(t['mean'])} values, decoder "
-                            f"{ds.task!r} has {out} outputs")
-        return {**t, "task": ds.task, "encoder": ds.encoder}
-
-    def target_norm(self, ds) -> dict:
-        return self.targets[(ds.name, ds.task)]
-
-    def meta(self) -> dict:
-        """What a checkpoint stores: image_norm {dataset: ...}, targets {dataset: {task: ...}}, datasets [...]."""
-        targets = {}
-        for (name, task), t in self.targets.items():
-            targets.setdefault(name, {})[task] = t
-        return {"image_norm": self.image_norm, "targets": targets, "datasets": self.info}
-
-
-def target_table(stored: dict) -> dict:
-    """{(dataset, task): entry} from a checkpoint's targets: {dataset: {task: entry}}, or the older
-    {dataset: entry-with-task} (one task per dataset)."""
-    table = {}
-    for name, v in (stored or {}).items():
-        if not isinstance(v, dict):
-            continue
-        if "mean" in v:      # older checkpoints
-            if v.get("task"):
-                table[(name, v["task"])] = v
-            continue
-        for task, e in v.items():
-            if isinstance(e, dict) and "mean" in e and "std" in e:
-                table[(name, task)] = e
-    return table
-
-
-def aug_jitter_on_loader(aug: dict, device_type: str) -> bool:
-    """Where colour jitter runs: in the loader (OpenCV, ~18x faster than batched torch on this CPU) or on
-    the training device (batched torch, the better place on a GPU)."""
-    if aug["jitter_on"] == "loader":
-        return True
-    if aug["jitter_on"] == "device":
-        return False
-    return device_type != "cuda"
-
-
-# ----------------------------------------------------------------------------------------------
 # optimisation pieces
 # ----------------------------------------------------------------------------------------------
 def lr_lambda(warmup: int, total: int, min_ratio: float):
@@ -246,15 +116,6 @@ def param_groups(model, lr: float, weight_decay: float, nontrunk_scale: float):
                            "name": f"{'trunk' if trunk else 'nontrunk'}_{'decay' if decay else 'nodecay'}"}
         groups[key]["params"].append(p)
     return [groups[k] for k in sorted(groups)]
-
-
-def task_loss(kind: str, out: dict, target):
-    if kind == "mae":
-        return out["loss"]
-    pred = out["pred"].float()
-    if kind == "cls":
-        return F.cross_entropy(pred, target)
-    return F.mse_loss(pred, target)
 
 
 def step_seed(seed: int, step: int, micro: int, rank: int) -> int:
@@ -444,25 +305,11 @@ class Trainer:
             return torch.autocast(self.device.type, dtype=torch.bfloat16)
         return contextlib.nullcontext()
 
-    def _inputs(self, batch, entry_list):
-        """uint8 batch -> model input on the device (colour jitter here when not done in the loader)."""
-        d = batch["dataset"]
-        name = self.cfg.datasets[d].name
-        norm = self.data.image_norm[name]
-        x = to_model_input(batch["images"], batch.get("jitter"), norm["mean"], norm["std"], self.device)
-        if "images2" in batch:
-            x = (x, to_model_input(batch["images2"], batch.get("jitter"), norm["mean"], norm["std"], self.device))
-        return x
-
-    def forward_loss(self, module, batch, entries):
+    def forward_loss(self, module, batch):
         ds = self.cfg.datasets[batch["dataset"]]
-        x = self._inputs(batch, entries)
-        target = batch.get("target")
-        if target is not None:
-            target = target.to(self.device, non_blocking=True)
-        with self._autocast():
-            out = module(x, encoder=ds.encoder, decoder=ds.task, mask_ratio=self.cfg.train["mask_ratio"])
-        return task_loss(ds.decoder["type"], out, target), out, x
+        loss, out, x, _ = tasks.forward_loss(module, batch, ds, self.data.image_norm[ds.name], self.device,
+                                             self.cfg.train["mask_ratio"], self._autocast())
+        return loss, out, x
 
     def _take(self, it):
         batch = next(it)
@@ -482,9 +329,8 @@ class Trainer:
 
     def train_state(self, step: int, sampler_state: dict) -> dict:
         return {"step": step, "optimizer": self.optimizer.state_dict(), "scheduler": self.scheduler.state_dict(),
-                "sampler": sampler_state, "world_size": self.dist.world, "seed": self.cfg.run["seed"],
+                "sampler": sampler_state, "world_size": self.dist.world,
                 "unfrozen": bool(self.frozen_parts) and not self.is_frozen_now(),
-                "rng": {"torch": torch.get_rng_state(), "numpy": np.random.get_state()},
                 "corrupt": self.corrupt}
 
     def is_frozen_now(self) -> bool:
@@ -550,7 +396,7 @@ class Trainer:
             torch.manual_seed(step_seed(self.cfg.run["seed"], step, micro, self.dist.rank))
             sync = micro == len(batches) - 1 or not self.dist.enabled
             with (contextlib.nullcontext() if sync else self.ddp.no_sync()):
-                loss, _, _ = self.forward_loss(self.ddp, batch, self.data.train)
+                loss, _, _ = self.forward_loss(self.ddp, batch)
                 (loss / len(batches)).backward()
             value = float(loss.detach())
             step_loss += value / len(batches)

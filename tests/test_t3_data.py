@@ -6,8 +6,9 @@ import torch
 from test_t3_data_shards import draw, encode, write_dataset, write_split
 from tacsim.errors import UserError
 from tacsim.t3 import augment as A
-from tacsim.t3.data import (LABELS, BatchDataset, LoaderEntry, MissingLabel, SplitData, d6_to_matrix, geodesic_deg,
-                            get_label_fn, index_split, make_loader, pose_target, quat_to_matrix)
+from tacsim.t3.batches import BatchDataset, LoaderEntry, SplitData, make_loader
+from tacsim.t3.fota import index_split
+from tacsim.t3.labels import LABELS, MissingLabel, d6_to_matrix, geodesic_deg, get_label_fn, pose_target, quat_to_matrix
 from tacsim.t3.sampler import MixtureSampler, eval_specs, mixture_weights
 
 

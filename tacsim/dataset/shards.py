@@ -149,6 +149,31 @@ def list_shards(split_dir):
     return [p for _, p in sorted(found)]
 
 
+def split_key(member_name):
+    """(key, extension) of a tar member by webdataset's rule: the key is the path up to the first dot of the
+    basename, the extension the rest (lower-cased); (None, None) for a name without a dot."""
+    head, _, base = member_name.rpartition("/")
+    k, dot, ext = base.partition(".")
+    if not dot or not k:
+        return None, None
+    return (f"{head}/{k}" if head else k), ext.lower()
+
+
+def image_moments(jpg):
+    """Per-channel [pixels, sum, sum of squares] (RGB, 0-1 scale) of one encoded image, shape [3, 3]; the
+    dataset's img_norm is moments_to_stats of their sum."""
+    from PIL import Image
+
+    px = np.asarray(Image.open(io.BytesIO(jpg)).convert("RGB"), dtype=np.float64).reshape(-1, 3) / 255.0
+    return np.array([[len(px)] * 3, px.sum(0), (px * px).sum(0)])
+
+
+def moments_to_stats(acc):
+    """(mean, std) per channel from summed image_moments."""
+    mean = acc[1] / acc[0]
+    return mean, np.sqrt(np.maximum(acc[2] / acc[0] - mean * mean, 0.0))
+
+
 def iter_samples(shard_path):
     """(key, {extension: bytes}) for each sample of a shard, in tar order (webdataset's grouping rule:
     a sample is a run of members sharing the name before the first dot)."""
@@ -349,10 +374,8 @@ class DatasetWriter:
                         raise ValueError(f"{self.dir}: duplicate sample key {key!r} (chunk {chunk_id})")
                     seen.add(key)
                     if split == "train" and index in stats_every:
-                        img = np.asarray(Image.open(io.BytesIO(jpg)).convert("RGB"), dtype=np.float64) / 255.0
-                        sizes.add(img.shape[:2])
-                        px = img.reshape(-1, 3)
-                        acc += [[len(px)] * 3, px.sum(0), (px * px).sum(0)]
+                        sizes.add(Image.open(io.BytesIO(jpg)).size[::-1])
+                        acc += image_moments(jpg)
                     index += 1
                     if sink is None:
                         sink = ShardSink(split_dir / f"data-{written:06d}.tar")
@@ -388,8 +411,7 @@ class DatasetWriter:
                 "splits": {s: {"count": counts[s], "shards": shards_per_split[s]} for s in SPLITS},
                 "shard_size": self.shard_size}
         if acc[0, 0] > 0:
-            mean = acc[1] / acc[0]
-            std = np.sqrt(np.maximum(acc[2] / acc[0] - mean * mean, 0.0))
+            mean, std = moments_to_stats(acc)
             meta["img_norm"] = {"mean": [round(float(v), 5) for v in mean], "std": [round(float(v), 5) for v in std],
                                 "images": len(stats_every), "split": "train", "scale": "RGB, 0-1 (ToTensor)",
                                 "sampling": f"evenly spaced over the split, up to {STATS_IMAGES}"}

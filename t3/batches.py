@@ -1,0 +1,235 @@
+"""Batches: one split of one configured dataset (samples, labels, pose partners), target statistics, and the
+map-style dataset whose items are whole batches, served by one DataLoader for every dataset of a run.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from tacsim.errors import UserError
+from tacsim.t3.fota import SampleReader, decode_image, index_split
+from tacsim.t3.labels import LabelFn, MissingLabel, pose_target
+
+
+# ----------------------------------------------------------------------------------------------
+# one split of one dataset
+# ----------------------------------------------------------------------------------------------
+class SplitData:
+    """One split of one configured dataset: index + reader + label function (+ pairing groups)."""
+
+    def __init__(self, name: str, split_dir: Path, label: LabelFn, pair_within: str | None = None,
+                 use_cache: bool = True):
+        self.name = name
+        self.index = index_split(split_dir, use_cache=use_cache)
+        self.reader = SampleReader(self.index)
+        self.label = label
+        self.pair_within = pair_within
+        self.n = len(self.index)
+        self.is_pair = label.kind in ("pose3", "pose6")
+        self.groups = None          # per sample group id (pairing only within a group)
+        self.pairable = np.arange(self.n)
+        if self.is_pair:
+            if self.n < 2:
+                raise UserError(f"dataset {name}: {split_dir} has {self.n} sample; pose pairs need at least 2")
+            if pair_within:
+                values = [self.labels(i).get(pair_within) for i in range(self.n)]
+                if any(v is None for v in values):
+                    i = next(i for i, v in enumerate(values) if v is None)
+                    raise UserError(f"dataset {name}: pair_within key {pair_within!r} missing in "
+                                    f"{self.reader.where(i)}")
+                _, self.groups = np.unique(np.asarray([str(v) for v in values]), return_inverse=True)
+                sizes = np.bincount(self.groups)
+                self.pairable = np.flatnonzero(sizes[self.groups] >= 2)
+                self._members = [np.flatnonzero(self.groups == g) for g in range(len(sizes))]
+                if len(self.pairable) == 0:
+                    raise UserError(f"dataset {name}: no two samples share a {pair_within!r} value to pair")
+
+    def __len__(self):
+        return self.n
+
+    def labels(self, i: int) -> dict:
+        return self.reader.labels(i)
+
+    def label_of(self, i: int, meta: dict | None = None):
+        meta = self.labels(i) if meta is None else meta
+        try:
+            return self.label(meta)
+        except MissingLabel as e:
+            what = f"label key {e.key!r} " + (e.detail if e.detail else "missing")
+            raise UserError(f"dataset {self.name}: {what} in {self.reader.where(i)} "
+                            f"(label function {self.label.name} reads {list(self.label.keys)})")
+
+    def partner(self, i: int, rng: np.random.Generator) -> int:
+        """A different sample of the same dataset (and group) to pair with sample i; never i itself."""
+        if self.groups is not None:
+            members = self._members[self.groups[i]]
+            j = int(members[rng.integers(len(members) - 1)])
+            return j if j != i else int(members[-1])
+        j = int(rng.integers(self.n - 1))
+        return j + 1 if j >= i else j
+
+    def check_labels(self, n_classes: int | None = None, n: int = 8):
+        """Fail early (naming dataset and key) when the first samples lack the label keys or hold a class id
+        outside the decoder's n_classes."""
+        if self.label.kind == "none":
+            return
+        n_classes = n_classes or self.label.out
+        for i in np.linspace(0, self.n - 1, min(n, self.n)).astype(int):
+            v = self.label_of(int(i))
+            if self.label.kind == "cls" and n_classes is not None and not 0 <= v < n_classes:
+                raise UserError(f"dataset {self.name}: class {v} out of range 0..{n_classes - 1} in "
+                                f"{self.reader.where(int(i))} (label function {self.label.name})")
+
+
+
+# ----------------------------------------------------------------------------------------------
+# target statistics
+# ----------------------------------------------------------------------------------------------
+def fit_target_norm(split: SplitData, n: int = 2000, seed: int = 0):
+    """Mean/std of the training targets (pose pairs or regression values) from up to n train samples."""
+    rng = np.random.default_rng(seed)
+    kind = split.label.kind
+    values = []
+    picks = rng.choice(split.pairable, size=min(n, len(split.pairable)), replace=False)
+    for i in picks:
+        i = int(i)
+        if kind in ("pose3", "pose6"):
+            j = split.partner(i, rng)
+            values.append(pose_target(kind, np.asarray(split.label_of(i)), np.asarray(split.label_of(j))))
+        else:
+            values.append(np.asarray(split.label_of(i), float))
+    v = np.stack(values)
+    std = v.std(0)
+    std = np.where(std < 1e-6, 1.0, std)  # a constant output is left unscaled
+    return v.mean(0).tolist(), std.tolist()
+
+
+# ----------------------------------------------------------------------------------------------
+# whole batches for the DataLoader
+# ----------------------------------------------------------------------------------------------
+@dataclass
+class LoaderEntry:
+    """Everything a worker needs to turn a BatchSpec of one dataset into tensors."""
+    split: SplitData
+    geometry: object                 # augment.Geometry
+    jitter: dict | None              # jitter ranges, None = off
+    jitter_on_loader: bool           # colour jitter in the worker (cv2) instead of on the device
+    size_hint: tuple                 # (H, W) of the dataset's images
+    target_mean: list | None = None  # target normalisation (reg/pose)
+    target_std: list | None = None
+
+
+def image_size_of(split: SplitData) -> tuple:
+    for i in range(min(split.n, 20)):
+        img = decode_image(split.reader.image_bytes(i))
+        if img is not None:
+            return img.shape[:2]
+    raise UserError(f"dataset {split.name}: none of the first {min(split.n, 20)} images decode")
+
+
+class BatchDataset:
+    """Map-style dataset whose items are whole batches: dataset[BatchSpec] -> dict of tensors.
+    A corrupt image is replaced by another sample of the same dataset and reported in `corrupt`;
+    bad labels come back as `error` (re-raised as UserError by the trainer, without a worker traceback)."""
+
+    MAX_REPLACE = 20
+
+    def __init__(self, entries: list[LoaderEntry]):
+        self.entries = entries
+
+    def _view(self, e: LoaderEntry, i: int, rng, corrupt: list):
+        from tacsim.t3.augment import load_view
+
+        img = load_view(e.split.reader.image_bytes(i), e.size_hint, e.geometry, rng)
+        if img is None:
+            corrupt.append(e.split.reader.where(i))
+        return img
+
+    def _load_one(self, e: LoaderEntry, i: int, j, rng, corrupt: list):
+        """(image, image2 or None, label) of sample i (paired with j), replacing corrupt images."""
+        split = e.split
+        for _ in range(self.MAX_REPLACE):
+            img = self._view(e, i, rng, corrupt)
+            img2 = None
+            if img is not None and j is not None:
+                img2 = self._view(e, j, rng, corrupt)
+            if img is not None and (j is None or img2 is not None):
+                if j is None:
+                    return img, None, split.label_of(i)
+                return img, img2, pose_target(split.label.kind, np.asarray(split.label_of(i)),
+                                              np.asarray(split.label_of(j)))
+            i = int(split.pairable[rng.integers(len(split.pairable))])
+            j = split.partner(i, rng) if j is not None else None
+        raise UserError(f"dataset {split.name}: {self.MAX_REPLACE} corrupt images in a row "
+                        f"(last: {corrupt[-1]}); check the dataset with `tacsim check`")
+
+    def __getitem__(self, spec):
+        import torch
+
+        from tacsim.t3.augment import jitter_uint8, sample_jitter
+
+        e = self.entries[spec.dataset]
+        rng = np.random.default_rng(list(spec.aug_seed))
+        n = len(spec.indices)
+        jitter = sample_jitter(n, e.jitter, rng)
+        corrupt: list = []
+        imgs, imgs2, labels = [], [], []
+        try:
+            for b in range(n):
+                j = None if spec.partners is None else int(spec.partners[b])
+                img, img2, label = self._load_one(e, int(spec.indices[b]), j, rng, corrupt)
+                if e.jitter_on_loader:
+                    img = jitter_uint8(img, jitter, b)
+                    img2 = None if img2 is None else jitter_uint8(img2, jitter, b)
+                imgs.append(img)
+                if img2 is not None:
+                    imgs2.append(img2)
+                labels.append(label)
+        except UserError as err:
+            return {"error": str(err), "dataset": spec.dataset, "state": spec.state, "batch": spec.batch}
+
+        def stack(lst):
+            return torch.from_numpy(np.stack(lst)).permute(0, 3, 1, 2).contiguous()
+
+        out = {"dataset": spec.dataset, "images": stack(imgs), "state": spec.state, "batch": spec.batch,
+               "corrupt": corrupt, "jitter": None if e.jitter_on_loader else jitter, "error": None}
+        if imgs2:
+            out["images2"] = stack(imgs2)
+        kind = e.split.label.kind
+        if kind == "cls":
+            out["target"] = torch.as_tensor(labels, dtype=torch.long)
+        elif kind in ("reg", "pose3", "pose6"):
+            y = np.asarray(labels, np.float64).reshape(n, -1)
+            if e.target_mean is not None:
+                y = (y - np.asarray(e.target_mean)) / np.asarray(e.target_std)
+            out["target"] = torch.as_tensor(y, dtype=torch.float32)
+        return out
+
+
+def _identity(batch):
+    return batch
+
+
+def _worker_init(_):
+    cv2.setNumThreads(1)   # one decode thread per worker; the workers are the parallelism
+
+
+def make_loader(dataset: BatchDataset, specs, workers: int, prefetch: int = 2, pin_memory: bool = False):
+    """One DataLoader for all datasets: items are whole batches, so batch_size=None."""
+    import torch
+
+    kw = {"num_workers": workers, "batch_size": None, "sampler": specs, "pin_memory": pin_memory,
+          "collate_fn": _identity}
+    if workers > 0:
+        # workers come from a fork server, not a fork of this process: forking after torch's OpenMP pool ran
+        # (a second loader in one process, e.g. fine-tuning right after pre-training) hung the workers
+        import multiprocessing as mp
+
+        ctx = mp.get_context("forkserver")
+        ctx.set_forkserver_preload(["torch", "cv2", "tacsim.t3.batches", "tacsim.t3.augment"])
+        kw.update(prefetch_factor=prefetch, worker_init_fn=_worker_init, persistent_workers=False,
+                  multiprocessing_context=ctx)
+    return torch.utils.data.DataLoader(dataset, **kw)

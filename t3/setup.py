@@ -1,0 +1,139 @@
+"""Data set-up: a config's datasets made ready for loading (indexes, label checks, image and target
+normalisation, one LoaderEntry per dataset and split) and what of it a checkpoint keeps.
+
+    data = DataSetup(cfg, norms=checkpoint_meta)   # normalisation reused from the checkpoint where it has it
+    data.train, data.val                           # LoaderEntry lists in config order (val: None = no split)
+"""
+from __future__ import annotations
+
+from tacsim.errors import UserError
+from tacsim.t3.augment import Geometry
+from tacsim.t3.batches import LoaderEntry, SplitData, fit_target_norm, image_size_of
+from tacsim.t3.config import Config
+from tacsim.t3.fota import image_stats, tacsim_image_stats
+
+
+class DataSetup:
+    """The config's datasets made ready for loading: one LoaderEntry per dataset and split.
+
+    Image normalisation is per dataset (its images); target normalisation is per (dataset, task), since one
+    dataset may feed two tasks (e.g. 3D pose and a force regression on the same gantry data)."""
+
+    def __init__(self, cfg: Config, norms: dict | None = None, splits=("train", "val"), log=print,
+                 device_type: str = "cpu"):
+        d, img = cfg.data, cfg.model["img_size"]
+        norms = norms or {}
+        known_images = norms.get("image_norm", {})
+        known_targets = target_table(norms.get("targets", {}))
+        self.specs = cfg.datasets
+        self.train, self.val = [], []
+        self.image_norm, self.targets, self.info = {}, {}, []
+        for ds in cfg.datasets:
+            tr = SplitData(ds.name, ds.path / ds.train_split, ds.label, ds.pair_within) if "train" in splits else None
+            va = None
+            if "val" in splits:
+                if (ds.path / ds.val_split).is_dir():
+                    va = SplitData(ds.name, ds.path / ds.val_split, ds.label, ds.pair_within)
+                else:
+                    log(f"note: dataset {ds.name}: no {ds.val_split}/ split; it is not evaluated")
+            ref = tr if tr is not None else va
+            if ref is None:
+                raise UserError(f"{ds.where}.folder: {ds.path} has no {ds.val_split}/ split to evaluate")
+            ref.check_labels(ds.decoder.get("out"))
+            if ds.image_stats is not None:
+                mean, std, src = ds.image_stats["mean"], ds.image_stats["std"], "config"
+            elif ds.name in known_images:
+                mean, std, src = known_images[ds.name]["mean"], known_images[ds.name]["std"], "checkpoint"
+            else:
+                stats = tacsim_image_stats(ds.path)
+                src = "tacsim metadata"
+                if stats is None:
+                    stats = image_stats(ref.index, d["image_stats_samples"])
+                    src = f"{min(d['image_stats_samples'], ref.n)} images"
+                mean, std = stats
+            self.image_norm[ds.name] = {"sensor": ds.sensor, "mean": list(mean), "std": list(std)}
+            t = {}
+            if ds.label.kind in ("reg", "pose3", "pose6"):
+                t = self._target_norm(ds, known_targets, tr, cfg.run["seed"])
+                self.targets[(ds.name, ds.task)] = t
+            size_hint = image_size_of(ref)
+            jitter_on_loader = aug_jitter_on_loader(ds.augment, device_type)
+            pose = ds.decoder["type"] == "pose"
+            train_geo = Geometry(img, random_crop=ds.augment["random_crop"] and not pose,
+                                 crop_scale=tuple(ds.augment["crop_scale"]),
+                                 hflip=0.5 if ds.augment["flips"] and not pose else 0.0,
+                                 vflip=0.5 if ds.augment["flips"] and not pose else 0.0)
+            if tr is not None:
+                self.train.append(LoaderEntry(tr, train_geo, ds.augment["jitter"], jitter_on_loader, size_hint,
+                                              t.get("mean"), t.get("std")))
+            self.val.append(None if va is None else
+                            LoaderEntry(va, Geometry(img), None, True, size_hint, t.get("mean"), t.get("std")))
+            self.info.append({"dataset": ds.name, "sensor": ds.sensor, "encoder": ds.encoder, "task": ds.task,
+                              "label": ds.label.name, "train_size": tr.n if tr else None,
+                              "val_size": va.n if va else None, "image_size": list(size_hint),
+                              "image_norm_from": src})
+            n_tr = f"{tr.n} train" if tr else ""
+            n_va = f"{va.n} val" if va else "no val"
+            log(f"dataset {ds.name}: sensor {ds.sensor} -> encoder {ds.encoder}, task {ds.task}, "
+                f"{', '.join(x for x in (n_tr, n_va) if x)}, images {size_hint[1]}x{size_hint[0]}, "
+                f"mean/std from {src}")
+
+    def _target_norm(self, ds, known: dict, tr, seed: int) -> dict:
+        """Target mean/std of (dataset, task): from the checkpoint, else (zero-shot) a checkpoint entry of the same
+        task, else fitted on the train split. Its length must be the decoder's output size."""
+        out = ds.decoder["out"]
+        t = known.get((ds.name, ds.task))
+        if t is not None and len(t["mean"]) != out:
+            raise UserError(f"checkpoint meta targets[{ds.name!r}][{ds.task!r}]: {len(t['mean'])} values, but "
+                            f"decoder {ds.task!r} has {out} outputs")
+        if t is None:
+            same = [(n, e) for (n, task), e in known.items() if task == ds.task and len(e["mean"]) == out]
+            enc = [(n, e) for n, e in same if e.get("encoder") == ds.encoder]
+            if same:    # zero-shot eval of a dataset the checkpoint never saw
+                name, e = (enc or same)[0]
+                t = {**e, "from": f"checkpoint ({name})"}
+        if t is None:
+            fit_on = tr if tr is not None else SplitData(ds.name, ds.path / ds.train_split, ds.label, ds.pair_within)
+            mean, std = fit_target_norm(fit_on, seed=seed)
+            t = {"kind": ds.label.kind, "mean": mean, "std": std, "from": "train split"}
+        if len(t["mean"]) != out or len(t["std"]) != out:
+            raise UserError(f"dataset {ds.name}: target normalisation has {len(t['mean'])} values, decoder "
+                            f"{ds.task!r} has {out} outputs")
+        return {**t, "task": ds.task, "encoder": ds.encoder}
+
+    def target_norm(self, ds) -> dict:
+        return self.targets[(ds.name, ds.task)]
+
+    def meta(self) -> dict:
+        """What a checkpoint stores: image_norm {dataset: ...}, targets {dataset: {task: ...}}, datasets [...]."""
+        targets = {}
+        for (name, task), t in self.targets.items():
+            targets.setdefault(name, {})[task] = t
+        return {"image_norm": self.image_norm, "targets": targets, "datasets": self.info}
+
+
+def target_table(stored: dict) -> dict:
+    """{(dataset, task): entry} from a checkpoint's targets: {dataset: {task: entry}}, or the older
+    {dataset: entry-with-task} (one task per dataset)."""
+    table = {}
+    for name, v in (stored or {}).items():
+        if not isinstance(v, dict):
+            continue
+        if "mean" in v:      # older checkpoints
+            if v.get("task"):
+                table[(name, v["task"])] = v
+            continue
+        for task, e in v.items():
+            if isinstance(e, dict) and "mean" in e and "std" in e:
+                table[(name, task)] = e
+    return table
+
+
+def aug_jitter_on_loader(aug: dict, device_type: str) -> bool:
+    """Where colour jitter runs: in the loader (OpenCV, ~18x faster than batched torch on this CPU) or on
+    the training device (batched torch, the better place on a GPU)."""
+    if aug["jitter_on"] == "loader":
+        return True
+    if aug["jitter_on"] == "device":
+        return False
+    return device_type != "cuda"
