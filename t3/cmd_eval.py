@@ -23,7 +23,7 @@ def evaluate_checkpoint(cfg, checkpoint, max_batches=None, log=None):
 
     from tacsim.t3 import checkpoint as ckpt
     from tacsim.t3.evaluate import evaluate
-    from tacsim.t3.train import DataSetup
+    from tacsim.t3.setup import DataSetup
 
     log = log or (lambda m: print(m, file=sys.stderr))
     model, meta, report = ckpt.load_any(checkpoint, size=cfg.model["size"], img_size=cfg.model["img_size"])
