@@ -8,6 +8,7 @@ COMMANDS = {
     "finetune": ("tacsim.t3.cmd_train", "fine-tune T3 on one sensor-task pair from a YAML config"),
     "eval": ("tacsim.t3.cmd_eval", "evaluate a checkpoint on a config's val splits"),
     "encode": ("tacsim.t3.cmd_encode", "embed tactile images with a checkpoint (for a downstream policy)"),
+    "attention": ("tacsim.t3.cmd_attention", "attention-rollout maps of a checkpoint over tactile images (PNGs)"),
     "info": ("tacsim.t3.cmd_info", "size, sensors, tasks and parameter counts of a checkpoint"),
 }
 

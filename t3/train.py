@@ -24,6 +24,7 @@ import sys
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
 import torch.distributed as dist
@@ -36,6 +37,7 @@ from tacsim.t3 import tasks
 from tacsim.t3.batches import BatchDataset, make_loader
 from tacsim.t3.config import Config
 from tacsim.t3.model import build_t3
+from tacsim.t3.plots import loss_curve
 from tacsim.t3.setup import DataSetup
 from tacsim.t3.sampler import MixtureSampler, mixture_weights
 
@@ -385,7 +387,39 @@ class Trainer:
                     self.record(step, "val", r["dataset"], r["task"], k, float(v))
         if final:
             self.log(format_table(rows, title=f"evaluation at step {step} (val splits)"))
+        self._log_images(step)
         return rows
+
+    def _log_images(self, step: int, n: int = 4):
+        """TensorBoard images: this step's MAE grids (original | masked | reconstruction) and attention-rollout
+        panels (image | encoder | encoder+trunk) of the first n val images of each dataset."""
+        if self.tb is None:
+            return
+        from tacsim.t3.attention import attention_panels
+        from tacsim.t3.augment import Geometry, load_view, to_model_input
+
+        for png in sorted((self.run_dir / "recon").glob(f"step_{step:07d}_*.png")):
+            img = cv2.cvtColor(cv2.imread(str(png)), cv2.COLOR_BGR2RGB)
+            self.tb.add_image(f"recon/{png.stem[len(f'step_{step:07d}_'):]}", img, step, dataformats="HWC")
+        done = set()
+        was_training = self.model.training
+        self.model.eval()
+        for ds, entry in zip(self.cfg.datasets, self.data.val):
+            if entry is None or ds.name in done:
+                continue
+            done.add(ds.name)
+            rng = np.random.default_rng(0)
+            views = [load_view(entry.split.reader.image_bytes(i), entry.size_hint, Geometry(self.cfg.model["img_size"]), rng)
+                     for i in range(min(n, entry.split.n))]
+            views = [v for v in views if v is not None]
+            if not views:
+                continue
+            norm = self.data.image_norm[ds.name]
+            x = to_model_input(torch.from_numpy(np.stack(views)).permute(0, 3, 1, 2), None, norm["mean"], norm["std"],
+                               self.device)
+            panels = attention_panels(self.model, x, ds.encoder, norm["mean"], norm["std"])
+            self.tb.add_image(f"attention/{ds.name}", np.concatenate(list(panels), axis=0), step, dataformats="HWC")
+        self.model.train(was_training)
 
     def train_step(self, step: int, batches: list):
         """One optimizer step over len(batches) accumulated micro-batches -> (loss, [(dataset, loss)], grad norm)."""
@@ -483,6 +517,10 @@ class Trainer:
                          f"{self.corrupt[0]}")
             if rows is not None:
                 (self.run_dir / "eval.json").write_text(json.dumps(rows, indent=1))
+            if self.tb is not None:
+                self._csv_file.flush()
+                loss_curve(self.run_dir / "metrics.csv", self.run_dir / "loss_curve.png",
+                           f"{self.cfg.run['name']} ({t['phase']})")
             if finished and t.get("export_original"):
                 ckpt.export_original(self.model, self.run_dir / "final_original")
                 self.log(f"exported the original component layout to {self.run_dir / 'final_original'}")

@@ -41,6 +41,9 @@ def test_three_phases_end_to_end(root, tmp_path):
     assert {r["dataset"] for r in s1["eval"]} == {"gantry_svelte", "gantry_mini"}
     assert len(list((tmp_path / "p1" / "recon").glob("*.png"))) == 2
     assert (tmp_path / "p1" / "metrics.csv").exists() and list((tmp_path / "p1" / "tb").glob("events.*"))
+    assert (tmp_path / "p1" / "loss_curve.png").stat().st_size > 1000
+    tags = _tb_image_tags(tmp_path / "p1" / "tb")
+    assert {"recon/gantry_svelte", "recon/gantry_mini", "attention/gantry_svelte", "attention/gantry_mini"} <= tags
 
     # phase II: multi-task from I (classification, 3D pose within probe, a force regressor)
     raw = config(root, tmp_path / "p2", [
@@ -231,3 +234,11 @@ def test_multi_output_regression_label(root, tmp_path, capsys):
         raw2["data"]["datasets"][0]["label"] = bad
         with pytest.raises(UserError, match=msg):
             validate(raw2)
+
+
+def _tb_image_tags(tb_dir) -> set:
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(str(tb_dir), size_guidance={"images": 0})
+    acc.Reload()
+    return set(acc.Tags()["images"])
