@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from test_t3_data_shards import draw, encode
+from t3_shards import draw, encode
 from tacsim.t3.attention import attention_rollout, block_attention
 from tacsim.t3.checkpoint import save_checkpoint
 from tacsim.t3.cli import main as t3_main
