@@ -21,9 +21,13 @@ class SplitData:
     """One split of one configured dataset: index + reader + label function (+ pairing groups)."""
 
     def __init__(self, name: str, split_dir: Path, label: LabelFn, pair_within: str | None = None,
-                 use_cache: bool = True):
+                 use_cache: bool = True, limit: int | None = None, seed: int = 0):
         self.name = name
         self.index = index_split(split_dir, use_cache=use_cache)
+        if limit is not None and limit < len(self.index):
+            # a seeded random subset (the label budget of a few-shot run), kept in shard order
+            rows = np.sort(np.random.default_rng([seed, 7]).choice(len(self.index), limit, replace=False))
+            self.index = self.index.take(rows)
         self.reader = SampleReader(self.index)
         self.label = label
         self.pair_within = pair_within

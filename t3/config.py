@@ -46,6 +46,7 @@ DATASET_SCHEMA = {
     "weight": ((int, float, type(None)), None),
     "pair_within": ((str, type(None)), None),
     "train_split": (str, "train"),
+    "train_limit": ((int, type(None)), None),
     "val_split": (str, "val"),
     "image_stats": ((dict, type(None)), None),
     "augment": ((dict, type(None)), None),
@@ -208,6 +209,7 @@ class DatasetSpec:
     image_stats: dict | None
     augment: dict          # merged: global augment + this dataset's overrides
     where: str             # dotted path for messages
+    train_limit: int | None = None   # train on a seeded random subset of this many samples
 
 
 @dataclass
@@ -403,6 +405,8 @@ def validate(raw: dict, command: str | None = None, source: str = "<dict>") -> C
                             f"{dec['out']}")
         if e["pair_within"] and dec["type"] != "pose":
             raise UserError(f"{where}.pair_within: only for pose tasks (task {task!r} is {dec['type']})")
+        if e["train_limit"] is not None and e["train_limit"] < 2:
+            raise UserError(f"{where}.train_limit: {e['train_limit']}; must be at least 2 (train samples used)")
         if e["weight"] is not None and e["weight"] <= 0:
             raise UserError(f"{where}.weight: {e['weight']}; must be > 0")
         stats = e["image_stats"]
@@ -430,7 +434,8 @@ def validate(raw: dict, command: str | None = None, source: str = "<dict>") -> C
                                 f"give it another name")
             names[key] = where
             datasets.append(DatasetSpec(name, folder, sensor, encoder, task, dec, label, e["weight"],
-                                        e["pair_within"], e["train_split"], e["val_split"], stats, aug, where))
+                                        e["pair_within"], e["train_split"], e["val_split"], stats, aug, where,
+                                        e["train_limit"]))
 
     # --- phase rules ---
     if t["phase"] == "mae":

@@ -49,6 +49,12 @@ class SplitIndex:
     def __len__(self):
         return len(self.shard)
 
+    def take(self, rows) -> "SplitIndex":
+        """The index of a subset of the samples (rows in order), e.g. the first labels of a label-count curve."""
+        rows = np.asarray(rows, np.int64)
+        return SplitIndex(self.split_dir, self.shards, self.shard[rows], self.img_off[rows], self.img_len[rows],
+                          self.json_off[rows], self.json_len[rows], len(rows))
+
 
 def _fingerprint(shards: list[Path]) -> str:
     h = hashlib.sha1()

@@ -29,7 +29,8 @@ class DataSetup:
         self.train, self.val = [], []
         self.image_norm, self.targets, self.info = {}, {}, []
         for ds in cfg.datasets:
-            tr = SplitData(ds.name, ds.path / ds.train_split, ds.label, ds.pair_within) if "train" in splits else None
+            tr = (SplitData(ds.name, ds.path / ds.train_split, ds.label, ds.pair_within, limit=ds.train_limit,
+                            seed=cfg.run["seed"]) if "train" in splits else None)
             va = None
             if "val" in splits:
                 if (ds.path / ds.val_split).is_dir():
@@ -93,7 +94,8 @@ class DataSetup:
                 name, e = (enc or same)[0]
                 t = {**e, "from": f"checkpoint ({name})"}
         if t is None:
-            fit_on = tr if tr is not None else SplitData(ds.name, ds.path / ds.train_split, ds.label, ds.pair_within)
+            fit_on = tr if tr is not None else SplitData(ds.name, ds.path / ds.train_split, ds.label, ds.pair_within,
+                                                         limit=ds.train_limit, seed=seed)
             mean, std = fit_target_norm(fit_on, seed=seed)
             t = {"kind": ds.label.kind, "mean": mean, "std": std, "from": "train split"}
         if len(t["mean"]) != out or len(t["std"]) != out:

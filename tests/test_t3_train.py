@@ -242,3 +242,19 @@ def _tb_image_tags(tb_dir) -> set:
     acc = EventAccumulator(str(tb_dir), size_guidance={"images": 0})
     acc.Reload()
     return set(acc.Tags()["images"])
+
+
+def test_train_limit_trains_on_a_seeded_subset(root, tmp_path):
+    from tacsim.t3.setup import DataSetup
+
+    ds = {"folder": "gantry_svelte", "sensor": "svelte", "task": "cls_cnc", "train_limit": 10}
+    a = DataSetup(validate(config(root, tmp_path / "a", [ds], phase="finetune")), log=lambda m: None)
+    b = DataSetup(validate(config(root, tmp_path / "b", [ds], phase="finetune")), log=lambda m: None)
+    (tr,), (va,) = a.train, a.val
+    assert tr.split.n == 10 and va.split.n == 24
+    assert np.array_equal(tr.split.index.img_off, b.train[0].split.index.img_off)      # same seed, same subset
+    full = DataSetup(validate(config(root, tmp_path / "c", [{**ds, "train_limit": None}], phase="finetune")),
+                     log=lambda m: None).train[0].split
+    assert set(tr.split.index.img_off) < set(full.index.img_off)
+    assert [tr.split.label_of(i) for i in range(10)] == [
+        full.label_of(int(np.flatnonzero(full.index.img_off == o)[0])) for o in tr.split.index.img_off]
