@@ -35,6 +35,7 @@ TRUNK_LN_EPS = 1e-5
 
 DECODER_TYPES = ("mae", "cls", "reg", "pose")
 POOLS = ("cls", "mean", "both")
+MASK_RATIO_RANGE = (0.0, 1.0)   # allowed: lo <= mask_ratio < hi (the config checks the same rule)
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -171,7 +172,7 @@ class Encoder(nn.Module):
 
 def random_masking(tokens: torch.Tensor, mask_ratio: float, generator: torch.Generator | None = None):
     """Keep a random (1 - mask_ratio) share of each sample's patch tokens. mask: 1 = hidden, 0 = kept."""
-    if not 0.0 <= float(mask_ratio) < 1.0:
+    if not MASK_RATIO_RANGE[0] <= float(mask_ratio) < MASK_RATIO_RANGE[1]:
         raise UserError(f"mask_ratio={mask_ratio!r}: allowed values are 0 <= mask_ratio < 1 (paper default 0.8)")
     b, n, d = tokens.shape
     keep = max(1, int(n * (1 - mask_ratio)))

@@ -96,7 +96,7 @@ def describe(error, model):
         return f"{prefix}: missing; required{_doc(info)}"
     value = short_repr(error.get("input"))
     expected = error.get("msg", kind).removeprefix("Value error, ")
-    expected = expected.removeprefix("Input should be ").replace("a valid ", "a ").replace(" after validation", "")
+    expected = expected.removeprefix("Input should be ").replace("a valid integer", "an integer").replace("a valid ", "a ").replace(" after validation", "")
     if kind.startswith(("greater_than", "less_than")):
         return f"{prefix}: {value} is out of range; allowed: {_constraints(info) or expected}{_doc(info)}"
     if kind == "literal_error":

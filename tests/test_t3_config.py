@@ -40,56 +40,56 @@ def test_valid_config_resolves_defaults(base):
 def test_unknown_keys_name_the_dotted_path(base):
     bad = copy.deepcopy(base)
     bad["train"]["stepz"] = 3
-    _err(bad, r"^train.stepz: unknown key; allowed: \[")
+    _err(bad, r"^<dict>: unknown key 'train.stepz' \(did you mean 'steps'\?\); allowed keys in 'train': phase, steps")
     bad = copy.deepcopy(base)
     bad["data"]["datasets"][0]["sensr"] = "x"
-    _err(bad, r"^data.datasets\[0\].sensr: unknown key")
+    _err(bad, r"unknown key 'data.datasets\[0\].sensr' \(did you mean 'sensor'\?\)")
     bad = copy.deepcopy(base)
     bad["augment"] = {"jitter": {"hue": 0.1, "gamma": 2}}
-    _err(bad, r"^augment.jitter.gamma: unknown key")
+    _err(bad, r"unknown key 'augment.jitter.gamma'")
     bad = copy.deepcopy(base)
     bad["model"]["decoders"] = {"cls_x": {"type": "cls", "out": 3, "pool": "mean"}}
-    _err(bad, r"^model.decoders.cls_x.pool: unknown key")
+    _err(bad, r"field 'model.decoders.cls_x': unknown key\(s\) \['pool'\]")
 
 
 def test_wrong_types_and_values(base):
     bad = copy.deepcopy(base)
     bad["train"]["steps"] = "many"
-    _err(bad, r"^train.steps: expected an integer, got 'many'")
+    _err(bad, r"field 'train.steps': 'many' has the wrong type; allowed: an integer")
     bad = copy.deepcopy(base)
     bad["train"]["freeze_trunk"] = 1
-    _err(bad, r"^train.freeze_trunk: expected true/false")
+    _err(bad, r"field 'train.freeze_trunk': 1 has the wrong type; allowed: a boolean")
     bad = copy.deepcopy(base)
     bad["model"]["size"] = "huge"
-    _err(bad, r"^model.size: 'huge'; allowed: tiny, small, medium, large")
+    _err(bad, r"field 'model.size': 'huge' is not allowed; allowed: 'tiny', 'small', 'medium' or 'large'")
     bad = copy.deepcopy(base)
     bad["model"]["img_size"] = 50
-    _err(bad, r"^model.img_size: 50; allowed: a multiple of 16")
+    _err(bad, r"field 'model.img_size': 50: .*multiple of 16")
     bad = copy.deepcopy(base)
     bad["train"]["mask_ratio"] = 1.0
-    _err(bad, r"^train.mask_ratio")
+    _err(bad, r"field 'train.mask_ratio': 1.0 is out of range; allowed: in \[0, 1\)")
     bad = copy.deepcopy(base)
     del bad["train"]["steps"]
-    _err(bad, r"^train.steps: required")
+    _err(bad, r"field 'train.steps': missing; required")
 
 
 def test_missing_dataset_folder(base):
     bad = copy.deepcopy(base)
     bad["data"]["datasets"][0]["folder"] = "cnc_Wedge"
-    _err(bad, r"^data.datasets\[0\].folder: .*cnc_Wedge not found")
+    _err(bad, r"field 'data.datasets\[0\].folder': .*cnc_Wedge not found")
     bad["data"]["datasets"][0]["folder"] = "panda_*"
-    _err(bad, r"^data.datasets\[0\].folder: .*panda_\* matches no dataset folder")
+    _err(bad, r"field 'data.datasets\[0\].folder': .*panda_\* matches no dataset folder")
 
 
 def test_task_without_decoder_and_label_mismatch(base):
     bad = copy.deepcopy(base)
     bad["data"]["datasets"][0]["task"] = "cls_probe_shape"
-    _err(bad, r"^data.datasets\[0\].task: 'cls_probe_shape' has no decoder; declare it as model.decoders.cls_probe_shape")
+    _err(bad, r"field 'data.datasets\[0\].task': 'cls_probe_shape' has no decoder; declare it as model.decoders.cls_probe_shape")
     bad["model"]["decoders"] = {"cls_probe_shape": {"type": "cls", "out": 6}}
-    with pytest.raises(UserError, match=r"^data.datasets\[0\].label: required for task 'cls_probe_shape'"):
+    with pytest.raises(UserError, match=r"field 'data.datasets\[0\].label': required for task 'cls_probe_shape'"):
         validate(bad)
     bad["data"]["datasets"][0]["label"] = "xyz"
-    _err(bad, r"^data.datasets\[0\].label: xyz gives pose3 labels but task 'cls_probe_shape' has a cls decoder")
+    _err(bad, r"field 'data.datasets\[0\].label': xyz gives pose3 labels but task 'cls_probe_shape' has a cls decoder")
     bad["data"]["datasets"][0]["label"] = "obj_idx"
     assert validate(bad).datasets[0].decoder == {"type": "cls", "out": 6}
 
@@ -97,7 +97,7 @@ def test_task_without_decoder_and_label_mismatch(base):
 def test_sensor_without_encoder_and_zero_shot_map(base):
     raw = copy.deepcopy(base)
     raw["model"]["encoders"] = ["wedge"]
-    _err(raw, r"^data.datasets\[0\].sensor: 'svelte' has no encoder; model.encoders is \['wedge'\]")
+    _err(raw, r"field 'data.datasets\[0\].sensor': 'svelte' has no encoder; model.encoders is \['wedge'\]")
     raw["model"]["sensor_map"] = {"svelte": "wedge"}
     cfg = validate(raw)
     assert cfg.datasets[0].encoder == "wedge" and cfg.encoders == ["wedge"]
@@ -106,12 +106,12 @@ def test_sensor_without_encoder_and_zero_shot_map(base):
 def test_phase_rules(base, root, tmp_path):
     mae = copy.deepcopy(base)
     mae["train"]["phase"] = "mae"
-    _err(mae, r"^data.datasets\[0\].task: 'cls_cnc' in train.phase mae")
+    _err(mae, r"field 'data.datasets\[0\].task': 'cls_cnc' in train.phase mae")
     two = config(root, tmp_path / "r", [{"folder": "gantry_svelte", "sensor": "svelte", "task": "cls_cnc"},
                                         {"folder": "gantry_mini", "sensor": "mini", "task": "cls_cnc"}],
                  phase="finetune")
-    _err(two, r"^data.datasets: train.phase finetune trains one sensor-task pair")
-    _err(base, r"^train.phase: 'multitask' is run by `t3 pretrain`", command="finetune")
+    _err(two, r"field 'data.datasets': train.phase finetune trains one sensor-task pair")
+    _err(base, r"field 'train.phase': 'multitask' is run by `t3 pretrain`", command="finetune")
 
 
 def test_yaml_file_env_expansion_globs_and_overrides(root, tmp_path, monkeypatch):

@@ -159,7 +159,7 @@ def test_cli_pretrain_eval_json_and_config_errors(root, tmp_path, capsys):
     path.write_text(yaml.safe_dump(raw))
     assert t3_main(["pretrain", "--config", str(path)]) == 2
     err = capsys.readouterr().err.strip()
-    assert err.startswith("error: train.lr: expected an integer or a number") and "\n" not in err
+    assert err.startswith("error: ") and "field 'train.lr': 'fast' has the wrong type; allowed: a number" in err and "\n" not in err
     assert t3_main(["finetune", "--config", str(zpath)]) == 2
     assert "is run by `t3 pretrain`" in capsys.readouterr().err
 
