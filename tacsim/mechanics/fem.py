@@ -1,0 +1,178 @@
+"""Finite-element reference for the layer kernels and the contact solve (tests and benches only).
+
+A linear-elastic layer 0 > y > -h (y up, free surface at y = 0) bonded to a rigid base at y = -h, solved with
+mixed Taylor-Hood elements (P2 displacement, P1 pressure; scikit-fem) so that nu -> 0.5 does not lock:
+    2 mu eps(u):eps(v) + p div v = t.v on the surface,   div u - p / lam = 0.
+Two geometries: plane strain (x, y) on -L < x < L, and axisymmetric (r, y) on 0 < r < L (extra hoop strain u_r/r,
+integrals weighted by r). The far side x = +-L (r = L) is clamped; keep L >> h so it does not matter.
+Loads: a surface traction (normal pressure and/or a tangential traction as functions of x), or a rigid probe
+pressed to a depth with a frictionless or a no-slip (bonded) interface (active-set iteration on the surface nodes).
+
+scikit-fem is a test extra (`pip install -e .[test]`); nothing in the engine imports this module.
+"""
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def _graded(lo, hi, fine_to, h_fine, growth=1.15, h_max=None):
+    """Points from lo to hi (lo < fine_to <= hi): spacing h_fine up to fine_to, then growing geometrically."""
+    pts = list(np.arange(lo, fine_to, h_fine)) + [fine_to]
+    step = h_fine
+    while pts[-1] < hi - 1e-12:
+        step = step * growth if h_max is None else min(step * growth, h_max)
+        pts.append(min(hi, pts[-1] + step))
+    if len(pts) > 2 and pts[-1] - pts[-2] < 0.3 * step:
+        pts.pop(-2)
+    return np.array(pts)
+
+
+@dataclass
+class Surface:
+    """Surface displacements at the surface P2 nodes (sorted by x or r)."""
+    x: np.ndarray
+    ux: np.ndarray      # in-plane (x or r) displacement
+    uy: np.ndarray      # vertical displacement, up positive (a pressed gel has uy < 0)
+
+
+class LayerFEM:
+    """One mesh + assembled mixed stiffness for a layer; solve for tractions or a rigid probe."""
+
+    def __init__(self, E, nu, h, L, fine_to, h_fine, axisymmetric=False, growth=1.15):
+        from skfem import Basis, ElementTriP1, ElementTriP2, ElementVector, MeshTri, BilinearForm, asm
+        from skfem.helpers import ddot, div, sym_grad
+        import scipy.sparse as sp
+
+        self.E, self.nu, self.h, self.L = E, nu, h, L
+        self.axi = axisymmetric
+        mu = E / (2 * (1 + nu))
+        lam = E * nu / ((1 + nu) * (1 - 2 * nu))
+        self.mu = mu
+        if axisymmetric:
+            xs = _graded(0.0, L, fine_to, h_fine, growth)
+        else:
+            half = _graded(0.0, L, fine_to, h_fine, growth)
+            xs = np.concatenate([-half[:0:-1], half])
+        # vertical grading: fine near the surface, coarser towards the base (at most 8 surface cells per step)
+        ys = -_graded(0.0, h, min(h, 4 * h_fine), h_fine, growth, h_max=max(h_fine, h / 6))[::-1]
+        m = MeshTri.init_tensor(xs, ys)
+        self.mesh = m
+        eu, ep = ElementVector(ElementTriP2()), ElementTriP1()
+        self.bu = Basis(m, eu, intorder=4)
+        self.bp = Basis(m, ep, intorder=4)
+        axi = axisymmetric
+
+        @BilinearForm
+        def a(u, v, w):
+            if axi:
+                r = w.x[0]
+                return 2 * mu * (ddot(sym_grad(u), sym_grad(v)) + u[0] * v[0] / r ** 2) * r
+            return 2 * mu * ddot(sym_grad(u), sym_grad(v))
+
+        @BilinearForm
+        def b(u, q, w):
+            if axi:
+                r = w.x[0]
+                return (div(u) + u[0] / r) * q * r
+            return div(u) * q
+
+        @BilinearForm
+        def c(p, q, w):
+            return p * q / lam * (w.x[0] if axi else 1.0)
+
+        A = asm(a, self.bu)
+        B = asm(b, self.bu, self.bp)
+        C = asm(c, self.bp)
+        self.K = sp.bmat([[A, B.T], [B, -C]], format="csr")
+        self.nu_dofs = self.bu.N
+        # DOFs: P2 displacement components at their locations
+        locs = self.bu.doflocs
+        self.locs = locs
+        nd = self.bu.N
+        comp = np.arange(nd) % 2  # ElementVector interleaves components
+        self.comp = comp
+        top = np.isclose(locs[1], 0.0)
+        self.top_x = np.nonzero(top & (comp == 0))[0]
+        self.top_y = np.nonzero(top & (comp == 1))[0]
+        ox = np.argsort(locs[0, self.top_x])
+        oy = np.argsort(locs[0, self.top_y])
+        self.top_x, self.top_y = self.top_x[ox], self.top_y[oy]
+        assert np.allclose(locs[0, self.top_x], locs[0, self.top_y])
+        clamp = np.isclose(locs[1], -h) | np.isclose(np.abs(locs[0]), L)
+        if axisymmetric:
+            clamp |= np.isclose(locs[0], 0.0) & (comp == 0)  # u_r = 0 on the axis
+        self.clamped = np.nonzero(clamp)[0]
+
+    def surface_x(self):
+        return self.locs[0, self.top_x]
+
+    def _solve(self, f, fixed, values):
+        import scipy.sparse.linalg as spla
+
+        n = self.K.shape[0]
+        fixed = np.asarray(fixed)
+        free = np.setdiff1d(np.arange(n), fixed)
+        x = np.zeros(n)
+        x[fixed] = values
+        rhs = f - self.K[:, fixed] @ values
+        x[free] = spla.spsolve(self.K[free][:, free].tocsc(), rhs[free])
+        return x
+
+    def _surface(self, x):
+        return Surface(self.surface_x(), x[self.top_x], x[self.top_y])
+
+    def traction(self, pressure=None, shear=None):
+        """Surface displacements for a normal pressure p(x) (pushing into the gel) and a tangential traction q(x)
+        (along +x). Functions of x (or r); keep their discontinuities on mesh nodes."""
+        from skfem import FacetBasis, LinearForm, asm
+
+        fb = FacetBasis(self.mesh, self.bu.elem, facets=self.mesh.facets_satisfying(lambda x: np.isclose(x[1], 0.0)),
+                        intorder=6)
+        axi = self.axi
+
+        @LinearForm
+        def load(v, w):
+            X = w.x[0]
+            t0 = shear(X) if shear is not None else 0.0 * X
+            t1 = -pressure(X) if pressure is not None else 0.0 * X
+            return (t0 * v[0] + t1 * v[1]) * (X if axi else 1.0)
+
+        f = np.zeros(self.K.shape[0])
+        f[: self.nu_dofs] = asm(load, fb)
+        x = self._solve(f, self.clamped, np.zeros(self.clamped.size))
+        return self._surface(x)
+
+    def probe(self, gap, depth, no_slip=False, max_iter=60):
+        """Rigid probe with undeformed gap gap(x) >= 0 (0 at first touch) pressed to `depth`: frictionless or
+        no-slip interface (contact nodes then keep u_x = 0). Returns (force, contact radius/half-width, Surface).
+        Force: N for axisymmetric (integrated over 2 pi r), N/mm for plane strain."""
+        xs = self.surface_x()
+        g = gap(xs)
+        active = g < depth * 0.5  # start from the Hertz-like half-depth set
+        for _ in range(max_iter):
+            idx = np.nonzero(active)[0]
+            fixed = [self.clamped, self.top_y[idx]]
+            vals = [np.zeros(self.clamped.size), -(depth - g[idx])]
+            if no_slip:
+                fixed.append(self.top_x[idx])
+                vals.append(np.zeros(idx.size))
+            fixed = np.concatenate(fixed)
+            vals = np.concatenate(vals)
+            fixed, first = np.unique(fixed, return_index=True)
+            vals = vals[first]
+            x = self._solve(np.zeros(self.K.shape[0]), fixed, vals)
+            react = self.K @ x  # nodal reactions; at the surface y-DOFs: the force the probe exerts (negative = push)
+            ry = -react[self.top_y]
+            uy = x[self.top_y]
+            new = active.copy()
+            new[active & (ry < 0)] = False            # adhesive (pulling) nodes leave
+            new[~active & (-uy > depth - g + 1e-12)] = True  # penetrating nodes join
+            if np.array_equal(new, active):
+                break
+            active = new
+        force = float(ry[active].sum()) * (2 * math.pi if self.axi else 1.0)
+        edge = float(xs[active].max()) if active.any() else 0.0
+        if self.axi:
+            return force, edge, self._surface(x)
+        return force, edge, self._surface(x)

@@ -1,0 +1,92 @@
+"""The finite-element reference (tacsim.mechanics.fem) against closed forms, and the layer kernels against it."""
+import math
+
+import numpy as np
+import pytest
+import torch
+from scipy.special import j0, j1
+
+from tacsim.mechanics import layer_kernel
+from tacsim.mechanics.fem import LayerFEM
+
+E = 1.0
+
+
+def disk_load_layer(r, a, h, nu):
+    """u_z(r) of a uniform unit pressure on a disk of radius a on the bonded layer (Hankel transform of the
+    closed-form layer factor)."""
+    estar = E / (1 - nu * nu)
+    k = np.linspace(1e-6, 200 / a, 200001)
+    return np.trapezoid(a * j1(k * a) * 2 * layer_kernel.layer_factor(k * h, nu) / (estar * k) * j0(k * r), k)
+
+
+@pytest.mark.parametrize("h", [1.0, 2.0])
+def test_axisymmetric_fem_matches_the_layer_closed_form(h):
+    nu, a = 0.49, 1.0
+    fem = LayerFEM(E, nu, h, L=10 * h, fine_to=a + h, h_fine=0.05, axisymmetric=True)
+    s = fem.traction(pressure=lambda r: np.where(r < a, 1.0, 0.0))
+    for r in (0.0, 0.5, 1.5, 2.5):
+        i = int(np.argmin(abs(s.x - r)))
+        ref = disk_load_layer(s.x[i], a, h, nu)
+        assert abs(-s.uy[i] - ref) < 0.005 * disk_load_layer(0.0, a, h, nu), (r, -s.uy[i], ref)
+
+
+def test_thick_fem_layer_matches_boussinesq():
+    """A layer 20 radii thick: the centre-to-edge sag of a uniform disk load is Boussinesq's 2(1-nu^2)pa/E (1-2/pi)
+    (the absolute level still feels the base)."""
+    nu, a = 0.49, 1.0
+    fem = LayerFEM(E, nu, 20.0, L=60.0, fine_to=2.0, h_fine=0.05, axisymmetric=True, growth=1.25)
+    s = fem.traction(pressure=lambda r: np.where(r < a, 1.0, 0.0))
+    sag = s.uy[np.argmin(abs(s.x - a))] - s.uy[0]
+    assert abs(sag / (2 * (1 - nu * nu) * a / E * (1 - 2 / math.pi)) - 1) < 0.01
+
+
+def strip_response(h, nu, b, dx, names):
+    """Kernel response at the middle row of a long strip load |x| < b (plane strain in the middle)."""
+    ny, nx = int(round(16 * h / dx)) | 1, (int(round((2 * b + 10 * h) / dx)) // 2) * 2
+    x = (np.arange(nx) - (nx - 1) / 2) * dx
+    q = torch.zeros((ny, nx))
+    q[:, torch.from_numpy(np.abs(x) < b)] = 1.0
+    shape, spec = layer_kernel.spectra((ny, nx), (ny, nx), dx, E, nu, h, "cpu", names)
+    Q = torch.fft.rfft2(q, s=shape)
+    return x, {k: torch.fft.irfft2(Q * spec[k], s=shape)[ny // 2, :nx].double().numpy() for k in names}
+
+
+@pytest.mark.parametrize("h", [1.0, 2.0])
+def test_tangential_and_normal_kernels_match_plane_strain_fem(h):
+    nu, b = 0.49, 1.0
+    fem = LayerFEM(E, nu, h, L=12 * h + b, fine_to=b + 2 * h, h_fine=0.05)
+    shear = fem.traction(shear=lambda x: np.where(abs(x) < b, 1.0, 0.0))
+    normal = fem.traction(pressure=lambda x: np.where(abs(x) < b, 1.0, 0.0))
+    x, u = strip_response(h, nu, b, 0.05, ("xx", "zx", "n", "x"))
+    fx, fz = np.interp(x, shear.x, shear.ux), np.interp(x, shear.x, -shear.uy)
+    fn, fxp = np.interp(x, normal.x, -normal.uy), np.interp(x, normal.x, normal.ux)
+    assert np.abs(u["xx"] - fx).max() < 0.03 * fx.max()     # tangential profile
+    assert np.abs(u["zx"] - fz).max() < 0.03 * fx.max()     # normal displacement from the shear traction
+    assert u["xx"].min() > 0 and fx.min() > 0               # no backward ring anywhere
+    assert np.abs(u["n"] - fn).max() < 0.01 * fn.max()      # normal profile
+    assert np.abs(u["x"] - fxp).max() < 0.01 * fn.max()     # in-plane displacement from the pressure
+
+
+def test_tangential_transfer_limits():
+    nu = 0.45
+    s = np.array([1e-4, 40.0])
+    psi_l, psi_zt, psi_s = layer_kernel.transfer_shear(s, nu)
+    assert abs(psi_l[1] - (1 - nu)) < 1e-9 and abs(psi_s[1] - 1) < 1e-9    # half-space
+    assert abs(psi_l[0] / s[0] - 1) < 1e-3 and abs(psi_s[0] / s[0] - 1) < 1e-3  # thin layer: simple shear u = q h / mu
+    assert np.allclose(psi_zt, layer_kernel.transfer(s, nu)[1], rtol=1e-9, atol=1e-14)  # Betti reciprocity
+
+
+def test_half_space_shear_kernel_is_cerruti_far_from_the_cell():
+    """Far from a loaded cell the half-space kernel is Cerruti's point-force field times the cell area."""
+    nu, dx = 0.3, 0.1
+    mu = E / (2 * (1 + nu))
+    Kxx, Kxy, Kyy = layer_kernel.shear_influence(41, 41, dx, E, nu, 1e9)
+    c = 40
+    for i, j in ((0, 30), (20, 25), (-15, 35)):
+        X, Y = j * dx, i * dx
+        r = math.hypot(X, Y)
+        Q = dx * dx / (2 * math.pi * mu)
+        assert Kxx[c + i, c + j] == pytest.approx(Q * ((1 - nu) / r + nu * X * X / r ** 3), rel=2e-3)
+        assert Kyy[c + i, c + j] == pytest.approx(Q * ((1 - nu) / r + nu * Y * Y / r ** 3), rel=2e-3)
+        assert Kxy[c + i, c + j] == pytest.approx(Q * nu * X * Y / r ** 3, rel=2e-3, abs=1e-9)
