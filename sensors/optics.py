@@ -9,7 +9,8 @@ H_k the Blinn half vector between L_k and the direction to the camera, D(x) = x 
 rational approximation of x^s (s = shininess), vis_k the shadow term (1 without shadows).
 A real no-contact frame F replaces the rendered background: out = F + I(deformed) - I(undeformed).
 Markers are painted over that: each pixel's material point (the seen point with the surface displacement taken
-back out) is tested against the dot grid, with an antialiased edge one pixel footprint wide. Camera noise is added
+back out: the inverse of m -> m + u(m) for a smoothed, one-to-one u, see `markers.py`) is tested against the
+jittered dot grid; every dot has its own radius and opacity (hashed from its grid node) and a soft edge. Camera noise is added
 last: per pixel and channel the sum of the four bytes of an integer hash of (row, col, seed), rescaled to unit
 variance (close to Gaussian, bounded at 3.5 sigma); `seed` is one integer drawn from the caller's numpy Generator,
 so the same rng state gives the same bytes on CPU and GPU.
@@ -26,7 +27,10 @@ N_VIEW = 8      # grid_i, grid_j, x, y, z, footprint_mm, vignette, valid
 # Slots of the scalar parameter vector the render kernel reads.
 P_ALBEDO, P_AMBIENT, P_SPEC, P_SHIN, P_CAMD, P_HOUSING, P_MARKER = 0, 3, 6, 7, 8, 9, 12
 P_PITCH, P_RADIUS, P_JITTER, P_SEED, P_HAS_MARKERS, P_SHADOWS, P_DX, P_NOISE, P_HMIN, P_BOX = range(15, 25)
-N_PARAMS = 29           # P_BOX..P_BOX+3: grid rows/cols (i0, i1, j0, j1) within shadow reach of any deformation
+# P_BOX..P_BOX+3: grid rows/cols (i0, i1, j0, j1) within shadow reach of any deformation
+P_MK_SOFT, P_MK_SIZE, P_MK_GREY = 29, 30, 31  # marker edge softness, size and grey-level variation
+N_PARAMS = 32
+MARKER_INVERSE_STEPS = 4  # fixed-point steps inverting m -> m + u(m) (|du/dm| < 0.5: error < 0.5^4 of u)
 SHADOW_STEPS = 24       # shadow rays march this many steps of SHADOW_STEP_CELLS grid cells towards each light
 SHADOW_STEP_CELLS = 2.0
 SHADOW_PENUMBRA_MM = 0.03
@@ -54,6 +58,9 @@ class Optics:
     marker_radius_mm: float = 0.0
     marker_jitter: float = 0.0
     marker_seed: int = 0
+    marker_softness: float = 0.0   # width of the ink's soft edge as a fraction of the dot radius
+    marker_size_jitter: float = 0.0  # each dot's radius varies by up to this fraction
+    marker_grey_jitter: float = 0.0  # each dot's ink is up to this fraction lighter (less opaque)
 
     VECTOR_FIELDS = ("led_xyz", "led_rgb", "led_falloff", "albedo", "ambient", "specular", "shininess",
                      "vignetting", "noise_std", "marker_rgb")
@@ -88,7 +95,10 @@ class Optics:
             marker_rgb=np.array(mk["colour"] if mk else [0.0, 0.0, 0.0], dtype=np.float64),
             shadows=bool(opt["shadows"]),
             **({} if mk is None else dict(marker_pitch_mm=float(mk["pitch_mm"]), marker_radius_mm=float(mk["radius_mm"]),
-                                          marker_jitter=float(mk["jitter"]), marker_seed=int(mk["seed"]))),
+                                          marker_jitter=float(mk["jitter"]), marker_seed=int(mk["seed"]),
+                                          marker_softness=float(mk.get("softness", 0.0)),
+                                          marker_size_jitter=float(mk.get("size_jitter", 0.0)),
+                                          marker_grey_jitter=float(mk.get("grey_jitter", 0.0)))),
         )
 
     def vector_names(self):
@@ -139,6 +149,7 @@ class Optics:
         p[P_SHADOWS] = 1.0 if self.shadows else 0.0
         p[P_DX] = dx_mm
         p[P_NOISE] = self.noise_std
+        p[P_MK_SOFT], p[P_MK_SIZE], p[P_MK_GREY] = self.marker_softness, self.marker_size_jitter, self.marker_grey_jitter
         return p
 
 
@@ -253,25 +264,26 @@ def _gauss3(r: ti.i32, c: ti.i32, seed: ti.i32):
 
 
 @ti.func
-def _marker_distance(mx: ti.f32, my: ti.f32, pitch: ti.f32, jitter: ti.f32, seed: ti.i32):
-    """Distance (mm) from material point (mx, my) to the nearest dot of the (jittered) grid, nodes at k * pitch."""
+def _marker_ink(mx: ti.f32, my: ti.f32, prm: ti.template(), footprint: ti.f32):
+    """Ink opacity (0..1) at material point (mx, my): the nearest dot of the jittered grid (nodes at k * pitch),
+    each dot with its own radius and opacity drawn from its node, an edge `softness * radius` wide (at least
+    one pixel footprint, the antialiasing) with a smoothstep profile."""
+    pitch, jitter, seed = prm[P_PITCH], prm[P_JITTER], ti.cast(prm[P_SEED], ti.i32)
     ci = ti.cast(ti.floor(mx / pitch + 0.5), ti.i32)
     cj = ti.cast(ti.floor(my / pitch + 0.5), ti.i32)
-    best = 1e9
-    if jitter == 0:
-        dxm = mx - ci * pitch
-        dym = my - cj * pitch
-        best = dxm * dxm + dym * dym
-    else:
-        for a in ti.static(range(-1, 2)):
-            for b in ti.static(range(-1, 2)):
-                ix, iy = ci + a, cj + b
-                ox = (2.0 * _hash01(ix, iy, seed, 1) - 1.0) * jitter * pitch
-                oy = (2.0 * _hash01(ix, iy, seed, 2) - 1.0) * jitter * pitch
-                dxm = mx - (ix * pitch + ox)
-                dym = my - (iy * pitch + oy)
-                best = ti.min(best, dxm * dxm + dym * dym)
-    return ti.sqrt(best)
+    ink = 0.0
+    for a in ti.static(range(-1, 2)):
+        for b in ti.static(range(-1, 2)):
+            ix, iy = ci + a, cj + b
+            ox = (2.0 * _hash01(ix, iy, seed, 1) - 1.0) * jitter * pitch
+            oy = (2.0 * _hash01(ix, iy, seed, 2) - 1.0) * jitter * pitch
+            radius = prm[P_RADIUS] * (1.0 + prm[P_MK_SIZE] * (2.0 * _hash01(ix, iy, seed, 3) - 1.0))
+            opacity = 1.0 - prm[P_MK_GREY] * _hash01(ix, iy, seed, 4)
+            d = ti.sqrt((mx - (ix * pitch + ox)) ** 2 + (my - (iy * pitch + oy)) ** 2)
+            width = ti.max(prm[P_MK_SOFT] * radius, footprint)
+            t = ti.min(ti.max(0.5 + (radius - d) / width, 0.0), 1.0)
+            ink = ti.max(ink, opacity * t * t * (3.0 - 2.0 * t))
+    return ink
 
 
 @ti.func
@@ -338,14 +350,19 @@ def render_image(surf: ti.types.ndarray(dtype=ti.f32, ndim=3), view: ti.types.nd
             col, s = _shade(surf, view, leds, prm, r, c)
             col += ti.Vector([offset[r, c, 0], offset[r, c, 1], offset[r, c, 2]])
             if prm[P_HAS_MARKERS] > 0.5 and view[r, c, 7] > 0.5:
-                # The deformed membrane lies uz closer to the camera: slide along the pixel's ray to it, then
-                # take the in-plane displacement back out to get the material point the pixel sees.
+                # The deformed membrane lies uz closer to the camera: slide along the pixel's ray to it (p), then
+                # invert the forward map m -> m + u(m) by fixed-point steps m = p - u(m) to get the material point
+                # the pixel sees (channels 4, 5 hold the marker field: smooth enough to be one-to-one).
                 depth = view[r, c, 4] + prm[P_CAMD]
                 scale = (depth - s[3]) / depth
-                mx = view[r, c, 2] * scale - s[4]
-                my = view[r, c, 3] * scale - s[5]
-                d = _marker_distance(mx, my, prm[P_PITCH], prm[P_JITTER], ti.cast(prm[P_SEED], ti.i32))
-                cover = ti.min(ti.max(0.5 + (prm[P_RADIUS] - d) / view[r, c, 5], 0.0), 1.0)
+                px, py = view[r, c, 2] * scale, view[r, c, 3] * scale
+                mx, my = px - s[4], py - s[5]
+                for _ in ti.static(range(MARKER_INVERSE_STEPS - 1)):
+                    i0, j0, a, b = _cell(surf, view[r, c, 0] + (my - view[r, c, 3]) / prm[P_DX],
+                                         view[r, c, 1] + (mx - view[r, c, 2]) / prm[P_DX])
+                    mx = px - _lerp(surf, i0, j0, a, b, 4)
+                    my = py - _lerp(surf, i0, j0, a, b, 5)
+                cover = _marker_ink(mx, my, prm, view[r, c, 5])
                 ink = ti.Vector([prm[P_MARKER], prm[P_MARKER + 1], prm[P_MARKER + 2]]) * (255.0 * view[r, c, 6])
                 col = col * (1.0 - cover) + ink * cover
             if noise_seed >= 0:

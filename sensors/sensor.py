@@ -9,6 +9,7 @@ import torch
 
 from tacsim.errors import UserError
 from tacsim.sensors import geometry, optics as optics_mod
+from tacsim.sensors.markers import marker_field
 from tacsim.sensors.optics import Optics
 
 
@@ -117,6 +118,9 @@ class Sensor:
 
     def _pack(self, res):
         uz, ux, uy = self._fields(res)
+        if self.optics.marker_pitch_mm > 0 and res is not None:
+            # markers ride on a one-to-one smoothing of the in-plane field (see sensors/markers.py)
+            ux, uy = marker_field(ux, uy, self.grid.dx_mm, 0.5 * self.optics.marker_radius_mm)
         optics_mod.pack_surface(self.grid.surface_z, uz, ux, uy, self.grid.dx_mm, self._surf)
         if self.optics.shadows:
             self._prm[optics_mod.P_HMIN] = float(self._surf[..., 6].min())

@@ -58,6 +58,9 @@ gel surface, x right in the image, y down in the image, z out of the gel towards
       colour: [r, g, b]            # default [0.05, 0.05, 0.05]
       jitter: float                # random offset of each dot as a fraction of the pitch, [0, 0.45] (default 0)
       seed: int                    # seed of that jitter (default 0)
+      softness: float              # soft ink edge, width as a fraction of the radius, [0, 2] (default 0.35)
+      size_jitter: float           # each dot's radius varies by up to +-this fraction, [0, 0.5] (default 0.12)
+      grey_jitter: float           # each dot's ink is up to this fraction less opaque, [0, 1] (default 0.15)
 
 `load_spec(path, overrides)` returns the validated dict; `overrides` maps dotted paths to values
 (e.g. {"camera.resolution": [480, 640]}) and is validated like the file.
@@ -182,6 +185,9 @@ SCHEMA = Section({
         "colour": Field("vec", default=[0.05, 0.05, 0.05], doc="marker colour", **RGB),
         "jitter": _num(default=0.0, lo=0.0, hi=0.45, doc="marker position jitter (fraction of pitch)"),
         "seed": Field("int", default=0, lo=0, hi=2**31 - 1, doc="marker jitter seed"),
+        "softness": _num(default=0.35, lo=0.0, hi=2.0, doc="soft ink edge width (fraction of the radius)"),
+        "size_jitter": _num(default=0.12, lo=0.0, hi=0.5, doc="per-dot radius variation (fraction)"),
+        "grey_jitter": _num(default=0.15, lo=0.0, hi=1.0, doc="per-dot ink opacity variation (fraction)"),
     }, optional=True),
 })
 
@@ -404,6 +410,9 @@ def _cross_checks(src, s):
 
     if mk is not None and mk["radius_mm"] >= mk["pitch_mm"] / 2:
         _fail(src, "markers.radius_mm", f"{mk['radius_mm']:g}: dots would touch; allowed: (0, {mk['pitch_mm'] / 2:g})")
+    if mk is not None and mk["radius_mm"] * (1 + mk["size_jitter"]) >= mk["pitch_mm"] / 2:
+        _fail(src, "markers.size_jitter", f"{mk['size_jitter']:g}: the largest dots would touch; allowed: "
+                                          f"[0, {mk['pitch_mm'] / (2 * mk['radius_mm']) - 1:.3g})")
 
 
 def _apply_overrides(data, overrides):

@@ -49,3 +49,4 @@ markers:
   pitch_mm: 1.2                  # estimate: a dense black dot grid
   radius_mm: 0.22                # estimate
   colour: [0.04, 0.05, 0.04]     # black dots
+  jitter: 0.05                   # estimate: real moulded dot grids are slightly irregular

@@ -46,3 +46,4 @@ markers:
   pitch_mm: 2.0                  # estimate: the Mini marker gel's dot grid (about 9 x 7 dots over the window)
   radius_mm: 0.25                # estimate
   colour: [0.08, 0.08, 0.1]      # estimate: black dots
+  jitter: 0.05                   # estimate: real moulded dot grids are slightly irregular
