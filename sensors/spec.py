@@ -58,6 +58,9 @@ gel surface, x right in the image, y down in the image, z out of the gel towards
       colour: [r, g, b]            # default [0.05, 0.05, 0.05]
       jitter: float                # random offset of each dot as a fraction of the pitch, [0, 0.45] (default 0)
       seed: int                    # seed of that jitter (default 0)
+      softness: float              # soft ink edge, width as a fraction of the radius, [0, 2] (default 0.35)
+      size_jitter: float           # each dot's radius varies by up to +-this fraction, [0, 0.5] (default 0.12)
+      grey_jitter: float           # each dot's ink is up to this fraction less opaque, [0, 1] (default 0.15)
 
 `load_spec(path, overrides)` returns the validated dict; `overrides` maps dotted paths to values
 (e.g. {"camera.resolution": [480, 640]}) and is validated like the file.
@@ -136,6 +139,9 @@ class Markers(Schema):
     colour: RGB = Field([0.05, 0.05, 0.05], description="marker colour")
     jitter: float = Field(0.0, ge=0.0, le=0.45, description="marker position jitter (fraction of pitch)")
     seed: int = Field(0, ge=0, le=2**31 - 1, description="marker jitter seed")
+    softness: float = Field(0.35, ge=0.0, le=2.0, description="soft ink edge width (fraction of the radius)")
+    size_jitter: float = Field(0.12, ge=0.0, le=0.5, description="per-dot radius variation (fraction)")
+    grey_jitter: float = Field(0.15, ge=0.0, le=1.0, description="per-dot ink opacity variation (fraction)")
 
 
 class SensorSpec(Schema):
@@ -273,6 +279,9 @@ def _cross_checks(src, s):
 
     if mk is not None and mk["radius_mm"] >= mk["pitch_mm"] / 2:
         _fail(src, "markers.radius_mm", f"{mk['radius_mm']:g}: dots would touch; allowed: (0, {mk['pitch_mm'] / 2:g})")
+    if mk is not None and mk["radius_mm"] * (1 + mk["size_jitter"]) >= mk["pitch_mm"] / 2:
+        _fail(src, "markers.size_jitter", f"{mk['size_jitter']:g}: the largest dots would touch; allowed: "
+                                          f"[0, {mk['pitch_mm'] / (2 * mk['radius_mm']) - 1:.3g})")
 
 
 def _apply_overrides(data, overrides):
