@@ -113,11 +113,13 @@ def test_labels_recomputed_from_metadata(dataset, small_spec):
     assert all(len(s) == 1 for s in splits.values())  # one sequence, one split
 
 
+@pytest.mark.slow  # worker processes: each starts its own torch + Taichi
 def test_same_seed_same_bytes_any_worker_count(dataset, small_spec, tmp_path):
     assert gen(small_spec, tmp_path, "--workers", "2") == 0
     assert shard_bytes(tmp_path) == shard_bytes(dataset)
 
 
+@pytest.mark.slow  # worker processes: each starts its own torch + Taichi
 def test_resume_after_kill_9(small_spec, dataset, tmp_path):
     cmd = [sys.executable, "-m", "tacsim", "generate", "--sensor", str(small_spec), "--probes", "3", "-n", "30",
            "--out", str(tmp_path), "--seed", "3"]

@@ -3,6 +3,7 @@ their weights stay identical."""
 import os
 import socket
 
+import pytest
 import torch
 import torch.multiprocessing as mp
 
@@ -39,6 +40,7 @@ def _rank(rank, world, port, raw, out, cache):
     dist.destroy_process_group()
 
 
+@pytest.mark.slow  # two processes, each starts torch
 def test_two_process_ddp_keeps_weights_identical(tmp_path):
     root = tmp_path / "data"
     write_dataset(root, "gantry_svelte", "svelte", n_train=32, n_val=8, seed=1)
