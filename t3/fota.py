@@ -14,11 +14,11 @@ import tarfile
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from tacsim.dataset.shards import image_moments, list_shards, moments_to_stats, read_count, split_key
 from tacsim.errors import UserError
+from tacsim.io import decode_jpeg
 
 IMAGE_EXTS = ("jpg", "jpeg", "png")
 
@@ -182,14 +182,8 @@ class SampleReader:
 
 
 def decode_image(buf: bytes, reduce: int = 1) -> np.ndarray | None:
-    """JPEG/PNG bytes -> uint8 [H, W, 3] RGB, or None when the bytes do not decode.
-    `reduce` in 1/2/4/8 lets libjpeg decode at 1/reduce scale (much cheaper when the crop is small)."""
-    flag = {1: cv2.IMREAD_COLOR, 2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4,
-            8: cv2.IMREAD_REDUCED_COLOR_8}[reduce]
-    img = cv2.imdecode(np.frombuffer(buf, np.uint8), flag)
-    if img is None or img.ndim != 3 or img.shape[0] < 2 or img.shape[1] < 2:
-        return None
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    """JPEG/PNG bytes -> uint8 [H, W, 3] RGB, or None when the bytes do not decode (tacsim.io.decode_jpeg)."""
+    return decode_jpeg(buf, reduce)
 
 
 def image_stats(index: SplitIndex, n: int = 100):

@@ -204,9 +204,14 @@ def encode_jpeg(image_rgb, quality):
     return buf.tobytes()
 
 
-def decode_jpeg(data):
-    """JPEG (or PNG) bytes -> uint8 RGB [H, W, 3]; None if the bytes are not an image."""
+def decode_jpeg(data, reduce=1):
+    """JPEG/PNG bytes -> uint8 RGB [H, W, 3], or None when the bytes are not an image (or a degenerate one).
+    `reduce` in 1/2/4/8 lets libjpeg decode at 1/reduce scale (much cheaper when only a small view is needed)."""
     import cv2
 
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
-    return None if img is None else np.ascontiguousarray(img[..., ::-1])
+    flag = {1: cv2.IMREAD_COLOR, 2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4,
+            8: cv2.IMREAD_REDUCED_COLOR_8}[reduce]
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), flag)
+    if img is None or img.ndim != 3 or img.shape[0] < 2 or img.shape[1] < 2:
+        return None
+    return np.ascontiguousarray(img[..., ::-1])

@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 from tacsim.errors import UserError
+from tacsim.io import decode_jpeg
 
 MAX_LISTED = 50  # problems listed per dataset (the rest are counted)
 
@@ -75,8 +76,6 @@ def check_path(path, progress=True):
 
 
 def check_dataset(ds, root, progress=True):
-    import cv2
-    import numpy as np
     from tqdm import tqdm
 
     from tacsim.dataset.shards import MAX_SHARD_SIZE, META_FILE, PARTS_DIR, SHARD_RE, SPLITS, iter_samples, \
@@ -127,7 +126,7 @@ def check_dataset(ds, root, progress=True):
             try:
                 for key, members in iter_samples(shard):
                     in_shard += 1
-                    check_sample(where, key, members, required, types, keys_seen, sizes, problem, cv2, np)
+                    check_sample(where, key, members, required, types, keys_seen, sizes, problem)
             except Exception as e:  # tarfile.ReadError, EOFError, zlib errors...: the shard is broken
                 readable = False
                 problem(f"{where}: cannot read the tar ({type(e).__name__}: {e})")
@@ -153,7 +152,7 @@ def check_dataset(ds, root, progress=True):
             "problems": problems, "n_problems": n_problems[0], "warnings": warnings}
 
 
-def check_sample(where, key, members, required, types, keys_seen, sizes, problem, cv2, np):
+def check_sample(where, key, members, required, types, keys_seen, sizes, problem):
     from tacsim.dataset.shards import is_finite_number
 
     name = f"{where}: sample {key!r}"
@@ -166,7 +165,7 @@ def check_sample(where, key, members, required, types, keys_seen, sizes, problem
     if "jpg" not in members:
         problem(f"{name}: no .jpg")
     else:
-        img = cv2.imdecode(np.frombuffer(members["jpg"], np.uint8), cv2.IMREAD_COLOR)
+        img = decode_jpeg(members["jpg"])
         if img is None:
             problem(f"{name}: .jpg does not decode")
         else:

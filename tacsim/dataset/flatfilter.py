@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from tacsim.errors import UserError
+from tacsim.io import decode_jpeg
 
 METRICS = ("robust", "paper")
 THRESHOLDS = {"robust": 8.0, "paper": 4.24}
@@ -122,13 +123,6 @@ def load_image(path):
     return np.ascontiguousarray(img[..., ::-1])
 
 
-def decode_jpg(data):
-    import cv2
-
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
-    return None if img is None else np.ascontiguousarray(img[..., ::-1])
-
-
 def iter_dataset(ds):
     """(split, shard name, key, jpg bytes, labels dict) for every sample of a dataset."""
     from tacsim.dataset.shards import SPLITS, iter_samples, list_shards
@@ -152,7 +146,7 @@ def find_flat(ds, flat_given, flat_path):
     frames = []
     for _, _, _, jpg, labels in iter_dataset(ds):
         if labels.get("has_contact") is False and jpg is not None:
-            img = decode_jpg(jpg)
+            img = decode_jpeg(jpg)
             if img is not None:
                 frames.append(img)
             if len(frames) >= FLAT_FRAMES_MAX:
@@ -177,7 +171,7 @@ def score_dataset(ds, metric, threshold, flat_given=None, flat_path=None, progre
     frames, per_split = [], {}
     for split, shard, key, jpg, labels in tqdm(iter_dataset(ds), desc=f"flat-filter {ds.name}", unit="img",
                                                disable=not progress, leave=False):
-        img = decode_jpg(jpg) if jpg is not None else None
+        img = decode_jpeg(jpg) if jpg is not None else None
         if img is None:
             raise UserError(f"{ds}/{split}/{shard}: sample {key!r} has no decodable .jpg (run tacsim check)")
         if img.shape != flat.shape:
