@@ -18,7 +18,7 @@ import numpy as np
 
 from tacsim.dataset.shards import image_moments, list_shards, moments_to_stats, read_count, split_key
 from tacsim.errors import UserError
-from tacsim.io import decode_jpeg
+from tacsim.io import atomic_write, decode_jpeg
 
 IMAGE_EXTS = ("jpg", "jpeg", "png")
 
@@ -121,10 +121,8 @@ def index_split(split_dir: Path, use_cache: bool = True) -> SplitIndex:
     if use_cache:
         try:
             cache.parent.mkdir(parents=True, exist_ok=True)
-            tmp = cache.with_suffix(f".tmp{os.getpid()}.npz")
-            np.savez(tmp, fingerprint=fp, shard=idx.shard, img_off=idx.img_off, img_len=idx.img_len,
-                     json_off=idx.json_off, json_len=idx.json_len)
-            os.replace(tmp, cache)
+            atomic_write(cache, lambda f: np.savez(f, fingerprint=fp, shard=idx.shard, img_off=idx.img_off,
+                                                   img_len=idx.img_len, json_off=idx.json_off, json_len=idx.json_len))
         except OSError:
             pass  # a read-only home only costs re-indexing
     return idx
@@ -210,9 +208,7 @@ def image_stats(index: SplitIndex, n: int = 100):
     mean, std = mean.tolist(), np.maximum(std, 1e-3).tolist()
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(f".tmp{os.getpid()}")
-        tmp.write_text(json.dumps({"mean": mean, "std": std}))
-        os.replace(tmp, path)
+        atomic_write(path, json.dumps({"mean": mean, "std": std}))
     except OSError:
         pass
     return mean, std

@@ -100,14 +100,16 @@ def sensor_gallery(sensor, rng, progress=None):
 def write_png(path, rgb):
     import cv2
 
+    from tacsim.io import atomic_write
+
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp.png")
-    if not cv2.imwrite(str(tmp), np.ascontiguousarray(rgb[..., ::-1])):
+    ok, buf = cv2.imencode(".png", np.ascontiguousarray(rgb[..., ::-1]))
+    if not ok:
         from tacsim.errors import UserError
 
-        raise UserError(f"cannot write {path}")
-    tmp.replace(path)
+        raise UserError(f"cannot encode {path}")
+    atomic_write(path, buf.tobytes())
     return path
 
 
