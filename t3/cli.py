@@ -3,17 +3,21 @@ import sys
 
 from tacsim.cli import build_parser, run_command
 
+DESCRIPTION = ("T3 (Transferable Tactile Transformers): pre-train, fine-tune, evaluate and use models on FoTa or "
+               "tacsim data. Configs: t3 init-config; schema in configs/README.md.")
+
 COMMANDS = {
     "pretrain": ("tacsim.t3.cmd_train", "pre-train T3 (phase I: MAE, phase II: multi-task) from a YAML config"),
     "finetune": ("tacsim.t3.cmd_train", "fine-tune T3 on one sensor-task pair from a YAML config"),
     "eval": ("tacsim.t3.cmd_eval", "evaluate a checkpoint on a config's val splits"),
     "encode": ("tacsim.t3.cmd_encode", "embed tactile images with a checkpoint (for a downstream policy)"),
     "info": ("tacsim.t3.cmd_info", "size, sensors, tasks and parameter counts of a checkpoint"),
+    "init-config": ("tacsim.t3.cmd_init_config", "write a shipped config (tacsim_pretrain_mae, ...) to configs/"),
 }
 
 
 def main(argv=None):
-    return run_command(build_parser("t3", __doc__.splitlines()[0], COMMANDS, pass_name=True), argv)
+    return run_command(build_parser("t3", DESCRIPTION, COMMANDS, pass_name=True), argv)
 
 
 if __name__ == "__main__":

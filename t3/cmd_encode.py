@@ -9,7 +9,7 @@ import numpy as np
 import torch
 from PIL import Image, UnidentifiedImageError
 from torchvision import transforms
-from tqdm import tqdm
+from tacsim.progress import tqdm
 
 from tacsim.errors import UserError
 from tacsim.t3.checkpoint import load_any

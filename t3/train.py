@@ -29,7 +29,7 @@ import torch
 import torch.distributed as dist
 import torch.nn.functional as F
 import yaml
-from tqdm import tqdm
+from tacsim.progress import tqdm
 
 from tacsim.errors import UserError
 from tacsim.t3 import checkpoint as ckpt

@@ -1,5 +1,11 @@
 """tacsim: simulated camera-based tactile sensors writing FoTa-format data, and the T3 pipeline (tacsim.t3)."""
+import os
+
 __version__ = "0.1.0"
+
+# Taichi prints a version banner on stdout when imported; stdout is for --json output. tacsim.runtime.ti_init
+# writes the same facts (and Taichi's "Starting on arch" line) to stderr instead.
+os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "0")
 
 
 def __getattr__(name):

@@ -1,5 +1,7 @@
 """Taichi initialisation and the torch device that goes with it (cuda when Taichi runs on cuda)."""
+import contextlib
 import os
+import sys
 
 _state = {"arch": None}
 
@@ -28,8 +30,9 @@ def ti_init():
     kw = {}
     if arch == "cpu" and os.environ.get("TACSIM_TI_THREADS"):
         kw["cpu_max_num_threads"] = int(os.environ["TACSIM_TI_THREADS"])  # generate's workers: one core each
-    ti.init(arch=ti.cuda if arch == "cuda" else ti.cpu, default_fp=ti.f32, log_level=ti.WARN,
-            offline_cache=True, random_seed=0, **kw)
+    with stdout_to_stderr():  # Taichi prints "[Taichi] Starting on arch=..." on stdout, which --json owns
+        ti.init(arch=ti.cuda if arch == "cuda" else ti.cpu, default_fp=ti.f32, log_level=ti.WARN,
+                offline_cache=True, random_seed=0, **kw)
     if arch == "cpu":
         # torch's OpenMP workers spin after each op and starve Taichi's thread pool on a small machine:
         # measured 5-10x slower presses with 2 torch threads than with 1 beside Taichi on 2 cores.
@@ -38,6 +41,26 @@ def ti_init():
         torch.set_num_threads(int(os.environ.get("TACSIM_TORCH_THREADS", "1")))
     _state["arch"] = arch
     return arch
+
+
+@contextlib.contextmanager
+def stdout_to_stderr():
+    """Send everything written to stdout (Python prints and C/C++ writes to fd 1) to stderr meanwhile."""
+    sys.stdout.flush()
+    try:
+        saved = os.dup(1)
+    except OSError:  # no fd 1 (embedded use): Python-level redirect only
+        with contextlib.redirect_stdout(sys.stderr):
+            yield
+        return
+    try:
+        os.dup2(2, 1)
+        with contextlib.redirect_stdout(sys.stderr):
+            yield
+    finally:
+        sys.stderr.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
 
 
 def device():

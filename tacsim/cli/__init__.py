@@ -5,6 +5,9 @@ import sys
 
 from tacsim.errors import UserError
 
+DESCRIPTION = ("Simulate camera-based tactile sensors and write labelled FoTa-format datasets. "
+               "Machine-readable output (--json) goes to stdout alone; progress, notes and errors go to stderr.")
+
 # sub-command -> module implementing it (modules keep heavy imports inside run()).
 COMMANDS = {
     "sensors": ("tacsim.sensors.cli", "list the built-in sensors"),
@@ -16,11 +19,25 @@ COMMANDS = {
 }
 
 
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Shows each option's default, unless its help text already says it (or there is none worth showing)."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if action.help == argparse.SUPPRESS or "default" in text or action.default in (None, False, argparse.SUPPRESS) or not action.option_strings:
+            return text
+        return f"{text} (default: %(default)s)".lstrip()
+
+
 def build_parser(prog, description, commands, pass_name=False):
     """A parser with one sub-command per entry of `commands` ({name: (module, help)}); a module that is not
-    there yet is left out. pass_name: call add_arguments(p, name) (one module serving several commands)."""
-    parser = argparse.ArgumentParser(prog=prog, description=description)
-    sub = parser.add_subparsers(dest="command", required=True)
+    there yet is left out. pass_name: call add_arguments(p, name) (one module serving several commands).
+    Every sub-command gets --quiet (no progress or notes) unless it defines its own."""
+    from tacsim import __version__
+
+    parser = argparse.ArgumentParser(prog=prog, description=description, formatter_class=HelpFormatter)
+    parser.add_argument("--version", action="version", version=f"{prog} (tacsim) {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, (module_name, help_text) in commands.items():
         try:
             module = importlib.import_module(module_name)
@@ -28,15 +45,20 @@ def build_parser(prog, description, commands, pass_name=False):
             if e.name != module_name:
                 raise
             continue
-        p = sub.add_parser(name, help=help_text, description=help_text)
+        p = sub.add_parser(name, help=help_text, description=help_text, formatter_class=HelpFormatter)
         module.add_arguments(p, name) if pass_name else module.add_arguments(p)
+        if "--quiet" not in p._option_string_actions:
+            p.add_argument("-q", "--quiet", action="store_true", help="no progress bars or notes on stderr")
         p.set_defaults(_run=module.run)
     return parser
 
 
 def run_command(parser, argv=None):
     """Parse and run; bad input (UserError) becomes one `error: ...` line and exit status 2."""
+    from tacsim.progress import set_quiet
+
     args = parser.parse_args(argv)
+    set_quiet(getattr(args, "quiet", False))
     try:
         return int(args._run(args) or 0)
     except UserError as e:
@@ -48,7 +70,7 @@ def run_command(parser, argv=None):
 
 
 def main(argv=None):
-    return run_command(build_parser("tacsim", __doc__.splitlines()[0], COMMANDS), argv)
+    return run_command(build_parser("tacsim", DESCRIPTION, COMMANDS), argv)
 
 
 if __name__ == "__main__":

@@ -2,6 +2,7 @@
 import json
 import math
 import os
+import sys
 import time
 
 
@@ -55,6 +56,18 @@ def run(args):
     from tacsim.errors import UserError
     from tacsim.sensors import load_sensor
 
+    from tacsim.limits import STRAIN_WARN, check_finite, label_fields
+
+    for name in ("force", "depth", "x", "y", "rot"):
+        if getattr(args, name) is not None:
+            check_finite(f"--{name}", getattr(args, name))
+    for v in args.shear:
+        check_finite("--shear", v)
+    if (args.force if args.force is not None else args.depth) < 0:
+        raise UserError(f"--{'force' if args.force is not None else 'depth'}: must be >= 0")
+    ext = os.path.splitext(args.out)[1].lower()
+    if ext not in (".png", ".jpg", ".jpeg"):
+        raise UserError(f"--out {args.out!r}: the image must be a .png or .jpg file")
     sensor = load_sensor(args.sensor)
     t0 = time.perf_counter()
     probe_z = probe_heightfield(sensor, args.probe, args.x, args.y, args.rot, args.units)
@@ -62,23 +75,37 @@ def run(args):
     t1 = time.perf_counter()
     img = sensor.render(res, rng=np.random.default_rng(args.seed), noise=not args.no_noise)
     t2 = time.perf_counter()
-    ext = os.path.splitext(args.out)[1].lower()
-    if ext not in (".png", ".jpg", ".jpeg"):
-        raise UserError(f"--out {args.out!r}: the image must be a .png or .jpg file")
-    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-    if not cv2.imwrite(args.out, cv2.cvtColor(img, cv2.COLOR_RGB2BGR)):
-        raise UserError(f"--out {args.out!r}: could not write the image")
+    write_image(args.out, img)
     out = {"sensor": sensor.name, "probe": args.probe, "x_mm": args.x, "y_mm": args.y,
            "force_N": res.force_N, "depth_mm": res.depth_mm, "contact_area_mm2": res.contact_area_mm2,
-           "max_pressure_kPa": res.max_pressure_kPa, "converged": res.converged, "iterations": res.iterations,
+           "max_pressure_kPa": res.max_pressure_kPa, "contact": res.force_N > 0,
+           **label_fields(sensor, res.depth_mm), "converged": res.converged, "iterations": res.iterations,
            "mechanics_ms": round((t1 - t0) * 1e3, 2), "optics_ms": round((t2 - t1) * 1e3, 2),
            "image": os.path.abspath(args.out)}
+    if out["strain_warning"]:
+        print(f"warning: strain {out['strain']:.2f} (depth / gel thickness) is above {STRAIN_WARN:g}: beyond "
+              f"small-strain elasticity, the force-depth relation is an estimate", file=sys.stderr)
+    if not out["contact"]:
+        print("no contact: the probe does not reach the gel at this position (force 0)", file=sys.stderr)
     if args.json:
-        print(json.dumps(out))
+        print(json.dumps(out, allow_nan=False))
     else:
-        if res.force_N == 0:
-            print("no contact: the probe does not reach the gel")
         print(f"{sensor.name}: {args.probe} at ({args.x:.2f}, {args.y:.2f}) mm  force {res.force_N:.3f} N  "
               f"depth {res.depth_mm:.3f} mm  contact {res.contact_area_mm2:.2f} mm^2  "
               f"p_max {res.max_pressure_kPa:.1f} kPa  -> {args.out}")
     return 0 if math.isfinite(res.force_N) else 1
+
+
+def write_image(path, img):
+    """Write the RGB image at `path`; any failure (read-only folder, a file in the way) is one UserError."""
+    import cv2
+
+    from tacsim.errors import UserError
+
+    try:
+        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+        ok = cv2.imwrite(path, cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+    except (OSError, cv2.error) as e:
+        raise UserError(f"--out {path!r}: cannot write the image ({getattr(e, 'strerror', None) or e})") from None
+    if not ok:
+        raise UserError(f"--out {path!r}: could not write the image (folder missing or not writable)")

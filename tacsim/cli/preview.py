@@ -6,6 +6,7 @@ sensor's gantry range (low, middle, high), plus the same presses without markers
 With several sensors (or `all`), also one overview sheet (one row per sensor: background, then each probe at the
 middle force).
 """
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -112,7 +113,7 @@ def write_png(path, rgb):
 
 
 def run(args):
-    from tqdm import tqdm
+    from tacsim.progress import tqdm
 
     from tacsim.sensors import list_sensors, load_sensor
 
@@ -126,7 +127,7 @@ def run(args):
         for sensor in sensors:
             gallery, row = sensor_gallery(sensor, rng, bar)
             path = write_png(Path(args.out) / f"preview_{sensor.name}.png", gallery)
-            tqdm.write(f"wrote {path}")
+            tqdm.write(f"wrote {path}", file=sys.stdout)
             overview.append(row)
     if len(sensors) > 1:
         path = write_png(Path(args.out) / "preview_all.png", _stack(overview))

@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 from tacsim.errors import UserError
+from tacsim.io import short_repr
 
 MAX_LISTED = 50  # problems listed per dataset (the rest are counted)
 
@@ -51,6 +52,23 @@ def required_keys(metadata, family):
     return list(FAMILY_KEYS.get(family, [])), {}
 
 
+def key_ranges(metadata):
+    """{key: (min, max)} from the label_schema's `min`/`max` entries (either may be missing), plus depth_mm below
+    the gel thickness recorded in the generation's sensor spec (a press through the gel is out of range)."""
+    schema = (metadata or {}).get("label_schema")
+    keys = schema.get("keys") if isinstance(schema, dict) and isinstance(schema.get("keys"), dict) else {}
+    out = {k: (v.get("min"), v.get("max")) for k, v in keys.items()
+           if isinstance(v, dict) and ("min" in v or "max" in v)}
+    gen = (metadata or {}).get("generation")
+    try:
+        h = float(gen["sensor_spec"]["gel"]["thickness_mm"])
+    except (TypeError, KeyError, ValueError):
+        h = None
+    if h is not None:
+        out["depth_mm"] = (out.get("depth_mm", (None, None))[0], h)
+    return out
+
+
 TYPE_OK = {
     "number": lambda v: isinstance(v, (int, float)) and not isinstance(v, bool),
     "integer": lambda v: isinstance(v, int) and not isinstance(v, bool),
@@ -77,7 +95,7 @@ def check_path(path, progress=True):
 def check_dataset(ds, root, progress=True):
     import cv2
     import numpy as np
-    from tqdm import tqdm
+    from tacsim.progress import tqdm
 
     from tacsim.dataset.shards import MAX_SHARD_SIZE, META_FILE, PARTS_DIR, SHARD_RE, SPLITS, iter_samples, \
         list_shards, read_count
@@ -104,6 +122,8 @@ def check_dataset(ds, root, progress=True):
             problem(f"{PARTS_DIR}/ present: unfinished run (rerun the same generate command to resume)")
     family = family_of(ds, metadata)
     required, types = required_keys(metadata, family)
+    ranges = key_ranges(metadata)
+    flagged = [0]  # samples with strain_warning (accepted, counted)
     if not required:
         warnings.append("no label schema or known family: only checked that labels are finite JSON")
 
@@ -127,7 +147,8 @@ def check_dataset(ds, root, progress=True):
             try:
                 for key, members in iter_samples(shard):
                     in_shard += 1
-                    check_sample(where, key, members, required, types, keys_seen, sizes, problem, cv2, np)
+                    check_sample(where, key, members, required, types, keys_seen, sizes, problem, cv2, np,
+                                 ranges, flagged)
             except Exception as e:  # tarfile.ReadError, EOFError, zlib errors...: the shard is broken
                 readable = False
                 problem(f"{where}: cannot read the tar ({type(e).__name__}: {e})")
@@ -143,6 +164,11 @@ def check_dataset(ds, root, progress=True):
             if want is not None and want != n:
                 problem(f"{META_FILE}: splits.{split}.count = {want}, the shards hold {n}")
         splits[split] = {"count": count, "samples": n, "shards": len(shards)}
+    if flagged[0]:
+        from tacsim.limits import STRAIN_WARN
+
+        warnings.append(f"{flagged[0]} sample(s) with strain_warning (strain > {STRAIN_WARN:g}: beyond small-strain "
+                        f"elasticity; see README, validity limits)")
     image_sizes = sorted(sizes)
     if len(image_sizes) > 1:
         warnings.append(f"several image sizes: {image_sizes}")
@@ -150,10 +176,11 @@ def check_dataset(ds, root, progress=True):
         problem(f"{META_FILE}: image_size {metadata['image_size']} but the images are {list(image_sizes[0])}")
     return {"dataset": rel, "path": str(ds), "family": family, "required_keys": required, "splits": splits,
             "image_size": list(image_sizes[0]) if len(image_sizes) == 1 else [list(s) for s in image_sizes],
-            "problems": problems, "n_problems": n_problems[0], "warnings": warnings}
+            "problems": problems, "n_problems": n_problems[0], "warnings": warnings, "strain_warnings": flagged[0]}
 
 
-def check_sample(where, key, members, required, types, keys_seen, sizes, problem, cv2, np):
+def check_sample(where, key, members, required, types, keys_seen, sizes, problem, cv2, np,
+                                 ranges, flagged):
     from tacsim.dataset.shards import is_finite_number
 
     name = f"{where}: sample {key!r}"
@@ -191,6 +218,13 @@ def check_sample(where, key, members, required, types, keys_seen, sizes, problem
             problem(f"{name}: label key {k!r} = {v!r} is not a {kind}")
         elif isinstance(v, float) and not is_finite_number(v):
             problem(f"{name}: label key {k!r} = {v!r} is not finite")
+        elif k in (ranges or {}) and is_finite_number(v):
+            lo, hi = ranges[k]
+            if (lo is not None and v < lo) or (hi is not None and (v >= hi if k == "depth_mm" else v > hi)):
+                allowed = f"< {hi:g} mm (the gel thickness)" if k == "depth_mm" else f"{lo}..{hi}"
+                problem(f"{name}: label key {k!r} = {short_repr(v)} is out of range; allowed: {allowed}")
+    if flagged is not None and labels.get("strain_warning") is True:
+        flagged[0] += 1
 
 
 def print_summary(report, out=None):

@@ -171,7 +171,7 @@ def find_flat(ds, flat_given, flat_path):
 
 
 def score_dataset(ds, metric, threshold, flat_given=None, flat_path=None, progress=True):
-    from tqdm import tqdm
+    from tacsim.progress import tqdm
 
     flat, source = find_flat(ds, flat_given, flat_path)
     frames, per_split = [], {}

@@ -13,6 +13,7 @@ import time
 from tacsim import __version__
 from tacsim.errors import UserError
 from tacsim.io import encode_jpeg
+from tacsim.progress import note
 
 GANTRY_CHUNK_SEQUENCES = 25
 
@@ -23,7 +24,8 @@ def add_arguments(p):
     p.add_argument("--probes", type=int, default=6, help="gantry: use the first N probes (obj_idx 0..N-1)")
     p.add_argument("-n", "--frames", type=int, default=1000,
                    help="gantry: frames per sensor; franka: steps per trajectory x trajectories (see --steps)")
-    p.add_argument("--out", default="out", help="root folder; datasets go to OUT/<dataset>/{train,val}")
+    p.add_argument("--out", default="out/data", help="root folder; datasets go to OUT/<dataset>/{train,val} "
+                   "(default out/data: where the shipped t3 configs look, $TACSIM_DATA)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=1, help="worker processes (each simulates whole chunks)")
     p.add_argument("--val-fraction", type=float, default=0.2, help="share of sequences/trajectories in val")
@@ -93,7 +95,7 @@ class GantryJob:
     def extra_meta(self, dataset):
         from tacsim.protocols.gantry import LABEL_SCHEMA
 
-        return {"label_schema": LABEL_SCHEMA}
+        return {"label_schema": with_range(LABEL_SCHEMA, "obj_idx", [p.obj_idx for p in self.setup().probes])}
 
     def run_chunk(self, chunk):
         from tacsim.dataset.shards import assign_split
@@ -163,7 +165,8 @@ class FrankaJob:
     def extra_meta(self, dataset):
         """The label schema and the rig's set-up (object and grasp poses, mounting), enough to recompute labels."""
         m = self.datasets[dataset]
-        return {"label_schema": FRANKA_LABEL_SCHEMA, "rig": self.rig(m["object"], m["init_pose"]).metadata()}
+        rig = self.rig(m["object"], m["init_pose"])
+        return {"label_schema": with_range(FRANKA_LABEL_SCHEMA, "obj_idx", [rig.tool.obj_idx]), "rig": rig.metadata()}
 
     def rig(self, tool, init_pose):
         from tacsim.protocols.franka import FrankaRig
@@ -196,6 +199,15 @@ class FrankaJob:
         return out
 
 
+def with_range(schema, key, values):
+    """A copy of a label schema whose `key` entry has min/max (checked by `tacsim check`)."""
+    import copy
+
+    out = copy.deepcopy(schema)
+    out["keys"][key].update(min=int(min(values)), max=int(max(values)))
+    return out
+
+
 def _key(type_, doc):
     return {"type": type_, "doc": doc}
 
@@ -213,6 +225,8 @@ FRANKA_LABEL_SCHEMA = {
         "trajectory": _key("integer", "trajectory id (the train/val split is by trajectory)"),
         "init_pose": _key("integer", "initial grasp variant"), "force_N": _key("number", "grip force (N)"),
         "contact_area_mm2": _key("number", "contact area (mm^2)"), "depth_mm": _key("number", "indentation (mm)"),
+        "strain": _key("number", "nominal strain depth_mm / gel thickness (tacsim.limits)"),
+        "strain_warning": _key("bool", "strain above tacsim.limits.STRAIN_WARN: beyond small-strain elasticity"),
         "sensor": _key("string", "sensor name"),
     },
 }
@@ -243,6 +257,14 @@ def chunk_id(job, chunk):
 
 
 def validate_args(args):
+    from tacsim.limits import check_finite
+
+    for opt, value in (("--val-fraction", args.val_fraction), ("--no-contact", args.no_contact),
+                       ("--grip-force", args.grip_force), *(("--force-range", v) for v in args.force_range or ())):
+        if value is not None:
+            check_finite(opt, value)
+    if args.grip_force is not None and args.grip_force <= 0:
+        raise UserError(f"--grip-force {args.grip_force}: must be > 0 (N)")
     if args.frames <= 0:
         raise UserError(f"-n {args.frames}: the number of frames must be > 0")
     if args.workers <= 0:
@@ -255,9 +277,9 @@ def validate_args(args):
         raise UserError(f"--shard-size {args.shard_size}: must be 1..10000 (FoTa shards hold at most 10,000)")
 
 
-def generate_one(args, sensor_name, log=print):
+def generate_one(args, sensor_name, log=note):
     """Generate the dataset(s) of one sensor; returns {dataset name: folder}."""
-    from tqdm import tqdm
+    from tacsim.progress import tqdm
 
     from tacsim.dataset.shards import DatasetWriter
 

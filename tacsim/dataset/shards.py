@@ -278,7 +278,7 @@ class DatasetWriter:
         background: optional uint8 [H, W, 3] RGB no-contact image (used by `tacsim flat-filter`).
         expected_chunks: when given, every id in range(expected_chunks) must be done. Returns the metadata."""
         from PIL import Image
-        from tqdm import tqdm
+        from tacsim.progress import tqdm
 
         extra = canonical_json(extra_meta or {}, f"{self.dir}: extra_meta")
         clash = RESERVED_META & set(extra)

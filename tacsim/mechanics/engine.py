@@ -6,6 +6,7 @@ import torch
 
 from tacsim.mechanics.contact import NO_PROBE, ContactSolver, Layer
 from tacsim.errors import UserError
+from tacsim.limits import check_press_args, check_result
 
 @dataclass
 class PressResult:
@@ -96,6 +97,7 @@ def press(sensor, probe_z, force=None, depth=None, shear=(0.0, 0.0), tol=DEFAULT
     """
     if (force is None) == (depth is None):
         raise UserError("press: give exactly one of force (N) or depth (mm)")
+    check_press_args(sensor, force, depth, shear)  # finite numbers; a prescribed depth inside the gel
     target = force if force is not None else depth
     if not (math.isfinite(target) and target >= 0):
         raise UserError(f"press: {'force' if force is not None else 'depth'} must be a finite number >= 0, got {target}")
@@ -135,11 +137,11 @@ def press(sensor, probe_z, force=None, depth=None, shear=(0.0, 0.0), tol=DEFAULT
             p = p * (sol.force / (total * grid.dx_mm ** 2))
     dA = grid.dx_mm ** 2
     contact = p > 0
-    return PressResult(
+    return check_result(sensor, PressResult(
         pressure=p, uz=uz, ux=ux, uy=uy, contact=contact, surface_z=grid.surface_z - uz,
         probe_z=final_probe, force_N=sol.force, depth_mm=sol.approach,
         contact_area_mm2=float(contact.sum()) * dA, max_pressure_kPa=float(p.max()) * 1e3,
-        probe_offset_mm=offset, iterations=sol.iterations, converged=sol.converged)
+        probe_offset_mm=offset, iterations=sol.iterations, converged=sol.converged), force)
 
 
 def _fields(solver, sol, shape, shear):

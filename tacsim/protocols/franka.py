@@ -127,6 +127,7 @@ def press_step(sensor, step, rng, noise=True, jpeg_quality=None):
     at the pressed pose (the object pushed `probe_offset_mm` further along -z of the sensor frame) plus
     `force_N`, `contact_area_mm2`, `depth_mm`."""
     from tacsim import press
+    from tacsim.limits import label_fields
 
     res = press(sensor, step.probe_z, force=step.force_N)
     T_pressed = step.T_sensor_object.copy()
@@ -134,7 +135,7 @@ def press_step(sensor, step, rng, noise=True, jpeg_quality=None):
     labels = dict(step.labels)
     labels.update(pose_to_labels(T_pressed))
     labels.update(force_N=float(res.force_N), contact_area_mm2=float(res.contact_area_mm2),
-                  depth_mm=float(res.depth_mm))
+                  depth_mm=float(res.depth_mm), **label_fields(sensor, res.depth_mm))
     image = sensor.render(res, rng=rng, noise=noise, jpeg_quality=jpeg_quality)
     return FrankaSample(image=image, labels=labels, result=res)
 

@@ -10,6 +10,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from tacsim.limits import label_fields
+
 from tacsim.errors import UserError
 
 LIFT_MM = 1.0  # height of the probe above the gel in no-contact frames
@@ -35,6 +37,8 @@ LABEL_SCHEMA = {
         "contact_area_mm2": _key("number", "contact area (mm^2)"),
         "max_pressure_kPa": _key("number", "peak contact pressure (kPa)"),
         "has_contact": _key("bool", "false for no-contact frames"),
+        "strain": _key("number", "nominal strain depth_mm / gel thickness (tacsim.limits)"),
+        "strain_warning": _key("bool", "strain above tacsim.limits.STRAIN_WARN: beyond small-strain elasticity"),
         "sensor": _key("string", "sensor name"),
         "sequence": _key("integer", "press sequence id (the train/val split is by sequence)"),
         "frame": _key("integer", "frame index within the sequence (the last one is at the force threshold)"),
@@ -122,14 +126,14 @@ class Gantry:
         if not pl.contact:
             gap = float((probe_z - self.sensor.grid.surface_z)[self.sensor.grid.gel_mask].min())
             labels = dict(base, z_mm=LIFT_MM - gap, force_N=0.0, depth_mm=0.0, contact_area_mm2=0.0,
-                          max_pressure_kPa=0.0, has_contact=False, frame=0)
+                          max_pressure_kPa=0.0, has_contact=False, frame=0, **label_fields(self.sensor, 0.0))
             yield self.sensor.render(None, rng=noise_rng), labels
             return
         for frame, force in enumerate(pl.forces(self.params.approach_frames)):
             res = press(self.sensor, probe_z, force=force)
             labels = dict(base, z_mm=-res.probe_offset_mm, force_N=res.force_N, depth_mm=res.depth_mm,
                           contact_area_mm2=res.contact_area_mm2, max_pressure_kPa=res.max_pressure_kPa,
-                          has_contact=res.force_N > 0, frame=frame)
+                          has_contact=res.force_N > 0, frame=frame, **label_fields(self.sensor, res.depth_mm))
             yield self.sensor.render(res, rng=noise_rng), labels
 
     @property

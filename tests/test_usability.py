@@ -1,0 +1,198 @@
+"""Issue 10, first use: package data in the wheel, shipped configs, pure JSON on stdout, progress without a
+terminal, --version/--quiet/help defaults, and the validity limits of a press (items 1-4, 8, 9)."""
+import fnmatch
+import io
+import json
+import os
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tacsim.cli import main
+from tacsim.errors import UserError
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+# ------------------------------------------------------------------------------------- 1-2 packaging
+def test_every_data_file_of_a_package_is_package_data():
+    """What a non-editable install needs (specs, probe libraries, glyphs, configs) is matched by package-data:
+    the wheel lacked probes/*.yaml and configs/ (item 1). .ci/wheel_check builds and uses the real wheel."""
+    cfg = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]
+    tracked = subprocess.run(["git", "ls-files"], cwd=REPO, capture_output=True, text=True).stdout.split()
+    missing = []
+    for package, folder in cfg["package-dir"].items():
+        assert package in cfg["packages"], f"{package} is mapped but not listed in packages"
+        globs = cfg.get("package-data", {}).get(package, [])
+        for f in tracked:
+            rel = os.path.relpath(f, folder)
+            if rel.startswith("..") or f.endswith(".py") or "/" in rel and not any(
+                    fnmatch.fnmatch(rel, g) for g in globs) and (Path(folder) / rel.split("/")[0] / "__init__.py"
+                                                                 ).exists():
+                continue  # outside the package, code, or inside a sub-package (its own entry)
+            if not any(fnmatch.fnmatch(rel, g) for g in globs):
+                missing.append(f)
+    assert not missing, f"data files a wheel would not ship: {missing}"
+    assert (REPO / ".ci/wheel_check").exists() and ".ci/wheel_check" in (REPO / ".ci/run").read_text()
+
+
+def test_init_config_writes_the_shipped_config_and_keeps_an_existing_file(tmp_path, capsys):
+    from tacsim.configs import CONFIG_DIR
+    from tacsim.t3.cli import main as t3
+
+    assert t3(["init-config"]) == 0
+    assert "tacsim_pretrain_mae" in capsys.readouterr().out.split()
+    out = tmp_path / "cfg"
+    assert t3(["init-config", "tacsim_pretrain_mae", "--out", str(out)]) == 0
+    assert (out / "tacsim_pretrain_mae.yaml").read_bytes() == (CONFIG_DIR / "tacsim_pretrain_mae.yaml").read_bytes()
+    (out / "tacsim_pretrain_mae.yaml").write_text("mine")
+    assert t3(["init-config", "tacsim_pretrain_mae", "--out", str(out)]) == 2
+    assert (out / "tacsim_pretrain_mae.yaml").read_text() == "mine"
+    assert "exists" in capsys.readouterr().err
+    assert t3(["init-config", "nope", "--out", str(out)]) == 2
+
+
+def test_generate_writes_where_the_shipped_configs_read():
+    """The README's first command feeds its configs: generate's default --out is the configs' data.root."""
+    from tacsim.cli import build_parser, COMMANDS
+
+    args = build_parser("tacsim", "", COMMANDS).parse_args(["generate", "--sensor", "svelte"])
+    text = (REPO / "configs/tacsim_pretrain_mae.yaml").read_text()
+    assert args.out == "out/data" and "${TACSIM_DATA:-out/data}" in text
+
+
+# ----------------------------------------------------------------------------- 3-4 output streams
+def test_press_json_is_the_only_thing_on_stdout(tmp_path):
+    """Taichi's banner and "Starting on arch" line go to stderr (a fresh process: the banner is at import)."""
+    env = dict(os.environ, OMP_NUM_THREADS="1", TACSIM_ARCH="cpu")
+    env.pop("ENABLE_TAICHI_HEADER_PRINT", None)
+    r = subprocess.run([sys.executable, "-m", "tacsim.cli", "press", "--sensor", "mini", "--probe", "sphere:r=2",
+                        "--force", "2", "--json", "--out", str(tmp_path / "p.png")],
+                       capture_output=True, text=True, env=env, cwd=tmp_path, timeout=300)
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)  # the whole of stdout is one JSON object
+    assert out["contact"] is True and out["force_N"] == pytest.approx(2.0, rel=1e-3)
+    assert "Taichi" not in r.stdout and "Starting on arch" in r.stderr
+
+
+def test_progress_is_plain_lines_without_a_terminal_and_silent_when_quiet():
+    from tacsim import progress
+
+    buf = io.StringIO()  # not a terminal
+    bar = progress.tqdm(total=4, desc="gen", unit="chunk", file=buf, interval=0)
+    for _ in range(4):
+        bar.update(1)
+    bar.set_postfix(frames_per_s="3.0")
+    bar.close()
+    lines = buf.getvalue().splitlines()
+    assert "\r" not in buf.getvalue() and len(lines) == 5
+    assert lines[1].startswith("gen: 2/4 chunk (50%)") and "ETA" in lines[1] and "frames_per_s=3.0" in lines[-1]
+    progress.set_quiet(True)
+    try:
+        buf = io.StringIO()
+        with progress.tqdm(total=3, file=buf, interval=0) as bar:
+            bar.update(3)
+        assert buf.getvalue() == ""
+    finally:
+        progress.set_quiet(False)
+
+
+def test_version_help_defaults_and_quiet(capsys):
+    from tacsim.t3.cli import main as t3
+
+    for tool in (main, t3):
+        with pytest.raises(SystemExit) as e:
+            tool(["--version"])
+        assert e.value.code == 0 and "0.1.0" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    text = capsys.readouterr().out
+    assert "sub-command per module" not in text and "stdout" in text
+    with pytest.raises(SystemExit):
+        main(["generate", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "(default: 1000)" in text and "(default: 6)" in text and "--quiet" in text
+    for cmd in ("press", "preview", "check", "flat-filter", "sensors"):
+        with pytest.raises(SystemExit):
+            main([cmd, "--help"])
+        assert "--quiet" in capsys.readouterr().out
+
+
+# ---------------------------------------------------------------------------------- 8-9 validity
+@pytest.fixture(scope="module")
+def mini():
+    from tacsim.sensors import load_sensor
+
+    return load_sensor("mini")
+
+
+def test_press_refuses_going_through_the_gel(mini):
+    from tacsim import press, shapes
+
+    probe_z = shapes.heightfield(mini.grid, "sphere:r=2")
+    with pytest.raises(UserError, match="3 mm gel thickness"):
+        press(mini, probe_z, depth=3.0)  # refused before solving
+    with pytest.raises(UserError, match="beyond the gel"):
+        press(mini, probe_z, force=1e6)  # solved, then refused: depth 5754 mm on a 3 mm gel
+    with pytest.raises(UserError, match="not a finite number"):
+        press(mini, probe_z, force=float("nan"))
+    with pytest.raises(UserError, match="shear"):
+        press(mini, probe_z, force=1.0, shear=(float("inf"), 0.0))
+
+
+def test_press_cli_flags_large_strain_and_says_no_contact(tmp_path, capsys):
+    img = str(tmp_path / "p.png")
+    assert main(["press", "--sensor", "mini", "--probe", "sphere:r=1", "--force", "5", "--json", "--out", img]) == 0
+    cap = capsys.readouterr()
+    out = json.loads(cap.out)
+    assert out["strain"] == pytest.approx(out["depth_mm"] / 3.0, rel=1e-4) and out["strain"] > 0.3
+    assert out["strain_warning"] is True and "warning: strain" in cap.err
+    assert main(["press", "--sensor", "mini", "--probe", "sphere:r=2", "--force", "1", "--x", "500", "--json",
+                 "--out", img]) == 0
+    cap = capsys.readouterr()
+    out = json.loads(cap.out)
+    assert out["contact"] is False and out["force_N"] == 0 and "no contact" in cap.err
+    for bad in (["--x", "nan"], ["--y", "inf"], ["--rot=-inf"], ["--shear", "nan", "0"]):
+        assert main(["press", "--sensor", "mini", "--force", "1", "--out", img, *bad]) == 2
+        assert "not a finite number" in capsys.readouterr().err
+    assert main(["press", "--sensor", "digit", "--depth", "4", "--out", img]) == 2
+    assert "2.5 mm gel thickness" in capsys.readouterr().err
+
+
+def test_generate_refuses_non_finite_options(tmp_path, capsys):
+    for bad in (["--force-range", "1", "inf"], ["--val-fraction", "nan"], ["--no-contact", "nan"],
+                ["--grip-force", "inf"]):
+        assert main(["generate", "--sensor", "mini", "-n", "2", "--out", str(tmp_path), *bad]) == 2
+        assert "not a finite number" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())
+
+
+def test_check_flags_labels_out_of_range(tmp_path, capsys):
+    """A press deeper than the gel recorded in the labels, and an obj_idx outside the schema's range, are
+    problems; strain_warning samples are counted as a warning."""
+    from tacsim.dataset.check import check_path
+    from tacsim.dataset.shards import DatasetWriter
+    from tacsim.io import encode_jpeg
+    from tacsim.protocols.gantry import LABEL_SCHEMA
+    from tacsim.dataset.generate import with_range
+
+    jpg = encode_jpeg(np.zeros((8, 8, 3), np.uint8), 90)
+    labels = [{"x_mm": 0.0, "y_mm": 0.0, "z_mm": -1.0, "obj_idx": 2, "depth_mm": 1.0, "strain_warning": False},
+              {"x_mm": 0.0, "y_mm": 0.0, "z_mm": -1.0, "obj_idx": 2, "depth_mm": 2.0, "strain_warning": True},
+              {"x_mm": 0.0, "y_mm": 0.0, "z_mm": -1.0, "obj_idx": 99, "depth_mm": 1.0, "strain_warning": False},
+              {"x_mm": 0.0, "y_mm": 0.0, "z_mm": -1.0, "obj_idx": 0, "depth_mm": 3.5, "strain_warning": True}]
+    schema = with_range(LABEL_SCHEMA, "obj_idx", range(6))
+    schema["required"] = ["x_mm", "y_mm", "z_mm", "obj_idx"]
+    w = DatasetWriter(tmp_path, "cnc_x", {"sensor_spec": {"gel": {"thickness_mm": 3.0}}})
+    w.write_chunk(0, [(f"k{i}", "train" if i else "val", jpg, lab) for i, lab in enumerate(labels)])
+    w.finalize({"label_schema": schema}, progress=False)
+    report = check_path(tmp_path, progress=False)
+    ds = report["datasets"][0]
+    assert not report["ok"] and ds["n_problems"] == 2, ds["problems"]
+    assert any("'obj_idx' = 99 is out of range" in p for p in ds["problems"])
+    assert any("'depth_mm' = 3.5 is out of range" in p for p in ds["problems"])
+    assert ds["strain_warnings"] == 2 and any("strain_warning" in w for w in ds["warnings"])
