@@ -3,8 +3,8 @@ import os
 
 __version__ = "0.1.0"
 
-# Taichi prints a version banner on stdout when imported; stdout is for --json output. tacsim.runtime.ti_init
-# writes the same facts (and Taichi's "Starting on arch" line) to stderr instead.
+# Taichi prints a version banner on stdout when imported; stdout is for --json output (tacsim.runtime.ti_init
+# silences its "Starting on arch" line likewise). ENABLE_TAICHI_HEADER_PRINT=1 brings the banner back.
 os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "0")
 
 

@@ -90,6 +90,19 @@ def short_repr(value, limit=80):
     return text if len(text) <= limit else text[:limit - 3] + "..."
 
 
+SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]{0,127}$")
+
+
+def safe_name(name, what):
+    """`name` if it is safe as one path component (letters, digits, _ . + -; no '/', no '..', no leading dot);
+    UserError naming `what` otherwise. For names from specs/configs that become file or folder names."""
+    text = str(name)
+    if not SAFE_NAME.match(text) or ".." in text:
+        raise UserError(f"{what} {short_repr(name)}: not usable as a file name; allowed: letters, digits, "
+                        f"'_', '.', '+', '-' (no '/', no '..', not starting with a dot), at most 128 characters")
+    return text
+
+
 # --------------------------------------------------------------------------------------------------- JSON
 def json_default(value):
     """json.dumps fallback: numpy scalars/arrays (and tensors, paths) as plain JSON data."""

@@ -96,7 +96,9 @@ class PlainProgress:
         pass
 
     def close(self):
-        if not self.closed and not self.disable and self.n > self.start:
+        # a closing line only for work long enough to have been reported (no noise from sub-second steps)
+        if not self.closed and not self.disable and self.n > self.start and \
+                time.monotonic() - self.t0 >= self.interval:
             print(self.line(), file=self.file, flush=True)
         self.closed = True
 

@@ -30,7 +30,9 @@ def ti_init():
     kw = {}
     if arch == "cpu" and os.environ.get("TACSIM_TI_THREADS"):
         kw["cpu_max_num_threads"] = int(os.environ["TACSIM_TI_THREADS"])  # generate's workers: one core each
-    with stdout_to_stderr():  # Taichi prints "[Taichi] Starting on arch=..." on stdout, which --json owns
+    # Taichi prints "[Taichi] Starting on arch=..." on stdout, which --json owns; on stderr it would be a second
+    # line beside every one-line error. The arch is runtime.device() / TACSIM_ARCH.
+    with stdout_silenced():
         ti.init(arch=ti.cuda if arch == "cuda" else ti.cpu, default_fp=ti.f32, log_level=ti.WARN,
                 offline_cache=True, random_seed=0, **kw)
     if arch == "cpu":
@@ -44,23 +46,21 @@ def ti_init():
 
 
 @contextlib.contextmanager
-def stdout_to_stderr():
-    """Send everything written to stdout (Python prints and C/C++ writes to fd 1) to stderr meanwhile."""
+def stdout_silenced():
+    """Drop everything written to stdout meanwhile (Python prints and C/C++ writes to fd 1); stderr is kept."""
     sys.stdout.flush()
-    try:
-        saved = os.dup(1)
-    except OSError:  # no fd 1 (embedded use): Python-level redirect only
-        with contextlib.redirect_stdout(sys.stderr):
+    with open(os.devnull, "w") as null, contextlib.redirect_stdout(null):
+        try:
+            saved = os.dup(1)
+        except OSError:  # no fd 1 (embedded use): the Python-level redirect only
             yield
-        return
-    try:
-        os.dup2(2, 1)
-        with contextlib.redirect_stdout(sys.stderr):
+            return
+        try:
+            os.dup2(null.fileno(), 1)
             yield
-    finally:
-        sys.stderr.flush()
-        os.dup2(saved, 1)
-        os.close(saved)
+        finally:
+            os.dup2(saved, 1)
+            os.close(saved)
 
 
 def device():

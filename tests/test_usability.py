@@ -67,7 +67,7 @@ def test_generate_writes_where_the_shipped_configs_read():
 
 # ----------------------------------------------------------------------------- 3-4 output streams
 def test_press_json_is_the_only_thing_on_stdout(tmp_path):
-    """Taichi's banner and "Starting on arch" line go to stderr (a fresh process: the banner is at import)."""
+    """Taichi's banner and "Starting on arch" line stay off stdout (a fresh process: the banner is at import)."""
     env = dict(os.environ, OMP_NUM_THREADS="1", TACSIM_ARCH="cpu")
     env.pop("ENABLE_TAICHI_HEADER_PRINT", None)
     r = subprocess.run([sys.executable, "-m", "tacsim.cli", "press", "--sensor", "mini", "--probe", "sphere:r=2",
@@ -76,7 +76,7 @@ def test_press_json_is_the_only_thing_on_stdout(tmp_path):
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)  # the whole of stdout is one JSON object
     assert out["contact"] is True and out["force_N"] == pytest.approx(2.0, rel=1e-3)
-    assert "Taichi" not in r.stdout and "Starting on arch" in r.stderr
+    assert "Taichi" not in r.stdout and "Taichi" not in r.stderr
 
 
 def test_progress_is_plain_lines_without_a_terminal_and_silent_when_quiet():

@@ -64,6 +64,10 @@ def run_command(parser, argv=None):
     except UserError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    except OSError as e:  # a read-only or full --out, a file where a folder belongs...: the system's one line
+        where = f"{e.filename}: " if e.filename else ""
+        print(f"error: {where}{e.strerror or e}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("interrupted (a rerun of the same command resumes where it stopped)", file=sys.stderr)
         return 130

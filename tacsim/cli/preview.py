@@ -99,28 +99,36 @@ def sensor_gallery(sensor, rng, progress=None):
 
 
 def write_png(path, rgb):
+    """Atomic PNG write (temp file created with O_EXCL beside it, never through a link someone put there)."""
     import cv2
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp.png")
-    if not cv2.imwrite(str(tmp), np.ascontiguousarray(rgb[..., ::-1])):
-        from tacsim.errors import UserError
+    from tacsim.errors import UserError
+    from tacsim.io import atomic_write
 
-        raise UserError(f"cannot write {path}")
-    tmp.replace(path)
+    path = Path(path)
+    ok, buf = cv2.imencode(".png", np.ascontiguousarray(rgb[..., ::-1]))
+    if not ok:
+        raise RuntimeError("PNG encoding failed")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write(path, buf.tobytes())
+    except OSError as e:
+        raise UserError(f"cannot write {path} ({e.strerror or e})") from None
     return path
 
 
 def run(args):
     from tacsim.progress import tqdm
 
+    from tacsim.io import safe_name
     from tacsim.sensors import list_sensors, load_sensor
 
     names = []
     for name in args.sensor:
         names += list_sensors() if name == "all" else [name]
     sensors = [load_sensor(n) for n in names]  # validate all before the long part
+    for s in sensors:  # the name becomes a file name under --out
+        safe_name(s.name, f"sensor {s.path}: name")
     rng = np.random.default_rng(args.seed)
     overview = []
     with tqdm(total=len(sensors) * len(PROBES) * 3, desc="preview presses", unit="press") as bar:

@@ -9,6 +9,7 @@ import multiprocessing as mp
 import os
 import sys
 import time
+from pathlib import Path
 
 from tacsim import __version__
 from tacsim.errors import UserError
@@ -16,6 +17,7 @@ from tacsim.io import encode_jpeg
 from tacsim.progress import note
 
 GANTRY_CHUNK_SEQUENCES = 25
+WORKER_MEMORY_GB = 0.8  # resident size of one worker (torch + Taichi + a sensor), measured ~0.8 GB
 
 
 def add_arguments(p):
@@ -238,7 +240,13 @@ _worker_job = None
 
 def _worker_init(job_cls, args, sensor_name):
     global _worker_job
+    import signal
+
     import torch
+
+    # Ctrl-C reaches the whole process group: the parent reports it in one line and stops the pool; a worker's
+    # own KeyboardInterrupt traceback would only add noise
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
     # one process per core: K workers with 2 Taichi threads each oversubscribed the 2 cores (2 workers were no
     # faster than 1, measured)
@@ -279,13 +287,25 @@ def validate_args(args):
 
 def generate_one(args, sensor_name, log=note):
     """Generate the dataset(s) of one sensor; returns {dataset name: folder}."""
-    from tacsim.progress import tqdm
-
-    from tacsim.dataset.shards import DatasetWriter
+    from tacsim.dataset.shards import DatasetLock
 
     job_cls = GantryJob if args.protocol == "gantry" else FrankaJob
     job = job_cls(args, sensor_name)
     chunks = job.plan()
+    locks = []
+    try:
+        for name in job.datasets:  # one run per dataset folder at a time
+            locks.append(DatasetLock(args.out, name))
+        return _generate_locked(args, job, chunks, sensor_name, log)
+    finally:
+        for lock in locks:
+            lock.release()
+
+
+def _generate_locked(args, job, chunks, sensor_name, log):
+    from tacsim.dataset.shards import DatasetWriter
+    from tacsim.progress import tqdm
+
     writers = {name: DatasetWriter(args.out, name, meta, shard_size=args.shard_size, overwrite=args.overwrite)
                for name, meta in job.datasets.items()}
     done = set.intersection(*(set(w.done_chunks()) for w in writers.values()))
@@ -312,7 +332,7 @@ def generate_one(args, sensor_name, log=note):
             commit(c, job.run_chunk(c))
     else:
         ctx = mp.get_context("spawn")  # Taichi and pybullet state must not be forked
-        with ctx.Pool(args.workers, initializer=_worker_init, initargs=(job_cls, args, sensor_name)) as pool:
+        with ctx.Pool(args.workers, initializer=_worker_init, initargs=(type(job), args, sensor_name)) as pool:
             for c, samples in pool.imap_unordered(_worker_run, todo):
                 commit(c, samples)
     bar.close()
@@ -328,8 +348,34 @@ def generate_one(args, sensor_name, log=note):
     return out
 
 
+def worker_cap(requested, mem_per_worker_gb=WORKER_MEMORY_GB):
+    """min(requested, usable cores, available memory / per-worker need); a note on stderr when it caps."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cores = os.cpu_count() or 1
+    avail_gb = None
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    avail_gb = int(line.split()[1]) / 2**20
+    except (OSError, ValueError, IndexError):
+        pass
+    cap = cores if avail_gb is None else max(1, min(cores, int(avail_gb // mem_per_worker_gb)))
+    if requested > cap:
+        mem = "" if avail_gb is None else f", {avail_gb:.1f} GB available at ~{mem_per_worker_gb:g} GB per worker"
+        note(f"--workers {requested}: using {cap} ({cores} usable core(s){mem})")
+        return cap
+    return requested
+
+
 def run(args):
     validate_args(args)
+    args.workers = worker_cap(args.workers)
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out {args.out}: exists and is not a folder")
     from tacsim.sensors import spec_path
 
     for s in args.sensor:

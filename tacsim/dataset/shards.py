@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from tacsim.errors import UserError
-from tacsim.io import atomic_write, canonical_json, fsync_path, json_default
+from tacsim.io import atomic_write, canonical_json, fsync_path, json_default, safe_name
 
 SPLITS = ("train", "val")
 MAX_SHARD_SIZE = 10_000  # FoTa's limit per shard
@@ -171,9 +171,7 @@ class DatasetWriter:
     """
 
     def __init__(self, root, dataset_name, meta, shard_size=MAX_SHARD_SIZE, overwrite=False):
-        name = str(dataset_name)
-        if not name or name.startswith(".") or "/" in name or "\\" in name or name != name.strip():
-            raise UserError(f"dataset name {dataset_name!r}: must be a plain folder name (no '/', no leading dot)")
+        name = safe_name(dataset_name, "dataset name")  # it becomes a folder under --out
         if isinstance(shard_size, bool) or not isinstance(shard_size, int) or not 1 <= shard_size <= MAX_SHARD_SIZE:
             raise UserError(f"shard_size {shard_size!r}: allowed 1..{MAX_SHARD_SIZE}")
         self.name = name
@@ -181,6 +179,7 @@ class DatasetWriter:
         self.parts = self.dir / PARTS_DIR
         self.shard_size = shard_size
         self.run = {"meta": canonical_json(meta, f"{self.dir}: meta"), "shard_size": shard_size}
+        refuse_links(self.dir)
         if overwrite and self.dir.exists():
             self._remove_previous()
         self._open()
@@ -375,6 +374,79 @@ class DatasetWriter:
         buf = io.BytesIO()
         Image.fromarray(arr).save(buf, format="PNG")
         atomic_write(self.dir / BACKGROUND_FILE, lambda f: f.write(buf.getvalue()))
+
+
+def refuse_links(dataset_dir):
+    """UserError if the dataset folder, or anything in it, is a symbolic link: resuming or --overwrite deletes
+    and replaces files there, and must never do that through a link it did not make (to someone's data)."""
+    dataset_dir = Path(dataset_dir)
+    if dataset_dir.is_symlink():
+        raise UserError(f"{dataset_dir}: is a symbolic link; refusing to write or delete through it "
+                        f"(give the real folder as --out, or another --out)")
+    if not dataset_dir.is_dir():
+        return
+    for folder, dirs, files in os.walk(dataset_dir):  # walk does not descend into linked folders
+        for name in dirs + files:
+            if os.path.islink(os.path.join(folder, name)):
+                raise UserError(f"{os.path.join(folder, name)}: is a symbolic link inside a dataset folder; "
+                                f"refusing to write or delete through it (remove the link or use another --out)")
+
+
+class DatasetLock:
+    """An exclusive lock on OUT/<dataset> for one generating process: OUT/.<dataset>.lock, flock'ed, holding the
+    owner's pid. A second run on the same folder stops at once with "in use by pid N" instead of both writing.
+    The kernel drops the lock when the process dies (kill -9 included), so a stale file never blocks a rerun;
+    release() removes the file while still holding the lock, and a taker checks it locked the file that is
+    still at the path (else it retries), so two runs can never both hold it."""
+
+    def __init__(self, root, dataset_name):
+        import fcntl
+
+        name = safe_name(dataset_name, "dataset name")
+        self.path = Path(root) / f".{name}.lock"
+        self.fd = None
+        for _ in range(20):
+            try:
+                Path(root).mkdir(parents=True, exist_ok=True)
+                fd = os.open(self.path, os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0), 0o644)
+            except OSError as e:
+                raise UserError(f"{self.path}: cannot create the lock file for --out ({e.strerror or e})") from None
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                owner = os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
+                os.close(fd)
+                raise UserError(f"{Path(root) / name}: in use by pid {owner} (another tacsim generate writing the "
+                                f"same dataset); wait for it to finish or use another --out") from None
+            try:
+                same = os.fstat(fd).st_ino == os.stat(self.path, follow_symlinks=False).st_ino
+            except OSError:
+                same = False
+            if same:
+                os.ftruncate(fd, 0)
+                os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+                self.fd = fd
+                return
+            os.close(fd)  # the previous owner removed that file meanwhile: take the new one
+        raise UserError(f"{self.path}: could not take the lock (the file keeps changing)")
+
+    def release(self):
+        if self.fd is not None:
+            try:
+                self.path.unlink()  # while still locked, so no one can be holding the removed file
+            except OSError:
+                pass
+            os.close(self.fd)
+            self.fd = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.release()
+
+    def __getstate__(self):
+        raise TypeError("DatasetLock belongs to the process that took it")
 
 
 def is_finite_number(value):

@@ -1,7 +1,8 @@
 """The Franka Panda in pybullet (DIRECT mode, headless) with a tactile sensor link on each fingertip.
 
 pybullet_data's `franka_panda/panda.urdf` has no sensor links, so we write a derived URDF (mesh paths made
-absolute, two fixed links added) to the temp dir and load that. Everything here is kinematics: forward
+absolute, two fixed links added) into a private folder of this process (mode 0700, removed at exit) and load
+that: a file in a shared temp dir could be swapped by another user and would silently change the labels. Everything here is kinematics: forward
 kinematics for the sensor frames and pybullet's damped-least-squares IK; no dynamics are stepped.
 
 Sensor mounting (the fixed transform finger link -> sensor frame, identical on both fingers up to the
@@ -14,8 +15,10 @@ gripper's 180° symmetry about the hand z axis):
   y (image down) points back along the finger towards the palm (-z of the finger link); x = y × z
   (-x of the left finger link, +x of the right one).
 """
+import atexit
 import hashlib
 import os
+import shutil
 import tempfile
 from pathlib import Path
 
@@ -75,12 +78,30 @@ def derived_urdf(standoff_m=0.0):
             f'<origin rpy="{r:.12f} {p:.12f} {y:.12f}" xyz="{T[0, 3]:.9f} {T[1, 3]:.9f} {T[2, 3]:.9f}"/></joint>\n')
     text = text.replace("</robot>", "".join(links) + "</robot>")
     digest = hashlib.sha1(text.encode()).hexdigest()[:12]
-    path = Path(tempfile.gettempdir()) / f"tacsim-panda-{digest}.urdf"
-    if not path.exists():
-        tmp = path.with_suffix(f".{os.getpid()}.tmp")
-        tmp.write_text(text)
-        os.replace(tmp, path)  # atomic: parallel workers may write the same file
+    path = _private_dir() / f"panda-{digest}.urdf"
+    data = text.encode()
+    if not (path.is_file() and not path.is_symlink() and path.read_bytes() == data):  # verify, else (re)write
+        path.unlink(missing_ok=True)
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0), 0o600)
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
     return path
+
+
+_private = {}
+
+
+def _private_dir():
+    """This process's own folder for derived files (mkdtemp: mode 0700, unpredictable name), removed at exit."""
+    if _private.get("pid") != os.getpid():  # a forked child makes its own
+        _private.update(pid=os.getpid(), dir=Path(tempfile.mkdtemp(prefix="tacsim-panda-")))
+        atexit.register(_remove_private, os.getpid(), _private["dir"])
+    return _private["dir"]
+
+
+def _remove_private(pid, folder):
+    if os.getpid() == pid:  # not from a forked child that inherited the handler
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 def _pose_matrix(pos, quat_xyzw):
