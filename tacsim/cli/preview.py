@@ -6,6 +6,7 @@ sensor's gantry range (low, middle, high), plus the same presses without markers
 With several sensors (or `all`), also one overview sheet (one row per sensor: background, then each probe at the
 middle force).
 """
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -98,37 +99,43 @@ def sensor_gallery(sensor, rng, progress=None):
 
 
 def write_png(path, rgb):
+    """Atomic PNG write (temp file created with O_EXCL beside it, never through a link someone put there)."""
     import cv2
 
+    from tacsim.errors import UserError
     from tacsim.io import atomic_write
 
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     ok, buf = cv2.imencode(".png", np.ascontiguousarray(rgb[..., ::-1]))
     if not ok:
-        from tacsim.errors import UserError
-
-        raise UserError(f"cannot encode {path}")
-    atomic_write(path, buf.tobytes())
+        raise RuntimeError("PNG encoding failed")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write(path, buf.tobytes())
+    except OSError as e:
+        raise UserError(f"cannot write {path} ({e.strerror or e})") from None
     return path
 
 
 def run(args):
-    from tqdm import tqdm
+    from tacsim.progress import tqdm
 
+    from tacsim.io import safe_name
     from tacsim.sensors import list_sensors, load_sensor
 
     names = []
     for name in args.sensor:
         names += list_sensors() if name == "all" else [name]
     sensors = [load_sensor(n) for n in names]  # validate all before the long part
+    for s in sensors:  # the name becomes a file name under --out
+        safe_name(s.name, f"sensor {s.path}: name")
     rng = np.random.default_rng(args.seed)
     overview = []
     with tqdm(total=len(sensors) * len(PROBES) * 3, desc="preview presses", unit="press") as bar:
         for sensor in sensors:
             gallery, row = sensor_gallery(sensor, rng, bar)
             path = write_png(Path(args.out) / f"preview_{sensor.name}.png", gallery)
-            tqdm.write(f"wrote {path}")
+            tqdm.write(f"wrote {path}", file=sys.stdout)
             overview.append(row)
     if len(sensors) > 1:
         path = write_png(Path(args.out) / "preview_all.png", _stack(overview))

@@ -9,12 +9,15 @@ import multiprocessing as mp
 import os
 import sys
 import time
+from pathlib import Path
 
 from tacsim import __version__
 from tacsim.errors import UserError
 from tacsim.io import encode_jpeg
+from tacsim.progress import note
 
 GANTRY_CHUNK_SEQUENCES = 25
+WORKER_MEMORY_GB = 0.8  # resident size of one worker (torch + Taichi + a sensor), measured ~0.8 GB
 
 
 def add_arguments(p):
@@ -23,7 +26,8 @@ def add_arguments(p):
     p.add_argument("--probes", type=int, default=6, help="gantry: use the first N probes (obj_idx 0..N-1)")
     p.add_argument("-n", "--frames", type=int, default=1000,
                    help="gantry: frames per sensor; franka: steps per trajectory x trajectories (see --steps)")
-    p.add_argument("--out", default="out", help="root folder; datasets go to OUT/<dataset>/{train,val}")
+    p.add_argument("--out", default="out/data", help="root folder; datasets go to OUT/<dataset>/{train,val} "
+                   "(default out/data: where the shipped t3 configs look, $TACSIM_DATA)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=1, help="worker processes (each simulates whole chunks)")
     p.add_argument("--val-fraction", type=float, default=0.2, help="share of sequences/trajectories in val")
@@ -93,7 +97,7 @@ class GantryJob:
     def extra_meta(self, dataset):
         from tacsim.protocols.gantry import LABEL_SCHEMA
 
-        return {"label_schema": LABEL_SCHEMA}
+        return {"label_schema": with_range(LABEL_SCHEMA, "obj_idx", [p.obj_idx for p in self.setup().probes])}
 
     def run_chunk(self, chunk):
         from tacsim.dataset.shards import assign_split
@@ -163,7 +167,8 @@ class FrankaJob:
     def extra_meta(self, dataset):
         """The label schema and the rig's set-up (object and grasp poses, mounting), enough to recompute labels."""
         m = self.datasets[dataset]
-        return {"label_schema": FRANKA_LABEL_SCHEMA, "rig": self.rig(m["object"], m["init_pose"]).metadata()}
+        rig = self.rig(m["object"], m["init_pose"])
+        return {"label_schema": with_range(FRANKA_LABEL_SCHEMA, "obj_idx", [rig.tool.obj_idx]), "rig": rig.metadata()}
 
     def rig(self, tool, init_pose):
         from tacsim.protocols.franka import FrankaRig
@@ -196,6 +201,15 @@ class FrankaJob:
         return out
 
 
+def with_range(schema, key, values):
+    """A copy of a label schema whose `key` entry has min/max (checked by `tacsim check`)."""
+    import copy
+
+    out = copy.deepcopy(schema)
+    out["keys"][key].update(min=int(min(values)), max=int(max(values)))
+    return out
+
+
 def _key(type_, doc):
     return {"type": type_, "doc": doc}
 
@@ -213,6 +227,8 @@ FRANKA_LABEL_SCHEMA = {
         "trajectory": _key("integer", "trajectory id (the train/val split is by trajectory)"),
         "init_pose": _key("integer", "initial grasp variant"), "force_N": _key("number", "grip force (N)"),
         "contact_area_mm2": _key("number", "contact area (mm^2)"), "depth_mm": _key("number", "indentation (mm)"),
+        "strain": _key("number", "nominal strain depth_mm / gel thickness (tacsim.limits)"),
+        "strain_warning": _key("bool", "strain above tacsim.limits.STRAIN_WARN: beyond small-strain elasticity"),
         "sensor": _key("string", "sensor name"),
     },
 }
@@ -224,7 +240,13 @@ _worker_job = None
 
 def _worker_init(job_cls, args, sensor_name):
     global _worker_job
+    import signal
+
     import torch
+
+    # Ctrl-C reaches the whole process group: the parent reports it in one line and stops the pool; a worker's
+    # own KeyboardInterrupt traceback would only add noise
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
     # one process per core: K workers with 2 Taichi threads each oversubscribed the 2 cores (2 workers were no
     # faster than 1, measured)
@@ -243,6 +265,14 @@ def chunk_id(job, chunk):
 
 
 def validate_args(args):
+    from tacsim.limits import check_finite
+
+    for opt, value in (("--val-fraction", args.val_fraction), ("--no-contact", args.no_contact),
+                       ("--grip-force", args.grip_force), *(("--force-range", v) for v in args.force_range or ())):
+        if value is not None:
+            check_finite(opt, value)
+    if args.grip_force is not None and args.grip_force <= 0:
+        raise UserError(f"--grip-force {args.grip_force}: must be > 0 (N)")
     if args.frames <= 0:
         raise UserError(f"-n {args.frames}: the number of frames must be > 0")
     if args.workers <= 0:
@@ -255,15 +285,27 @@ def validate_args(args):
         raise UserError(f"--shard-size {args.shard_size}: must be 1..10000 (FoTa shards hold at most 10,000)")
 
 
-def generate_one(args, sensor_name, log=print):
+def generate_one(args, sensor_name, log=note):
     """Generate the dataset(s) of one sensor; returns {dataset name: folder}."""
-    from tqdm import tqdm
-
-    from tacsim.dataset.shards import DatasetWriter
+    from tacsim.dataset.shards import DatasetLock
 
     job_cls = GantryJob if args.protocol == "gantry" else FrankaJob
     job = job_cls(args, sensor_name)
     chunks = job.plan()
+    locks = []
+    try:
+        for name in job.datasets:  # one run per dataset folder at a time
+            locks.append(DatasetLock(args.out, name))
+        return _generate_locked(args, job, chunks, sensor_name, log)
+    finally:
+        for lock in locks:
+            lock.release()
+
+
+def _generate_locked(args, job, chunks, sensor_name, log):
+    from tacsim.dataset.shards import DatasetWriter
+    from tacsim.progress import tqdm
+
     writers = {name: DatasetWriter(args.out, name, meta, shard_size=args.shard_size, overwrite=args.overwrite)
                for name, meta in job.datasets.items()}
     done = set.intersection(*(set(w.done_chunks()) for w in writers.values()))
@@ -290,7 +332,7 @@ def generate_one(args, sensor_name, log=print):
             commit(c, job.run_chunk(c))
     else:
         ctx = mp.get_context("spawn")  # Taichi and pybullet state must not be forked
-        with ctx.Pool(args.workers, initializer=_worker_init, initargs=(job_cls, args, sensor_name)) as pool:
+        with ctx.Pool(args.workers, initializer=_worker_init, initargs=(type(job), args, sensor_name)) as pool:
             for c, samples in pool.imap_unordered(_worker_run, todo):
                 commit(c, samples)
     bar.close()
@@ -306,8 +348,34 @@ def generate_one(args, sensor_name, log=print):
     return out
 
 
+def worker_cap(requested, mem_per_worker_gb=WORKER_MEMORY_GB):
+    """min(requested, usable cores, available memory / per-worker need); a note on stderr when it caps."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cores = os.cpu_count() or 1
+    avail_gb = None
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    avail_gb = int(line.split()[1]) / 2**20
+    except (OSError, ValueError, IndexError):
+        pass
+    cap = cores if avail_gb is None else max(1, min(cores, int(avail_gb // mem_per_worker_gb)))
+    if requested > cap:
+        mem = "" if avail_gb is None else f", {avail_gb:.1f} GB available at ~{mem_per_worker_gb:g} GB per worker"
+        note(f"--workers {requested}: using {cap} ({cores} usable core(s){mem})")
+        return cap
+    return requested
+
+
 def run(args):
     validate_args(args)
+    args.workers = worker_cap(args.workers)
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out {args.out}: exists and is not a folder")
     from tacsim.sensors import spec_path
 
     for s in args.sensor:
