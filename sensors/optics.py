@@ -29,7 +29,8 @@ P_ALBEDO, P_AMBIENT, P_SPEC, P_SHIN, P_CAMD, P_HOUSING, P_MARKER = 0, 3, 6, 7, 8
 P_PITCH, P_RADIUS, P_JITTER, P_SEED, P_HAS_MARKERS, P_SHADOWS, P_DX, P_NOISE, P_HMIN, P_BOX = range(15, 25)
 # P_BOX..P_BOX+3: grid rows/cols (i0, i1, j0, j1) within shadow reach of any deformation
 P_MK_SOFT, P_MK_SIZE, P_MK_GREY = 29, 30, 31  # marker edge softness, size and grey-level variation
-N_PARAMS = 32
+P_LEARNED = 32          # 1 = learned shading (see LearnedShading)
+N_PARAMS = 33
 MARKER_INVERSE_STEPS = 4  # fixed-point steps inverting m -> m + u(m) (|du/dm| < 0.5: error < 0.5^4 of u)
 SHADOW_STEPS = 24       # shadow rays march this many steps of SHADOW_STEP_CELLS grid cells towards each light
 SHADOW_STEP_CELLS = 2.0
@@ -61,6 +62,7 @@ class Optics:
     marker_softness: float = 0.0   # width of the ink's soft edge as a fraction of the dot radius
     marker_size_jitter: float = 0.0  # each dot's radius varies by up to this fraction
     marker_grey_jitter: float = 0.0  # each dot's ink is up to this fraction lighter (less opaque)
+    learned: "LearnedShading | None" = None  # a calibrated shading model replaces the LEDs (sensors/calibrate.py)
 
     VECTOR_FIELDS = ("led_xyz", "led_rgb", "led_falloff", "albedo", "ambient", "specular", "shininess",
                      "vignetting", "noise_std", "marker_rgb")
@@ -94,6 +96,7 @@ class Optics:
             noise_std=float(opt["noise_std"]), housing_rgb=np.array(opt["housing_colour"], dtype=np.float64),
             marker_rgb=np.array(mk["colour"] if mk else [0.0, 0.0, 0.0], dtype=np.float64),
             shadows=bool(opt["shadows"]),
+            learned=None if opt.get("calibration") is None else load_learned(opt["calibration"]),
             **({} if mk is None else dict(marker_pitch_mm=float(mk["pitch_mm"]), marker_radius_mm=float(mk["radius_mm"]),
                                           marker_jitter=float(mk["jitter"]), marker_seed=int(mk["seed"]),
                                           marker_softness=float(mk.get("softness", 0.0)),
@@ -150,7 +153,73 @@ class Optics:
         p[P_DX] = dx_mm
         p[P_NOISE] = self.noise_std
         p[P_MK_SOFT], p[P_MK_SIZE], p[P_MK_GREY] = self.marker_softness, self.marker_size_jitter, self.marker_grey_jitter
+        p[P_LEARNED] = 0.0 if self.learned is None else 1.0
         return p
+
+    def coef_table(self):
+        """[n_features, 3] float32 for the kernel: the learned model's coefficients (one zero row without one)."""
+        if self.learned is None:
+            return np.zeros((1, 3), dtype=np.float32)
+        return np.ascontiguousarray(self.learned.coef, dtype=np.float32)
+
+
+def monomials(degree, skip_constant):
+    """Exponent pairs (i, j) with i + j <= degree, constant term first unless skipped."""
+    return [(i, t - i) for t in range(1 if skip_constant else 0, degree + 1) for i in range(t, -1, -1)]
+
+
+DEGREE_NORMAL, DEGREE_POSITION = 4, 2   # fixed, so the render kernel unrolls the polynomial at compile time
+NORMAL_TERMS = monomials(DEGREE_NORMAL, True)
+POSITION_TERMS = monomials(DEGREE_POSITION, False)
+N_NORMAL_TERMS, N_POSITION_TERMS = len(NORMAL_TERMS), len(POSITION_TERMS)
+
+
+@dataclass
+class LearnedShading:
+    """A per-pixel shading function learned from real presses: for colour channel c,
+        F_c(n, p) = sum_{k, m} coef[k * P + m, c] * a^i_k b^j_k * u^p_m v^q_m
+    with (a, b) the x, y components of the unit outward normal of the membrane (bounded, so it extrapolates
+    calmly to steeper probes than the calibration ball), (u, v) the pixel position scaled to [-1, 1], the normal
+    monomials NORMAL_TERMS (total degree 1..4) and the P position monomials POSITION_TERMS (total degree 0..2).
+    The image is frame + F(n_deformed) - F(n_undeformed): continuous in the normal, no change where the
+    membrane is not deformed, and the gel's own curvature enters through n_undeformed."""
+
+    coef: np.ndarray            # [len(NORMAL_TERMS) * len(POSITION_TERMS), 3] grey levels
+
+    N_FEATURES = len(NORMAL_TERMS) * len(POSITION_TERMS)
+
+    @staticmethod
+    def features(a, b, u, v):
+        """[..., N_FEATURES] design matrix (numpy) for normal components (a, b) and scaled positions (u, v)."""
+        na = [a ** i * b ** j for i, j in NORMAL_TERMS]
+        pu = [u ** i * v ** j for i, j in POSITION_TERMS]
+        return np.stack([x * y for x in na for y in pu], axis=-1)
+
+
+def load_learned(path):
+    """The LearnedShading of a calibration file (`tacsim calibrate`); a bad file is a UserError naming it."""
+    from tacsim.errors import UserError
+
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            coef = np.asarray(data["coef"], dtype=np.float64)
+            terms = (data["normal_terms"].tolist(), data["position_terms"].tolist())
+    except (OSError, ValueError, KeyError) as e:
+        raise UserError(f"{path}: not a tacsim calibration file ({e})") from None
+    if terms != ([list(t) for t in NORMAL_TERMS], [list(t) for t in POSITION_TERMS]):
+        raise UserError(f"{path}: polynomial terms differ from this tacsim's (normal degree {DEGREE_NORMAL}, "
+                        f"position degree {DEGREE_POSITION}); rerun tacsim calibrate")
+    if coef.shape != (LearnedShading.N_FEATURES, 3) or not np.isfinite(coef).all():
+        raise UserError(f"{path}: 'coef' must be finite [{LearnedShading.N_FEATURES}, 3], got {coef.shape}")
+    return LearnedShading(coef)
+
+
+def save_learned(path, learned, meta):
+    """Write a calibration file: coefficients, the polynomial terms, and `meta` (JSON text) about the fit."""
+    import json
+
+    np.savez(path, coef=learned.coef, normal_terms=np.array(NORMAL_TERMS), position_terms=np.array(POSITION_TERMS),
+             meta=np.array(json.dumps(meta)))
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -287,11 +356,43 @@ def _marker_ink(mx: ti.f32, my: ti.f32, prm: ti.template(), footprint: ti.f32):
 
 
 @ti.func
-def _shade(surf: ti.template(), view: ti.template(), leds: ti.template(), prm: ti.template(), r: ti.i32, c: ti.i32):
+def _learned(coef: ti.template(), a: ti.f32, b: ti.f32, u: ti.f32, v: ti.f32):
+    """LearnedShading.F at one pixel, unrolled at compile time in the order of `monomials()`."""
+    pos = ti.Vector([0.0] * N_POSITION_TERMS)
+    for m in ti.static(range(N_POSITION_TERMS)):
+        pos[m] = _power(u, POSITION_TERMS[m][0]) * _power(v, POSITION_TERMS[m][1])
+    col = ti.Vector([0.0, 0.0, 0.0])
+    for k in ti.static(range(N_NORMAL_TERMS)):
+        fa = _power(a, NORMAL_TERMS[k][0]) * _power(b, NORMAL_TERMS[k][1])
+        for m in ti.static(range(N_POSITION_TERMS)):
+            f = fa * pos[m]
+            row = k * N_POSITION_TERMS + m
+            col += f * ti.Vector([coef[row, 0], coef[row, 1], coef[row, 2]])
+    return col
+
+
+@ti.func
+def _power(x, n: ti.template()):
+    """x ** n for a compile-time integer n >= 0 (unrolled products)."""
+    y = 1.0
+    for _ in ti.static(range(n)):
+        y *= x
+    return y
+
+
+@ti.func
+def _shade(surf: ti.template(), view: ti.template(), leds: ti.template(), coef: ti.template(), prm: ti.template(),
+           r: ti.i32, c: ti.i32):
     """Linear colour (0..255) of pixel (r, c) without markers and noise, and the sampled surface there."""
     col = ti.Vector([prm[P_HOUSING], prm[P_HOUSING + 1], prm[P_HOUSING + 2]])
     s = ti.Vector([0.0] * N_SURF)
-    if view[r, c, 7] > 0.5:
+    if view[r, c, 7] > 0.5 and prm[P_LEARNED] > 0.5:
+        s = _sample(surf, view[r, c, 0], view[r, c, 1])
+        H, W = view.shape[0], view.shape[1]
+        # grey levels already (vignetting included: the model is per pixel); undo the scaling applied below
+        col = _learned(coef, s[0], s[1], (2.0 * c - (W - 1)) / (W - 1), (2.0 * r - (H - 1)) / (H - 1)) \
+            / (255.0 * view[r, c, 6])
+    elif view[r, c, 7] > 0.5:
         s = _sample(surf, view[r, c, 0], view[r, c, 1])
         n = -ti.Vector([s[0], s[1], s[2]]).normalized()  # membrane normal seen from inside the gel
         P = ti.Vector([view[r, c, 2], view[r, c, 3], view[r, c, 4] - s[3]])
@@ -326,28 +427,28 @@ def _shade(surf: ti.template(), view: ti.template(), leds: ti.template(), prm: t
 
 @ti.kernel
 def render_linear(surf: ti.types.ndarray(dtype=ti.f32, ndim=3), view: ti.types.ndarray(dtype=ti.f32, ndim=3),
-                  leds: ti.types.ndarray(dtype=ti.f32, ndim=2), prm: ti.types.ndarray(dtype=ti.f32, ndim=1),
-                  out: ti.types.ndarray(dtype=ti.f32, ndim=3)):
+                 leds: ti.types.ndarray(dtype=ti.f32, ndim=2), coef: ti.types.ndarray(dtype=ti.f32, ndim=2),
+                 prm: ti.types.ndarray(dtype=ti.f32, ndim=1), out: ti.types.ndarray(dtype=ti.f32, ndim=3)):
     """Shading only, as floats (the reference render of the undeformed gel that a real frame replaces)."""
     H, W = view.shape[0], view.shape[1]
     for r in range(H):
         for c in range(W):
-            col, s = _shade(surf, view, leds, prm, r, c)
+            col, s = _shade(surf, view, leds, coef, prm, r, c)
             for k in ti.static(range(3)):
                 out[r, c, k] = col[k]
 
 
 @ti.kernel
 def render_image(surf: ti.types.ndarray(dtype=ti.f32, ndim=3), view: ti.types.ndarray(dtype=ti.f32, ndim=3),
-                 leds: ti.types.ndarray(dtype=ti.f32, ndim=2), prm: ti.types.ndarray(dtype=ti.f32, ndim=1),
-                 offset: ti.types.ndarray(dtype=ti.f32, ndim=3), noise_seed: ti.i32,
+                 leds: ti.types.ndarray(dtype=ti.f32, ndim=2), coef: ti.types.ndarray(dtype=ti.f32, ndim=2),
+                 prm: ti.types.ndarray(dtype=ti.f32, ndim=1), offset: ti.types.ndarray(dtype=ti.f32, ndim=3), noise_seed: ti.i32,
                  out: ti.types.ndarray(dtype=ti.u8, ndim=3)):
     """The final image: shading + background offset, markers, noise (std prm[P_NOISE], drawn from noise_seed;
     noise_seed < 0: none), rounded to uint8 RGB."""
     H, W = view.shape[0], view.shape[1]
     for r in range(H):
         for c in range(W):
-            col, s = _shade(surf, view, leds, prm, r, c)
+            col, s = _shade(surf, view, leds, coef, prm, r, c)
             col += ti.Vector([offset[r, c, 0], offset[r, c, 1], offset[r, c, 2]])
             if prm[P_HAS_MARKERS] > 0.5 and view[r, c, 7] > 0.5:
                 # The deformed membrane lies uz closer to the camera: slide along the pixel's ray to it (p), then
@@ -369,6 +470,21 @@ def render_image(surf: ti.types.ndarray(dtype=ti.f32, ndim=3), view: ti.types.nd
                 col += _gauss3(r, c, noise_seed) * prm[P_NOISE]
             for k in ti.static(range(3)):
                 out[r, c, k] = ti.cast(ti.min(ti.max(ti.round(col[k]), 0.0), 255.0), ti.u8)
+
+
+@ti.kernel
+def sample_normals(surf: ti.types.ndarray(dtype=ti.f32, ndim=3), view: ti.types.ndarray(dtype=ti.f32, ndim=3),
+                   out: ti.types.ndarray(dtype=ti.f32, ndim=3)):
+    """Per pixel, the unit outward normal of the membrane it sees (what the learned shading reads; 0 off the gel)."""
+    H, W = view.shape[0], view.shape[1]
+    for r in range(H):
+        for c in range(W):
+            for k in ti.static(range(3)):
+                out[r, c, k] = 0.0
+            if view[r, c, 7] > 0.5:
+                s = _sample(surf, view[r, c, 0], view[r, c, 1])
+                for k in ti.static(range(3)):
+                    out[r, c, k] = s[k]
 
 
 def jpeg_roundtrip(image_rgb, quality):

@@ -96,6 +96,7 @@ class Sensor:
         self.optics = optics
         self._view = torch.from_numpy(self.view.packed(optics.vignetting)).to(self.device).contiguous()
         self._leds = torch.from_numpy(optics.led_table()).to(self.device).contiguous()
+        self._coef = torch.from_numpy(optics.coef_table()).to(self.device).contiguous()
         self._prm = torch.from_numpy(optics.param_vector(self.camera.distance_mm, self.grid.dx_mm)).to(self.device)
         H, W = self.image_size
         if self._frame is None:
@@ -135,7 +136,7 @@ class Sensor:
     def _linear(self, res):
         self._pack(res)
         out = torch.empty((*self.image_size, 3), dtype=torch.float32, device=self.device)
-        optics_mod.render_linear(self._surf, self._view, self._leds, self._prm, out)
+        optics_mod.render_linear(self._surf, self._view, self._leds, self._coef, self._prm, out)
         return out
 
     # -- rendering ----------------------------------------------------------------------------------------------
@@ -151,7 +152,7 @@ class Sensor:
             # One draw from rng seeds the counter-based noise generator inside the kernel (fast, same on GPU).
             seed = int(np.random.default_rng(rng).integers(0, 2**31 - 1))
         out = torch.empty((*self.image_size, 3), dtype=torch.uint8, device=self.device)
-        optics_mod.render_image(self._surf, self._view, self._leds, self._prm, self._offset, seed, out)
+        optics_mod.render_image(self._surf, self._view, self._leds, self._coef, self._prm, self._offset, seed, out)
         image = out.cpu().numpy()
         if jpeg_quality is not None:
             image = optics_mod.jpeg_roundtrip(image, jpeg_quality)
@@ -161,6 +162,14 @@ class Sensor:
         """Shading plus background (0..255 float32 [H, W, 3] numpy), without markers, noise or rounding: a smooth
         function of the optics parameters, for fitting them to real frames."""
         return (self._linear(res) + self._offset).cpu().numpy()
+
+    def pixel_normals(self, res):
+        """Unit outward normal of the (deformed) membrane seen by each pixel, float32 [H, W, 3] numpy (zero where
+        a pixel sees no gel): what the learned shading model reads."""
+        self._pack(res)
+        out = torch.empty((*self.image_size, 3), dtype=torch.float32, device=self.device)
+        optics_mod.sample_normals(self._surf, self._view, out)
+        return out.cpu().numpy()
 
     def background(self):
         """The no-contact image without noise."""

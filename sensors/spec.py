@@ -52,6 +52,8 @@ gel surface, x right in the image, y down in the image, z out of the gel towards
                                    # render = the render of the undeformed gel; otherwise a real no-contact frame
                                    # (an image file, RGB .npy, or taxim's bundled frame); the image is then
                                    # frame + (render(deformed) - render(undeformed))
+      calibration: PATH            # optional: a learned shading model (.npz written by `tacsim calibrate`, path
+                                   # relative to the spec file) used instead of the LEDs; needs a real background
     markers:                       # omit (or null) for no markers
       pitch_mm: float              # dot grid spacing, > 0
       radius_mm: float             # dot radius, in (0, pitch/2)
@@ -178,6 +180,7 @@ SCHEMA = Section({
         "jpeg_quality": Field("int", default=90, lo=1, hi=100, doc="JPEG quality"),
         "housing_colour": Field("vec", default=[0.03, 0.03, 0.03], doc="colour outside the gel", **RGB),
         "background": Field("str", default="render", doc="background"),
+        "calibration": Field("str", default=None, doc="learned shading model (.npz from tacsim calibrate)"),
     }),
     "markers": Section({
         "pitch_mm": _num(lo=0.0, lo_open=True, hi=50.0, doc="marker spacing"),
@@ -407,6 +410,18 @@ def _cross_checks(src, s):
         if path.suffix.lower() not in (".png", ".jpg", ".jpeg", ".npy"):
             _fail(src, "optics.background", f"{bg!r}: allowed file types: .png, .jpg, .jpeg, .npy")
         opt["background"] = str(path.resolve())
+
+    cal = opt.get("calibration")
+    if cal is not None:
+        base = Path(src).parent if Path(src).is_file() else Path.cwd()
+        path = Path(cal) if os.path.isabs(cal) else base / cal
+        if not path.is_file() or path.suffix.lower() != ".npz":
+            _fail(src, "optics.calibration", f"{cal!r}: no such .npz file; allowed: the path (relative to the spec "
+                                             "file) of a calibration written by `tacsim calibrate`")
+        if opt["background"] == "render":
+            _fail(src, "optics.calibration", "a learned shading model needs a real no-contact frame; allowed: "
+                                             "optics.background set to an image file or taxim frame")
+        opt["calibration"] = str(path.resolve())
 
     if mk is not None and mk["radius_mm"] >= mk["pitch_mm"] / 2:
         _fail(src, "markers.radius_mm", f"{mk['radius_mm']:g}: dots would touch; allowed: (0, {mk['pitch_mm'] / 2:g})")

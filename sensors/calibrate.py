@@ -1,0 +1,337 @@
+"""Calibrate a sensor's appearance from real frames of a ball pressed into it (`tacsim calibrate`).
+
+Input: a no-contact frame and frames of a ball of known radius pressed at several places, with the ball's pixel
+centre and contact radius read from the data (taxim's dataPack.npz, a presses.csv) or detected. Each press is
+simulated with tacsim's own mechanics (a sphere at that place, the depth whose contact radius matches, times one
+global depth scale); the camera sees the deformed membrane normal n at every pixel. The learned shading model
+(`optics.LearnedShading`: a polynomial in the normal's x, y components times a polynomial in the image position)
+is then a ridge least-squares fit of  real - frame  against  F(n_deformed) - F(n_undeformed)  over the pixels
+near the contacts. The depth scale is chosen among a few candidates by the residual on the same presses, so press
+depth and shading are fitted together; the gel's curvature enters through n_undeformed (the base spec's gel
+shape). Output: a spec (the base spec with the learned model, the real frame as background) and a calibration
+file beside it, usable as `--sensor PATH` everywhere.
+"""
+import csv
+import dataclasses
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from tacsim.errors import UserError
+from tacsim.sensors import optics as optics_mod
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp")
+FIT_DISK = 1.6          # pixels within this many contact radii of a press centre feed the fit
+FIT_STRIDE = 2          # every FIT_STRIDE-th pixel in each direction (neighbours carry nearly the same data)
+RIDGE = 1e-4            # ridge weight relative to the mean diagonal of the normal equations
+REFINE_FACTORS = (0.9, 0.95, 1.05, 1.1)  # per-press depth multipliers tried around the current depth
+SATURATED = 253         # real values at or above this are clipped by the camera: left out of the fit
+
+
+@dataclasses.dataclass
+class RealPresses:
+    """Real calibration frames (float32 RGB 0..255) and where the ball touched."""
+
+    frame: np.ndarray            # [H, W, 3] no-contact frame
+    images: np.ndarray           # [N, H, W, 3]
+    centres: np.ndarray          # [N, 2] (u, v) pixels
+    radii: np.ndarray            # [N] contact radius, pixels
+    names: list
+    source: str
+    detected: bool = False       # centres/radii found by detect_ball rather than read
+
+
+def _read_image(path):
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        raise UserError(f"{path}: cannot decode the image")
+    return img[..., ::-1].astype(np.float32)
+
+
+def load_presses(source):
+    """Real presses from `taxim:gelsight` / `taxim:gelsight_mini`, a dataPack-style .npz (keys f0, imgs,
+    touch_center, touch_radius; BGR as taxim stores them) or a folder: `background.png` (or .jpg; the no-contact
+    frame), the press images, and optionally `presses.csv` (columns file, u, v, radius_px) - centres and radii
+    missing from it are detected."""
+    if source.startswith("taxim:"):
+        from tacsim.sensors.sensor import taxim_calib_dir
+
+        source = str(taxim_calib_dir(source.split(":", 1)[1]) / "dataPack.npz")
+    path = Path(source)
+    if path.suffix == ".npz":
+        if not path.is_file():
+            raise UserError(f"{source}: no such file")
+        try:
+            with np.load(path, allow_pickle=False) as d:
+                frame, images = d["f0"][..., ::-1].astype(np.float32), d["imgs"][..., ::-1].astype(np.float32)
+                centres, radii = d["touch_center"].astype(np.float64), d["touch_radius"].astype(np.float64)
+        except (KeyError, ValueError, OSError) as e:
+            raise UserError(f"{source}: not a press data pack (needs f0, imgs, touch_center, touch_radius): {e}")
+        return RealPresses(frame, images, centres, radii, [f"{path.name}[{k}]" for k in range(len(images))], source)
+    if not path.is_dir():
+        raise UserError(f"{source}: not a folder, a .npz data pack or taxim:gelsight / taxim:gelsight_mini")
+    backgrounds = [p for p in path.iterdir() if p.stem == "background" and p.suffix.lower() in IMAGE_SUFFIXES]
+    if not backgrounds:
+        raise UserError(f"{source}: no background.png / background.jpg (the no-contact frame) in the folder")
+    frame = _read_image(backgrounds[0])
+    labels = {}
+    table = path / "presses.csv"
+    if table.is_file():
+        with open(table, newline="") as f:
+            for k, row in enumerate(csv.DictReader(f)):
+                try:
+                    labels[row["file"]] = (float(row["u"]), float(row["v"]), float(row["radius_px"]))
+                except (KeyError, ValueError, TypeError):
+                    raise UserError(f"{table}: row {k + 2}: needs columns file, u, v, radius_px (numbers)") from None
+    files = sorted(p for p in path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.stem != "background")
+    if not files:
+        raise UserError(f"{source}: no press images (.png/.jpg) beside the background")
+    images, centres, radii, detected = [], [], [], False
+    for p in files:
+        img = _read_image(p)
+        if img.shape != frame.shape:
+            raise UserError(f"{p}: size {img.shape[:2]} differs from the background's {frame.shape[:2]}")
+        if p.name in labels:
+            u, v, r = labels[p.name]
+        else:
+            u, v, r = detect_ball(img, frame)
+            detected = True
+        images.append(img)
+        centres.append((u, v))
+        radii.append(r)
+    return RealPresses(frame, np.stack(images), np.array(centres), np.array(radii), [p.name for p in files],
+                       source, detected)
+
+
+def detect_ball(image, frame, fraction=0.4):
+    """Pixel centre (u, v) and contact radius of a ball press: the largest blob (holes filled: a ball's apex
+    looks like the background) where the blurred colour change exceeds `fraction` of its range, its centroid
+    and its equal-area radius. On taxim's real R1.5 / Mini presses: centres within 3.8 / 6 px on average of
+    the data's own labels, radii +14 / -9 px (about 0.4 / 0.3 mm) off."""
+    import cv2
+    from scipy import ndimage
+
+    diff = cv2.GaussianBlur(np.abs(image - frame).sum(axis=2), (0, 0), 2)
+    base = float(np.median(diff))
+    mask = diff > base + fraction * (float(np.percentile(diff, 99.9)) - base)
+    mask = ndimage.binary_fill_holes(ndimage.binary_opening(mask, iterations=2))
+    lab, n = ndimage.label(mask)
+    if n == 0:
+        raise UserError("no contact found in a press image (is it a no-contact frame?)")
+    sizes = ndimage.sum(mask, lab, range(1, n + 1))
+    blob = lab == (int(np.argmax(sizes)) + 1)
+    v, u = ndimage.center_of_mass(blob)
+    return float(u), float(v), float(np.sqrt(blob.sum() / np.pi))
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Simulating the calibration presses
+
+def contact_radius_mm(res):
+    return float(np.sqrt(res.contact_area_mm2 / np.pi))
+
+
+def press_matching_radius(sensor, probe_z, radius_mm, ball_radius_mm, iterations=8):
+    """Depth-controlled press whose contact radius matches `radius_mm` (a^2 grows about linearly with depth)."""
+    from tacsim.mechanics.engine import press
+
+    depth = radius_mm ** 2 / ball_radius_mm
+    best = None
+    for _ in range(iterations):
+        res = press(sensor, probe_z, depth=depth)
+        a = contact_radius_mm(res)
+        if best is None or abs(a - radius_mm) < abs(contact_radius_mm(best) - radius_mm):
+            best = res
+        if abs(a - radius_mm) < 0.25 * sensor.grid.dx_mm:
+            break
+        depth *= (radius_mm / max(a, 1e-3)) ** 2
+    return best
+
+
+def ball_presses(sensor, presses, ball_radius_mm, idx, depth_scales=(1.0,), progress=False):
+    """{scale: [PressResult per press in idx]}: the press matching each measured contact radius, then the same
+    ball at `scale` times that depth."""
+    from tacsim.mechanics import shapes
+    from tacsim.mechanics.engine import press
+
+    out = {s: [] for s in depth_scales}
+    it = idx
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(idx, desc="simulating presses", unit="press", leave=False)
+    for k in it:
+        u, v = presses.centres[k]
+        (x, y, _), ok = sensor.pixel_to_sensor(u, v)
+        if not ok:
+            raise UserError(f"{presses.names[k]}: press centre ({u:.0f}, {v:.0f}) px does not see the gel")
+        radius_mm = presses.radii[k] * float(sensor.view.footprint_mm[int(round(v)), int(round(u))])
+        probe_z = shapes.heightfield(sensor.grid, f"sphere:r={ball_radius_mm}", x=float(x), y=float(y))
+        base = press_matching_radius(sensor, probe_z, radius_mm, ball_radius_mm)
+        for s in depth_scales:
+            out[s].append(base if s == 1.0 else press(sensor, probe_z, depth=base.depth_mm * s))
+    return out
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# The shading fit
+
+def disk(shape, centre, radius):
+    v, u = np.mgrid[0:shape[0], 0:shape[1]]
+    return (u - centre[0]) ** 2 + (v - centre[1]) ** 2 <= radius ** 2
+
+
+def _scaled_positions(shape):
+    H, W = shape
+    v, u = np.mgrid[0:H, 0:W].astype(np.float64)
+    return (2 * u - (W - 1)) / (W - 1), (2 * v - (H - 1)) / (H - 1)
+
+
+def design(sensor, results, presses, idx, stride=FIT_STRIDE):
+    """Per press, the rows of the fit: features F(n_def) - F(n_undef) [M, n_features], targets real - frame
+    [M, 3] and weights [M, 3] (0 for saturated real values)."""
+    H, W = sensor.image_size
+    u, v = _scaled_positions((H, W))
+    n0 = sensor.pixel_normals(None)
+    sub = np.zeros((H, W), dtype=bool)
+    sub[::stride, ::stride] = True
+    out = []
+    for res, k in zip(results, idx):
+        m = disk((H, W), presses.centres[k], FIT_DISK * presses.radii[k]) & sub & sensor.view.valid
+        n1 = sensor.pixel_normals(res)
+        X = (optics_mod.LearnedShading.features(n1[m, 0], n1[m, 1], u[m], v[m])
+             - optics_mod.LearnedShading.features(n0[m, 0], n0[m, 1], u[m], v[m]))
+        real = presses.images[k][m].astype(np.float64)
+        out.append((X, real - presses.frame[m], (real < SATURATED).astype(np.float64)))
+    return out
+
+
+def _stack(rows):
+    return tuple(np.concatenate([r[i] for r in rows]) for i in range(3))
+
+
+def _residual(rows, coef):
+    X, Y, w = rows
+    return float((w * (X @ coef - Y) ** 2).sum() / max(w.sum(), 1.0))
+
+
+def fit_shading(X, Y, weight, ridge=RIDGE):
+    """Ridge least squares per colour channel: coef [n_features, 3] and the rms residual (grey levels)."""
+    coef = np.zeros((X.shape[1], 3))
+    sq = 0.0
+    for c in range(3):
+        w = weight[:, c]
+        A = X.T @ (X * w[:, None])
+        A += np.eye(len(A)) * ridge * np.trace(A) / len(A)
+        coef[:, c] = np.linalg.solve(A, X.T @ (Y[:, c] * w))
+        sq += float((w * (X @ coef[:, c] - Y[:, c]) ** 2).sum()) / max(w.sum(), 1)
+    return coef, float(np.sqrt(sq / 3))
+
+
+def sensor_for(base, presses):
+    """The base sensor at the frames' resolution, showing the real no-contact frame as its background."""
+    from tacsim.sensors import load_sensor
+
+    H, W = presses.frame.shape[:2]
+    tmp = _frame_file(presses.frame)
+    return load_sensor(base, {"camera.resolution": [H, W], "optics.background": tmp})
+
+
+def _frame_file(frame):
+    """The frame as a .npy in a temporary folder (the spec's background field takes a path)."""
+    import tempfile
+
+    folder = tempfile.mkdtemp(prefix="tacsim_calib_")
+    path = os.path.join(folder, "background.npy")
+    np.save(path, frame.astype(np.float32))
+    return path
+
+
+def calibrate(presses, base, ball_radius_mm, idx=None, depth_scales=(0.8, 1.0, 1.25, 1.5), refine_rounds=1,
+              progress=False):
+    """Fit the learned shading on the presses `idx` (default all): (sensor with the model set, report dict)."""
+    sensor = sensor_for(base, presses)
+    idx = list(range(len(presses.images))) if idx is None else list(idx)
+    sims = ball_presses(sensor, presses, ball_radius_mm, idx, depth_scales, progress)
+    best = None
+    for s in depth_scales:  # one global depth scale first (a bias of the radius -> depth relation) ...
+        rows = design(sensor, sims[s], presses, idx)
+        coef, rms = fit_shading(*_stack(rows))
+        if best is None or rms < best[2]:
+            best = (s, coef, rms, rows)
+    scale, coef, rms, rows = best
+    # ... then each press's own depth (radius labels are whole pixels, the mechanics grid is coarse): a few
+    # nearby depths scored under the current model, the best kept, and the model refitted on them
+    from tacsim.mechanics.engine import press
+
+    chosen = list(sims[scale])
+    for rnd in range(refine_rounds):
+        for n, k in enumerate(idx):
+            res0 = chosen[n]
+            for f in REFINE_FACTORS:
+                cand = press(sensor, res0.probe_z, depth=res0.depth_mm * f)
+                r = design(sensor, [cand], presses, [k])[0]
+                if _residual(r, coef) < _residual(rows[n], coef):
+                    chosen[n], rows[n] = cand, r
+        coef, rms = fit_shading(*_stack(rows))
+    sensor.set_optics(dataclasses.replace(sensor.optics, learned=optics_mod.LearnedShading(coef)))
+    depths = [round(r.depth_mm, 4) for r in chosen]
+    report = {"source": presses.source, "base": str(base), "presses": len(idx), "ball_radius_mm": ball_radius_mm,
+              "centres_detected": presses.detected, "depth_scale": scale, "rms_residual": round(rms, 3),
+              "depth_scales_tried": list(depth_scales), "press_depths_mm": depths,
+              "image_size": list(presses.frame.shape[:2])}
+    return sensor, report
+
+
+def write_spec(sensor, presses, base_path, out_path, report, name=None):
+    """Write OUT.yaml (the base spec's YAML with the learned model and the real frame), OUT.calib.npz and
+    OUT.background.png beside it; returns the paths."""
+    import cv2
+
+    out = Path(out_path)
+    if out.suffix not in (".yaml", ".yml"):
+        raise UserError(f"--out {out_path!r}: the spec must be a .yaml file")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    stem = out.with_suffix("")
+    calib, bg = Path(f"{stem}.calib.npz"), Path(f"{stem}.background.png")
+    with open(base_path) as f:
+        spec = yaml.safe_load(f)
+    base_name = spec.get("name")
+    spec["name"] = name or stem.name
+    spec["description"] = f"{base_name} calibrated by tacsim calibrate from {report['presses']} real presses"
+    spec.setdefault("camera", {})["resolution"] = list(presses.frame.shape[:2])
+    spec.setdefault("optics", {})
+    spec["optics"]["background"] = bg.name
+    spec["optics"]["calibration"] = calib.name
+    spec["optics"]["vignetting"] = 0.0  # the real frame and the learned model hold it
+    optics_mod.save_learned(calib, sensor.optics.learned, report)
+    if not cv2.imwrite(str(bg), np.clip(np.round(presses.frame), 0, 255).astype(np.uint8)[..., ::-1]):
+        raise UserError(f"{bg}: could not write the background image")
+    header = (f"# Written by `tacsim calibrate` from {presses.source}: the learned shading model in {calib.name}, "
+              f"the real no-contact frame in {bg.name}.\n# Fit: {json.dumps(report)}\n")
+    tmp = out.with_suffix(".yaml.tmp")
+    tmp.write_text(header + yaml.safe_dump(spec, sort_keys=False, default_flow_style=None, width=120))
+    os.replace(tmp, out)
+    return out, calib, bg
+
+
+def base_spec_path(base):
+    """The YAML file of a built-in sensor name or a spec path."""
+    from tacsim.sensors import spec as spec_mod
+
+    p = Path(base)
+    if p.suffix in (".yaml", ".yml"):
+        if not p.is_file():
+            raise UserError(f"--base {base!r}: no such spec file")
+        return p
+    folder = Path(spec_mod.__file__).parent / "specs"
+    path = folder / f"{base}.yaml"
+    if not path.is_file():
+        names = ", ".join(sorted(q.stem for q in folder.glob("*.yaml")))
+        raise UserError(f"--base {base!r}: not a built-in sensor ({names}) or a .yaml file")
+    return path

@@ -1,0 +1,97 @@
+"""`tacsim calibrate`: frames rendered with known (parametric) optics -> calibrate -> the learned model re-renders
+held-out presses, and a probe shape it never saw, close to the known optics; ball detection; bad input."""
+import csv
+import json
+
+import cv2
+import numpy as np
+import pytest
+import yaml
+
+from tacsim.cli import main
+from tacsim.cli.press import probe_heightfield
+from tacsim.mechanics.engine import press
+from tacsim.sensors import calibrate as cal
+from tacsim.sensors import load_sensor
+
+BALL = 2.0
+
+
+@pytest.fixture(scope="module")
+def known(tmp_path_factory):
+    """A small GelSight R1.5 with its parametric LEDs (the 'real' sensor) and a folder of its ball presses."""
+    root = tmp_path_factory.mktemp("calib")
+    with open(cal.base_spec_path("gelsight_r15")) as f:
+        spec = yaml.safe_load(f)
+    spec["camera"]["resolution"] = [120, 160]
+    spec["mechanics"]["dx_mm"] = 0.118
+    spec["optics"]["background"] = "render"
+    spec["optics"]["noise_std"] = 0.0
+    base = root / "base.yaml"
+    base.write_text(yaml.safe_dump(spec))
+    sensor = load_sensor(str(base))
+    data = root / "presses"
+    data.mkdir()
+    cv2.imwrite(str(data / "background.png"), sensor.background()[..., ::-1])
+    rows = []
+    for k, (x, y, depth) in enumerate([(-4, -2, 0.5), (3, 2, 0.7), (0, 0, 0.9), (-3, 3, 0.6), (4, -3, 0.8),
+                                       (1, -1, 0.4), (-5, 0, 0.7), (2, 4, 0.5)]):
+        res = press(sensor, probe_heightfield(sensor, f"sphere:r={BALL}", x, y), depth=depth)
+        r_px = np.sqrt(res.contact_area_mm2 / np.pi) / sensor.view.footprint_mm[int(v), int(u)]
+        cv2.imwrite(str(data / f"press_{k}.png"), sensor.render(res, noise=False)[..., ::-1])
+        rows.append({"file": f"press_{k}.png", "u": float(u), "v": float(v), "radius_px": float(r_px)})
+    with open(data / "presses.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=["file", "u", "v", "radius_px"])
+        w.writeheader()
+        w.writerows(rows)
+    return sensor, base, data, rows
+
+
+def contact_mae(a, b, centre, radius):
+    m = cal.disk(a.shape[:2], centre, radius)
+    return float(np.abs(a.astype(float) - b.astype(float))[m].mean())
+
+
+def test_calibrate_recovers_known_optics(known, tmp_path, capsys):
+    sensor, base, data, rows = known
+    out = tmp_path / "cal" / "mine.yaml"
+    assert main(["calibrate", str(data), "--base", str(base), "--ball-radius", str(BALL), "--out", str(out),
+                 "--depth-scales", "1.0", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["presses"] == 8 and not report["centres_detected"] and report["rms_residual"] < 3.0
+    assert (tmp_path / "cal" / "mine.calib.npz").is_file() and (tmp_path / "cal" / "mine.background.png").is_file()
+    learned = load_sensor(str(out))
+    assert learned.optics.learned is not None and learned.name == "mine"
+    assert np.abs(learned.background().astype(int) - sensor.background().astype(int)).max() <= 1
+    # held-out presses (other places, depths) and probes the calibration never saw
+    for probe, x, y, depth in [(f"sphere:r={BALL}", 2.5, -2.0, 0.6), ("sphere:r=4", -2.0, 1.0, 0.5),
+                               ("cylinder:r=1.5,l=8", 0.0, 0.0, 0.4), ("2", 0.5, 0.5, 0.3)]:
+        truth = sensor.render(press(sensor, probe_heightfield(sensor, probe, x, y), depth=depth), noise=False)
+        again = learned.render(press(learned, probe_heightfield(learned, probe, x, y), depth=depth), noise=False)
+        changed = np.abs(truth.astype(float) - sensor.background()).max(axis=2) > 3
+        err = np.abs(truth.astype(float) - again.astype(float)).max(axis=2)
+        signal = np.abs(truth.astype(float) - sensor.background()).max(axis=2)[changed].mean()
+        # within 3 grey levels on average where the press shows (max over the channels; uint8 rounding ~0.7 of it),
+        # and it explains >= 75% of the change (the polynomial cannot follow the LEDs' clipped Lambert exactly)
+        assert err[changed].mean() < 3.0 and err[changed].mean() < 0.25 * signal, (probe, err[changed].mean(), signal)
+
+
+def test_detect_ball_finds_the_centre(known):
+    sensor, base, data, rows = known
+    frame = cv2.imread(str(data / "background.png"))[..., ::-1].astype(np.float32)
+    for row in rows[:4]:
+        img = cv2.imread(str(data / row["file"]))[..., ::-1].astype(np.float32)
+        u, v, r = cal.detect_ball(img, frame)
+        assert np.hypot(u - row["u"], v - row["v"]) < 0.25 * row["radius_px"] + 1
+        assert r == pytest.approx(row["radius_px"], rel=0.5)
+
+
+def test_calibrate_bad_input_is_one_line(tmp_path, capsys):
+    assert main(["calibrate", str(tmp_path), "--base", "gelsight_r15", "--ball-radius", "2",
+                 "--out", str(tmp_path / "x.yaml")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "background" in err and len(err.strip().splitlines()) == 1
+    assert main(["calibrate", "taxim:gelsight", "--base", "nosuch", "--ball-radius", "2",
+                 "--out", str(tmp_path / "x.yaml")]) == 2
+    assert "--base" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
