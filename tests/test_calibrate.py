@@ -37,6 +37,7 @@ def known(tmp_path_factory):
     for k, (x, y, depth) in enumerate([(-4, -2, 0.5), (3, 2, 0.7), (0, 0, 0.9), (-3, 3, 0.6), (4, -3, 0.8),
                                        (1, -1, 0.4), (-5, 0, 0.7), (2, 4, 0.5)]):
         res = press(sensor, probe_heightfield(sensor, f"sphere:r={BALL}", x, y), depth=depth)
+        u, v = sensor.sensor_to_pixel(np.array([x, y, 0.0]))
         r_px = np.sqrt(res.contact_area_mm2 / np.pi) / sensor.view.footprint_mm[int(v), int(u)]
         cv2.imwrite(str(data / f"press_{k}.png"), sensor.render(res, noise=False)[..., ::-1])
         rows.append({"file": f"press_{k}.png", "u": float(u), "v": float(v), "radius_px": float(r_px)})
