@@ -1,209 +1,133 @@
-"""Fidelity of the sensor optics against real frames: taxim's calibration data (a GelSight R1.5 and a GelSight Mini,
-MIT licence) holds real frames of a 2 mm-radius ball pressed at known pixel centres with the contact radius in
-pixels. For each one we render the same press (sphere r = 2 mm at that centre, the depth that reproduces the
-measured contact radius) and score it inside a disk of 1.5x the contact radius:
-  MAE   mean absolute error (0..255) between rendered and real image,
-  corr  correlation of (render - background) with (real - background),
-next to the background-only baseline (the real no-contact frame scored as if it were the render).
+"""Fidelity of the optics against real frames, on presses held out of every fit.
 
-    python bench/bench_fidelity.py              # score the built-in specs
-    python bench/bench_fidelity.py --fit        # also least-squares a few optics parameters on half the presses
-                                                # (scored on the other half) and print them as YAML
+taxim's calibration data (a GelSight R1.5 and a GelSight Mini, MIT licence) holds real frames of a 2 mm-radius ball
+pressed at known pixel centres with the contact radius in pixels. The presses are split in two halves (even /
+odd index): `tacsim calibrate`'s fit (learned shading + press depth) and every other choice below use the even
+half only; the table scores the odd half. Rendered side by side for each held-out press:
+  calibrated  the learned shading model fitted on the training half (press depth = the fitted global depth scale
+              times the depth that matches the labelled contact radius; no per-press tuning on held-out frames)
+  parametric  the built-in spec's LED model (its LEDs were least-squared on the same training half earlier)
+              on the same press fields
+  taxim       taxim's own renderer (jax backend, shadows on) of a 2 mm sphere at the labelled centre, its press
+              depth = k * a^2 / (2 R) with k chosen on the training half. NB: taxim's bundled polynomial table
+              was calibrated by its authors on all of these presses, the held-out ones included.
+Metrics (0..255 RGB): SSIM (Gaussian window sigma 1.5, Wang et al. constants), PSNR, L1, MSE on the box of
++-2 contact radii around each press (the rest of the frame is the same real background for all three), the
+contact-disk MAE inside 1.5 contact radii and corr(render - background, real - background) in that disk.
+
+    python bench/bench_fidelity.py                  # both sensors (~5-10 min on 2 cores; taxim's render dominates)
+    python bench/bench_fidelity.py --no-taxim       # without taxim's renderer (needs jax otherwise)
 """
 import argparse
 import sys
 import time
 
 import numpy as np
-from tqdm import tqdm
 
-from tacsim.mechanics import shapes
+from tacsim.sensors import calibrate as cal
 from tacsim.sensors import load_sensor
-from tacsim.sensors.sensor import taxim_calib_dir
-
-from tacsim.mechanics.engine import press
 
 BALL_RADIUS_MM = 2.0
-# (sensor, taxim calibration set, the MAE of taxim's own calibrated renderer on it, from the issue)
-DATASETS = [("gelsight_r15", "gelsight", 5.4), ("mini_nomarkers", "gelsight_mini", 10.5)]
+# (parametric spec, taxim calibration set, calibration base spec)
+DATASETS = [("gelsight_r15", "gelsight"), ("mini_nomarkers", "gelsight_mini")]
+TAXIM_DEPTH_FACTORS = (1.0, 1.5, 2.0, 2.5)
 
 
-def real_presses(calib):
-    """RGB float32 frames: no-contact f0, presses [N, H, W, 3], centres (u, v) px, contact radii px."""
-    d = np.load(taxim_calib_dir(calib) / "dataPack.npz", allow_pickle=False)
-    f0 = d["f0"][..., ::-1].astype(np.float32)   # taxim stores BGR
-    imgs = d["imgs"][..., ::-1].astype(np.float32)
-    return f0, imgs, d["touch_center"].astype(np.float64), d["touch_radius"].astype(np.float64)
-
-
-def contact_radius_mm(res):
-    return float(np.sqrt(res.contact_area_mm2 / np.pi))
-
-
-def press_matching_radius(sensor, probe_z, radius_mm, iterations=8):
-    """Depth-controlled press whose contact radius matches `radius_mm` (a^2 grows about linearly with depth)."""
-    depth = radius_mm ** 2 / BALL_RADIUS_MM
-    best = None
-    for _ in range(iterations):
-        res = press(sensor, probe_z, depth=depth)
-        a = contact_radius_mm(res)
-        if best is None or abs(a - radius_mm) < abs(contact_radius_mm(best) - radius_mm):
-            best = res
-        if abs(a - radius_mm) < 0.25 * sensor.grid.dx_mm:
-            break
-        depth *= (radius_mm / max(a, 1e-3)) ** 2
-    return best
-
-
-def disk_mask(shape, centre, radius):
-    v, u = np.mgrid[0:shape[0], 0:shape[1]]
-    return (u - centre[0]) ** 2 + (v - centre[1]) ** 2 <= radius ** 2
-
-
-def score(img, real, f0, mask):
-    a, b = img[mask].astype(np.float64), real[mask].astype(np.float64)
-    da, db = (a - f0[mask]).ravel(), (b - f0[mask]).ravel()
-    corr = float(np.corrcoef(da, db)[0, 1]) if da.std() > 0 and db.std() > 0 else 0.0
-    return float(np.abs(a - b).mean()), corr
-
-
-class CachedPress:
-    """The fields of a press as saved by --cache (what render needs, plus the scalars the table reports)."""
-
-    def __init__(self, data, device):
-        import torch
-
-        for k in ("uz", "ux", "uy"):
-            setattr(self, k, torch.from_numpy(data[k]).to(device))
-        self.contact_area_mm2, self.depth_mm = float(data["contact_area_mm2"]), float(data["depth_mm"])
-
-
-def prepare(sensor_name, calib, cache=None, overrides=None):
-    import os
-
-    sensor = load_sensor(sensor_name, overrides)
-    f0, imgs, centres, radii = real_presses(calib)
-    if sensor.image_size != f0.shape[:2]:
-        sensor = load_sensor(sensor_name, {**(overrides or {}), "camera.resolution": list(f0.shape[:2])})
-    presses = []
-    for k in tqdm(range(len(imgs)), desc=f"{sensor_name}: presses", unit="press", leave=False):
-        (x, y, _), _ = sensor.pixel_to_sensor(centres[k, 0], centres[k, 1])
-        u, v = int(round(centres[k, 0])), int(round(centres[k, 1]))
-        radius_mm = radii[k] * float(sensor.view.footprint_mm[v, u])
-        path = None if cache is None else os.path.join(cache, f"{sensor_name}_{calib}_{k:03d}.npz")
-        if path and os.path.isfile(path):
-            res = CachedPress(np.load(path), sensor.device)
-        else:
-            probe_z = shapes.heightfield(sensor.grid, f"sphere:r={BALL_RADIUS_MM}", x=float(x), y=float(y))
-            res = press_matching_radius(sensor, probe_z, radius_mm)
-            if path:
-                os.makedirs(cache, exist_ok=True)
-                np.savez(path, uz=res.uz.cpu().numpy(), ux=res.ux.cpu().numpy(), uy=res.uy.cpu().numpy(),
-                         contact_area_mm2=res.contact_area_mm2, depth_mm=res.depth_mm)
-        presses.append(dict(res=res, mask=disk_mask(f0.shape[:2], centres[k], 1.5 * radii[k]), real=imgs[k],
-                            radius_mm=radius_mm, sim_radius_mm=contact_radius_mm(res), depth_mm=res.depth_mm))
-    return sensor, f0, presses
-
-
-def evaluate(sensor, f0, presses, idx):
-    rows = []
-    for k in idx:
-        p = presses[k]
-        img = sensor.render(p["res"], noise=False)
-        mae, corr = score(img, p["real"], f0, p["mask"])
-        bg_mae, _ = score(f0, p["real"], f0, p["mask"])
-        rows.append((mae, corr, bg_mae))
-    return np.array(rows)
-
-
-FIT_FIELDS = ("led_xyz", "led_rgb", "specular", "shininess")
-FIT_BOUNDS = {"led_xyz": (-60.0, 60.0), "led_rgb": (0.0, 20.0), "specular": (0.0, 10.0), "shininess": (1.0, 200.0)}
-
-
-def fit(sensor_name, sensor, f0, presses, idx, max_nfev=40):
-    """Least-squares of LED positions and colours and the specular lobe on the presses `idx`: float renders at
-    half resolution (the optics do not depend on it; 4x cheaper), residuals inside the disks."""
+def ssim(a, b):
+    """Mean SSIM over channels (Gaussian window sigma 1.5, C1 = (0.01 L)^2, C2 = (0.03 L)^2, L = 255)."""
     import cv2
-    from scipy.optimize import least_squares
 
-    H, W = sensor.image_size
-    half = sensor.with_overrides({"camera.resolution": [H // 2, W // 2]})
-    start = sensor.optics
-    names = start.vector_names()
-    vec0 = start.to_vector()
-    free = np.array([n.split("[")[0] in FIT_FIELDS for n in names])
-    lo = np.array([FIT_BOUNDS[n.split("[")[0]][0] for n in np.array(names)[free]])
-    hi = np.array([FIT_BOUNDS[n.split("[")[0]][1] for n in np.array(names)[free]])
-    hi[[n.startswith("led_xyz") and n.endswith(".2]") for n in np.array(names)[free]]] = 0.0  # LEDs below the gel
-    sub = []
-    for k in idx:
-        p = presses[k]
-        real = cv2.resize(p["real"], (W // 2, H // 2), interpolation=cv2.INTER_AREA)
-        mask = cv2.resize(p["mask"].astype(np.float32), (W // 2, H // 2), interpolation=cv2.INTER_AREA) > 0.5
-        sub.append((p["res"], real[mask], mask))
-
-    def residual(x):
-        vec = vec0.copy()
-        vec[free] = x
-        half.set_optics(start.from_vector(vec))
-        return np.concatenate([(np.clip(half.render_float(res)[mask], 0, 255) - real).ravel()
-                               for res, real, mask in sub]) / 255.0
-
-    x0 = np.clip(vec0[free], lo + 1e-6, hi - 1e-6)
-    t = time.time()
-    r0 = residual(x0)
-    sol = least_squares(residual, x0, bounds=(lo, hi), x_scale="jac", diff_step=1e-3, max_nfev=max_nfev)
-    vec = vec0.copy()
-    vec[free] = sol.x
-    sensor.set_optics(start.from_vector(vec))
-    print(f"  fit {sensor_name}: {len(names)} optics parameters, {free.sum()} free, {sol.nfev} evaluations, "
-          f"{time.time() - t:.0f} s, rms residual {np.sqrt(np.mean(r0 ** 2)) * 255:.2f} -> "
-          f"{np.sqrt(np.mean(sol.fun ** 2)) * 255:.2f} grey levels", file=sys.stderr)
-    return sensor.optics
+    c1, c2 = (0.01 * 255) ** 2, (0.03 * 255) ** 2
+    blur = lambda x: cv2.GaussianBlur(x, (11, 11), 1.5)  # noqa: E731
+    a, b = a.astype(np.float64), b.astype(np.float64)
+    ma, mb = blur(a), blur(b)
+    va, vb, cov = blur(a * a) - ma ** 2, blur(b * b) - mb ** 2, blur(a * b) - ma * mb
+    s = ((2 * ma * mb + c1) * (2 * cov + c2)) / ((ma ** 2 + mb ** 2 + c1) * (va + vb + c2))
+    return float(s.mean())
 
 
-def optics_yaml(optics):
-    lines = ["  leds:"]
-    for k in range(len(optics.led_xyz)):
-        rgb = optics.led_rgb[k]
-        intensity = float(rgb.max()) if rgb.max() > 0 else 1.0
-        lines.append(f"    - colour: [{', '.join(f'{c / intensity:.3f}' for c in rgb)}]")
-        lines.append(f"      intensity: {intensity:.3f}")
-        lines.append(f"      position_mm: [{', '.join(f'{c:.2f}' for c in optics.led_xyz[k])}]")
-    lines.append(f"  specular: {optics.specular:.3f}")
-    lines.append(f"  shininess: {optics.shininess:.2f}")
-    return "\n".join(lines)
+def metrics(img, real, frame, centre, radius):
+    H, W = real.shape[:2]
+    u0, v0, r = int(round(centre[0])), int(round(centre[1])), int(np.ceil(2 * radius))
+    box = (slice(max(v0 - r, 0), min(v0 + r + 1, H)), slice(max(u0 - r, 0), min(u0 + r + 1, W)))
+    a, b = img[box].astype(np.float64), real[box].astype(np.float64)
+    mse = float(((a - b) ** 2).mean())
+    disk = cal.disk(real.shape[:2], centre, 1.5 * radius)
+    da, db = (img[disk] - frame[disk]).ravel(), (real[disk] - frame[disk]).ravel()
+    corr = float(np.corrcoef(da, db)[0, 1]) if da.std() > 0 and db.std() > 0 else 0.0
+    return dict(ssim=ssim(a, b), psnr=10 * np.log10(255 ** 2 / max(mse, 1e-12)), l1=float(np.abs(a - b).mean()),
+                mse=mse, disk_mae=float(np.abs(img[disk].astype(np.float64) - real[disk]).mean()), corr=corr)
+
+
+class TaximRender:
+    """taxim's renderer of a ball press, from the labelled centre and radius."""
+
+    def __init__(self, calib):
+        from taxim import Taxim
+        from tacsim.sensors.sensor import taxim_calib_dir
+
+        self.sim = Taxim(calib_folder=taxim_calib_dir(calib), backend="jax")
+        self.pixmm = self.sim.sensor_params.pixmm
+
+    def __call__(self, centre, radius_px, factor):
+        H, W = self.sim.height, self.sim.width
+        R = BALL_RADIUS_MM / self.pixmm
+        v, u = np.mgrid[0:H, 0:W]
+        q = R ** 2 - (u - centre[0]) ** 2 - (v - centre[1]) ** 2
+        hm = np.where(q > 0, (R - np.sqrt(np.maximum(q, 0))) * self.pixmm, 10.0).astype(np.float32)
+        depth = factor * (radius_px * self.pixmm) ** 2 / (2 * BALL_RADIUS_MM)
+        return np.clip(np.asarray(self.sim.render(hm, with_shadow=True, press_depth=depth)) * 255, 0, 255)
+
+
+def summarise(rows):
+    return {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--fit", action="store_true", help="least-squares LED positions/colours on the even presses")
-    ap.add_argument("--max-nfev", type=int, default=40)
-    ap.add_argument("--cache", help="folder to keep the press fields in (reruns skip the mechanics)")
-    ap.add_argument("--sensor", action="append", choices=[d[0] for d in DATASETS],
-                    help="only this data set (repeatable; default both)")
-    ap.add_argument("--shadows", action="store_true", help="render with the optional membrane shadows")
+    ap.add_argument("--sensor", action="append", choices=[d[0] for d in DATASETS], help="only this one (repeatable)")
+    ap.add_argument("--no-taxim", action="store_true", help="leave taxim's renderer out (it needs jax)")
+    ap.add_argument("--taxim-fit-presses", type=int, default=6, help="training presses that choose taxim's depth")
     args = ap.parse_args(argv)
-    print("| sensor (taxim set) | presses | contact radius real / sim (mm) | MAE render | MAE background | "
-          "corr(render-bg, real-bg) | taxim's MAE |")
-    print("|---|---|---|---|---|---|---|")
-    for sensor_name, calib, taxim_mae in DATASETS:
-        if args.sensor and sensor_name not in args.sensor:
+    print("| sensor (taxim set) | renderer | held-out presses | SSIM | PSNR (dB) | L1 | MSE | contact-disk MAE | "
+          "corr |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for spec_name, calib in DATASETS:
+        if args.sensor and spec_name not in args.sensor:
             continue
-        overrides = {"optics.shadows": True} if args.shadows else None
-        sensor, f0, presses = prepare(sensor_name, calib, args.cache, overrides)
-        idx = list(range(len(presses)))
-        label = sensor_name + (" +shadows" if args.shadows else "")
-        if args.fit:
-            train, test = idx[0::2], idx[1::2]
-            optics = fit(sensor_name, sensor, f0, presses, train, args.max_nfev)
-            print(f"# fitted optics for {sensor_name}:\n{optics_yaml(optics)}", file=sys.stderr)
-            idx, label = test, f"{label} fitted (held-out half)"
-        rows = evaluate(sensor, f0, presses, idx)
-        real_r = np.mean([presses[k]["radius_mm"] for k in idx])
-        sim_r = np.mean([presses[k]["sim_radius_mm"] for k in idx])
-        print(f"| {label} ({calib}) | {len(idx)} | {real_r:.2f} / {sim_r:.2f} | {rows[:, 0].mean():.2f} | "
-              f"{rows[:, 2].mean():.2f} | {rows[:, 1].mean():.3f} | {taxim_mae} |")
+        t0 = time.time()
+        presses = cal.load_presses(f"taxim:{calib}")
+        n = len(presses.images)
+        train, test = list(range(0, n, 2)), list(range(1, n, 2))
+        learned, report = cal.calibrate(presses, spec_name, BALL_RADIUS_MM, train)
+        scale = report["depth_scale"]
+        sims = cal.ball_presses(learned, presses, BALL_RADIUS_MM, test, (scale,))[scale]
+        H, W = presses.frame.shape[:2]
+        param = load_sensor(spec_name, {"camera.resolution": [H, W]})
+        renders = {"calibrated": [learned.render(r, noise=False) for r in sims],
+                   "parametric": [param.render(r, noise=False) for r in sims]}
+        print(f"  {spec_name}: calibrated on {len(train)} presses (depth scale {scale}, rms {report['rms_residual']}) "
+              f"in {time.time() - t0:.0f} s", file=sys.stderr)
+        if not args.no_taxim:
+            t1 = time.time()
+            tx = TaximRender(calib)
+            fit_idx = train[:args.taxim_fit_presses]
+            err = {f: np.mean([metrics(tx(presses.centres[k], presses.radii[k], f), presses.images[k], presses.frame,
+                                       presses.centres[k], presses.radii[k])["disk_mae"] for k in fit_idx])
+                   for f in TAXIM_DEPTH_FACTORS}
+            best = min(err, key=err.get)
+            renders[f"taxim (depth x{best})"] = [tx(presses.centres[k], presses.radii[k], best) for k in test]
+            print(f"  {spec_name}: taxim depth factor {best} (training MAE {err[best]:.2f}), "
+                  f"{time.time() - t1:.0f} s", file=sys.stderr)
+        for label, imgs in renders.items():
+            m = summarise([metrics(img, presses.images[k], presses.frame, presses.centres[k], presses.radii[k])
+                           for img, k in zip(imgs, test)])
+            print(f"| {spec_name} ({calib}) | {label} | {len(test)} | {m['ssim']:.3f} | {m['psnr']:.2f} | "
+                  f"{m['l1']:.2f} | {m['mse']:.1f} | {m['disk_mae']:.2f} | {m['corr']:.3f} |")
+        bg = summarise([metrics(presses.frame, presses.images[k], presses.frame, presses.centres[k], presses.radii[k])
+                        for k in test])
+        print(f"| {spec_name} ({calib}) | background only | {len(test)} | {bg['ssim']:.3f} | {bg['psnr']:.2f} | "
+              f"{bg['l1']:.2f} | {bg['mse']:.1f} | {bg['disk_mae']:.2f} | – |")
         sys.stdout.flush()
 
 

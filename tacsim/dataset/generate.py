@@ -34,6 +34,13 @@ def add_arguments(p):
     g.add_argument("--no-contact", type=float, default=0.0, help="share of no-contact frames (has_contact false)")
     g.add_argument("--no-rotate", action="store_true", help="keep the probe's in-plane angle at 0")
     g.add_argument("--force-range", type=float, nargs=2, metavar=("LO", "HI"), help="override the spec's range (N)")
+    g.add_argument("--probe", action="append", metavar="PROBE",
+                   help="press this probe (repeatable; obj_idx follows the order given): an analytic shape "
+                        "(sphere:r=2, cylinder:r=3,l=10, ...), a library probe (name or obj_idx) or a mesh file; "
+                        "default: the first --probes gantry probes")
+    g.add_argument("--units", default="mm", help="units of mesh files given with --probe (mm, cm, m, in)")
+    g.add_argument("--depth-range", type=float, nargs=2, metavar=("LO", "HI"),
+                   help="depth-controlled presses, depth from first touch uniform in [LO, HI] mm (instead of forces)")
     f = p.add_argument_group("franka")
     f.add_argument("--tools", nargs="+", default=["screwdriver"], help="tool object names (tacsim.probes)")
     f.add_argument("--init-poses", type=int, nargs="+", default=[0], help="initial grasp variants")
@@ -50,7 +57,12 @@ class GantryJob:
 
         self.args = args
         self.sensor_name = sensor_name
-        self.params = GantryParams(n_probes=args.probes, force_range_N=tuple(args.force_range) if args.force_range
+        from tacsim.protocols.gantry import probes_from_args
+
+        self.probe_list = probes_from_args(args.probe, args.units) if getattr(args, "probe", None) else None
+        self.params = GantryParams(n_probes=len(self.probe_list) if self.probe_list else args.probes,
+                                   force_range_N=tuple(args.force_range) if args.force_range else None,
+                                   depth_range_mm=tuple(args.depth_range) if getattr(args, "depth_range", None)
                                    else None, approach_frames=args.approach_frames,
                                    no_contact_fraction=args.no_contact, rotate=not args.no_rotate, seed=args.seed)
         self._gantry = None
@@ -61,7 +73,7 @@ class GantryJob:
         from tacsim.sensors import load_sensor
 
         if self._gantry is None:
-            self._gantry = Gantry(load_sensor(self.sensor_name), gantry_probes(), self.params)
+            self._gantry = Gantry(load_sensor(self.sensor_name), self.probe_list or gantry_probes(), self.params)
         return self._gantry
 
     def plan(self):
@@ -86,7 +98,8 @@ class GantryJob:
                 "encoder": g.sensor.encoder, "sensor_spec": g.sensor.spec, "frames": self.args.frames,
                 "seed": self.args.seed, "val_fraction": self.args.val_fraction, "jpeg_quality": self.args.jpeg_quality,
                 "params": self.params.to_dict(), "force_range_N": list(g.force_range),
-                "probes": [{"obj_idx": int(p.obj_idx), "name": p.name} for p in g.probes],
+                "probes": [{"obj_idx": int(p.obj_idx), "name": p.name,
+                            **({"spec": p.shape} if hasattr(p, "shape") else {})} for p in g.probes],
                 "split": "by press sequence"}
 
     def extra_meta(self, dataset):

@@ -52,6 +52,7 @@ class GantryParams:
     rotate: bool = True               # draw an in-plane probe rotation
     edge_margin_mm: float = 0.0       # keep the probe axis this far inside the active area
     seed: int = 0
+    depth_range_mm: tuple = None      # depth-controlled presses with depths uniform in this range (not forces)
 
     def validate(self, n_available):
         if not 1 <= self.n_probes <= n_available:
@@ -64,6 +65,12 @@ class GantryParams:
             lo, hi = self.force_range_N
             if not 0 < lo <= hi:
                 raise UserError(f"--force-range {lo} {hi}: need 0 < low <= high (N)")
+        if self.depth_range_mm is not None:
+            lo, hi = self.depth_range_mm
+            if not 0 < lo <= hi:
+                raise UserError(f"--depth-range {lo} {hi}: need 0 < low <= high (mm)")
+            if self.force_range_N is not None:
+                raise UserError("--depth-range and --force-range: give one of them")
 
     def to_dict(self):
         return asdict(self)
@@ -85,6 +92,59 @@ class Placement:
         return [self.force * (i + 1) / (k + 1) for i in range(k + 1)]
 
 
+@dataclass
+class ShapeProbe:
+    """An analytic probe (tacsim.mechanics.shapes spec such as "sphere:r=2") for the gantry."""
+    name: str
+    obj_idx: int
+    shape: str
+
+    def describe(self):
+        return {"name": self.name, "obj_idx": self.obj_idx, "kind": "shape", "spec": self.shape}
+
+
+def probe_heightfield(grid, probe, x, y, rot):
+    """Underside height field of a gantry probe (a library/mesh Probe or a ShapeProbe) placed at (x, y, rot)."""
+    if isinstance(probe, ShapeProbe):
+        from tacsim.mechanics import shapes
+
+        return shapes.heightfield(grid, probe.shape, x=x, y=y, rot=rot)
+    from tacsim.probes import raster
+
+    return raster.heightfield(grid, probe.mesh, raster.pose_matrix(x, y, 0.0, rot))
+
+
+def probes_from_args(items, units="mm"):
+    """The probes of `--probe A --probe B ...`, obj_idx in the order given: analytic shapes, library probes
+    (name or obj_idx) or mesh files."""
+    import dataclasses
+    import os
+
+    from tacsim.mechanics import shapes
+    from tacsim import probes as library
+
+    out = []
+    for k, item in enumerate(items):
+        if item.partition(":")[0] in shapes.SHAPES:
+            shapes.parse(item)  # validate now: one clear line naming the spec
+            out.append(ShapeProbe(name=item.replace(":", "_").replace(",", "_").replace("=", ""), obj_idx=k,
+                                  shape=item))
+            continue
+        if os.path.splitext(item)[1].lower() in (".stl", ".obj", ".ply", ".off", ".glb"):
+            probe = library.user_probe(item, units=units)
+        else:
+            try:
+                probe = library.get_probe(int(item) if item.isdigit() else item)
+            except UserError as e:
+                raise UserError(f"--probe {item!r}: not an analytic shape ({', '.join(shapes.SHAPES)}), a mesh "
+                                f"file or a library probe: {e}") from None
+        out.append(dataclasses.replace(probe, obj_idx=k))
+    names = [p.name for p in out]
+    if len(set(names)) != len(names):
+        raise UserError(f"--probe: the same probe given twice ({names})")
+    return out
+
+
 class Gantry:
     """Draws and simulates press sequences for one sensor and a list of probes."""
 
@@ -103,7 +163,8 @@ class Gantry:
         x = float(rng.uniform(xmin + m, xmax - m))
         y = float(rng.uniform(ymin + m, ymax - m))
         rot = float(rng.uniform(0.0, 360.0)) if self.params.rotate else 0.0
-        force = float(rng.uniform(*self.force_range))
+        # the threshold: a force (N), or with depth_range_mm a depth (mm) drawn in the same place of the stream
+        force = float(rng.uniform(*(self.params.depth_range_mm or self.force_range)))
         contact = bool(rng.random() >= self.params.no_contact_fraction)
         # probes in turn, so every class is equally represented in any prefix of the dataset
         return Placement(sequence, sequence % len(self.probes), x, y, rot, force, contact)
@@ -118,15 +179,16 @@ class Gantry:
         base = {"x_mm": pl.x, "y_mm": pl.y, "obj_idx": int(probe.obj_idx), "probe": probe.name,
                 "rot_deg": pl.rot, "sensor": self.sensor.name, "sequence": int(sequence)}
         noise_rng = np.random.default_rng([self.params.seed, sequence, 1])
-        probe_z = raster.heightfield(self.sensor.grid, probe.mesh, raster.pose_matrix(pl.x, pl.y, 0.0, pl.rot))
+        probe_z = probe_heightfield(self.sensor.grid, probe, pl.x, pl.y, pl.rot)
         if not pl.contact:
             gap = float((probe_z - self.sensor.grid.surface_z)[self.sensor.grid.gel_mask].min())
             labels = dict(base, z_mm=LIFT_MM - gap, force_N=0.0, depth_mm=0.0, contact_area_mm2=0.0,
                           max_pressure_kPa=0.0, has_contact=False, frame=0)
             yield self.sensor.render(None, rng=noise_rng), labels
             return
-        for frame, force in enumerate(pl.forces(self.params.approach_frames)):
-            res = press(self.sensor, probe_z, force=force)
+        by_depth = self.params.depth_range_mm is not None
+        for frame, level in enumerate(pl.forces(self.params.approach_frames)):
+            res = press(self.sensor, probe_z, depth=level) if by_depth else press(self.sensor, probe_z, force=level)
             labels = dict(base, z_mm=-res.probe_offset_mm, force_N=res.force_N, depth_mm=res.depth_mm,
                           contact_area_mm2=res.contact_area_mm2, max_pressure_kPa=res.max_pressure_kPa,
                           has_contact=res.force_N > 0, frame=frame)

@@ -1,0 +1,59 @@
+"""`tacsim generate --probe ... [--depth-range]`: any probes in the given order, depth-controlled presses."""
+import json
+from pathlib import Path
+
+import pytest
+import trimesh
+import webdataset as wds
+import yaml
+
+from tacsim.cli import main as tacsim
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def small_spec(tmp_path_factory):
+    spec = yaml.safe_load((REPO / "sensors/specs/mini.yaml").read_text())
+    spec["name"] = "mini_small"
+    spec["mechanics"]["dx_mm"] = 0.24
+    spec["camera"]["resolution"] = [60, 80]
+    path = tmp_path_factory.mktemp("spec") / "mini_small.yaml"
+    path.write_text(yaml.safe_dump(spec))
+    return path
+
+
+def samples(root):
+    ds = root / "cnc_mini_small"
+    out = []
+    for split in ("train", "val"):
+        for shard in sorted((ds / split).glob("*.tar")):
+            out += [json.loads(s["json"]) for s in wds.WebDataset(str(shard), shardshuffle=False)]
+    return out
+
+
+def test_any_probes_in_order_with_a_depth_range(small_spec, tmp_path):
+    mesh = tmp_path / "box.stl"
+    trimesh.creation.box(extents=(3, 3, 2)).export(mesh)
+    out = tmp_path / "out"
+    assert tacsim(["generate", "--sensor", str(small_spec), "--probe", "sphere:r=2", "--probe", "ridges",
+                   "--probe", str(mesh), "-n", "12", "--depth-range", "0.3", "0.6", "--out", str(out)]) == 0
+    meta = json.loads((out / "cnc_mini_small" / "metadata.json").read_text())
+    assert [(p["obj_idx"], p["name"]) for p in meta["generation"]["probes"]] == [(0, "sphere_r2"), (1, "ridges"),
+                                                                                   (2, "box")]
+    labels = samples(out)
+    assert len(labels) == 12 and {lab["obj_idx"] for lab in labels} == {0, 1, 2}
+    for lab in labels:
+        assert lab["probe"] == ["sphere_r2", "ridges", "box"][lab["obj_idx"]]
+        assert 0.3 - 1e-6 <= lab["depth_mm"] <= 0.6 + 1e-6 and lab["force_N"] > 0
+
+
+def test_bad_probe_and_range_are_one_line(small_spec, tmp_path, capsys):
+    assert tacsim(["generate", "--sensor", str(small_spec), "--probe", "sphere:q=2", "--out", str(tmp_path)]) == 2
+    assert "sphere" in capsys.readouterr().err
+    assert tacsim(["generate", "--sensor", str(small_spec), "--probe", "nosuch", "--out", str(tmp_path)]) == 2
+    assert "--probe 'nosuch'" in capsys.readouterr().err
+    assert tacsim(["generate", "--sensor", str(small_spec), "--depth-range", "0.5", "0.2",
+                   "--out", str(tmp_path)]) == 2
+    assert "--depth-range" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
