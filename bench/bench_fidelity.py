@@ -30,7 +30,7 @@ from tacsim.sensors import load_sensor
 BALL_RADIUS_MM = 2.0
 # (parametric spec, taxim calibration set, calibration base spec)
 DATASETS = [("gelsight_r15", "gelsight"), ("mini_nomarkers", "gelsight_mini")]
-TAXIM_DEPTH_FACTORS = (1.0, 1.5, 2.0, 2.5)
+TAXIM_DEPTH_FACTORS = (0.25, 0.5, 0.75, 1.0, 1.5, 2.0, 2.5)
 
 
 def ssim(a, b):

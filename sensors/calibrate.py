@@ -27,6 +27,7 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp")
 FIT_DISK = 1.6          # pixels within this many contact radii of a press centre feed the fit
 FIT_STRIDE = 2          # every FIT_STRIDE-th pixel in each direction (neighbours carry nearly the same data)
 RIDGE = 1e-4            # ridge weight relative to the mean diagonal of the normal equations
+MAX_DEPTH_FRACTION = 0.9  # candidate press depths stay below this fraction of the gel thickness
 REFINE_FACTORS = (0.9, 0.95, 1.05, 1.1)  # per-press depth multipliers tried around the current depth
 SATURATED = 253         # real values at or above this are clipped by the camera: left out of the fit
 
@@ -140,7 +141,8 @@ def press_matching_radius(sensor, probe_z, radius_mm, ball_radius_mm, iterations
     """Depth-controlled press whose contact radius matches `radius_mm` (a^2 grows about linearly with depth)."""
     from tacsim.mechanics.engine import press
 
-    depth = radius_mm ** 2 / ball_radius_mm
+    cap = MAX_DEPTH_FRACTION * sensor.gel.thickness_mm
+    depth = min(radius_mm ** 2 / ball_radius_mm, cap)
     best = None
     for _ in range(iterations):
         res = press(sensor, probe_z, depth=depth)
@@ -149,7 +151,7 @@ def press_matching_radius(sensor, probe_z, radius_mm, ball_radius_mm, iterations
             best = res
         if abs(a - radius_mm) < 0.25 * sensor.grid.dx_mm:
             break
-        depth *= (radius_mm / max(a, 1e-3)) ** 2
+        depth = min(depth * (radius_mm / max(a, 1e-3)) ** 2, cap)
     return best
 
 
@@ -173,8 +175,16 @@ def ball_presses(sensor, presses, ball_radius_mm, idx, depth_scales=(1.0,), prog
         radius_mm = presses.radii[k] * float(sensor.view.footprint_mm[int(round(v)), int(round(u))])
         probe_z = shapes.heightfield(sensor.grid, f"sphere:r={ball_radius_mm}", x=float(x), y=float(y))
         base = press_matching_radius(sensor, probe_z, radius_mm, ball_radius_mm)
-        for s in depth_scales:
-            out[s].append(base if s == 1.0 else press(sensor, probe_z, depth=base.depth_mm * s))
+        for s in list(out):
+            if s == 1.0:
+                out[s].append(base)
+            elif base.depth_mm * s < MAX_DEPTH_FRACTION * sensor.gel.thickness_mm:
+                out[s].append(press(sensor, probe_z, depth=base.depth_mm * s))
+            else:  # deeper than the layer model holds for: this scale is out for every press
+                del out[s]
+    if not out:
+        raise UserError(f"no depth scale keeps every press shallower than {MAX_DEPTH_FRACTION} x the gel thickness "
+                        f"({sensor.gel.thickness_mm:g} mm); try smaller --depth-scales")
     return out
 
 
@@ -259,7 +269,7 @@ def calibrate(presses, base, ball_radius_mm, idx=None, depth_scales=(0.8, 1.0, 1
     idx = list(range(len(presses.images))) if idx is None else list(idx)
     sims = ball_presses(sensor, presses, ball_radius_mm, idx, depth_scales, progress)
     best = None
-    for s in depth_scales:  # one global depth scale first (a bias of the radius -> depth relation) ...
+    for s in sims:  # one global depth scale first (a bias of the radius -> depth relation) ...
         rows = design(sensor, sims[s], presses, idx)
         coef, rms = fit_shading(*_stack(rows))
         if best is None or rms < best[2]:
@@ -274,6 +284,8 @@ def calibrate(presses, base, ball_radius_mm, idx=None, depth_scales=(0.8, 1.0, 1
         for n, k in enumerate(idx):
             res0 = chosen[n]
             for f in REFINE_FACTORS:
+                if res0.depth_mm * f >= MAX_DEPTH_FRACTION * sensor.gel.thickness_mm:
+                    continue
                 cand = press(sensor, res0.probe_z, depth=res0.depth_mm * f)
                 r = design(sensor, [cand], presses, [k])[0]
                 if _residual(r, coef) < _residual(rows[n], coef):
@@ -283,7 +295,7 @@ def calibrate(presses, base, ball_radius_mm, idx=None, depth_scales=(0.8, 1.0, 1
     depths = [round(r.depth_mm, 4) for r in chosen]
     report = {"source": presses.source, "base": str(base), "presses": len(idx), "ball_radius_mm": ball_radius_mm,
               "centres_detected": presses.detected, "depth_scale": scale, "rms_residual": round(rms, 3),
-              "depth_scales_tried": list(depth_scales), "press_depths_mm": depths,
+              "depth_scales_tried": list(sims), "press_depths_mm": depths,
               "image_size": list(presses.frame.shape[:2])}
     return sensor, report
 

@@ -170,7 +170,7 @@ def monomials(degree, skip_constant):
     return [(i, t - i) for t in range(1 if skip_constant else 0, degree + 1) for i in range(t, -1, -1)]
 
 
-DEGREE_NORMAL, DEGREE_POSITION = 4, 2   # fixed, so the render kernel unrolls the polynomial at compile time
+DEGREE_NORMAL, DEGREE_POSITION = 6, 2   # fixed, so the render kernel unrolls the polynomial at compile time
 NORMAL_TERMS = monomials(DEGREE_NORMAL, True)
 POSITION_TERMS = monomials(DEGREE_POSITION, False)
 N_NORMAL_TERMS, N_POSITION_TERMS = len(NORMAL_TERMS), len(POSITION_TERMS)
@@ -182,7 +182,7 @@ class LearnedShading:
         F_c(n, p) = sum_{k, m} coef[k * P + m, c] * a^i_k b^j_k * u^p_m v^q_m
     with (a, b) the x, y components of the unit outward normal of the membrane (bounded, so it extrapolates
     calmly to steeper probes than the calibration ball), (u, v) the pixel position scaled to [-1, 1], the normal
-    monomials NORMAL_TERMS (total degree 1..4) and the P position monomials POSITION_TERMS (total degree 0..2).
+    monomials NORMAL_TERMS (total degree 1..6) and the P position monomials POSITION_TERMS (total degree 0..2).
     The image is frame + F(n_deformed) - F(n_undeformed): continuous in the normal, no change where the
     membrane is not deformed, and the gel's own curvature enters through n_undeformed."""
 

@@ -105,6 +105,13 @@ class Sensor:
             # A real frame replaces the rendered background: out = frame + render(deformed) - render(undeformed).
             self._offset = self._frame - self._linear(None)
 
+    def set_background_frame(self, frame):
+        """Use this real no-contact frame (float RGB [H, W, 3], 0..255) as the background from now on (None: the
+        rendered background); the randomiser's background draws go through here."""
+        self._frame = None if frame is None else torch.as_tensor(
+            np.ascontiguousarray(frame, dtype=np.float32)).to(self.device)
+        self.set_optics(self.optics)
+
     def _fields(self, res):
         if res is None:
             return self._zeros, self._zeros, self._zeros

@@ -54,6 +54,14 @@ gel surface, x right in the image, y down in the image, z out of the gel towards
                                    # frame + (render(deformed) - render(undeformed))
       calibration: PATH            # optional: a learned shading model (.npz written by `tacsim calibrate`, path
                                    # relative to the spec file) used instead of the LEDs; needs a real background
+    randomize:                     # ranges `tacsim generate --randomize` draws from per press sequence; every key
+                                   # optional, the defaults suit every built-in sensor (see class Randomize)
+      led_intensity, led_colour, led_position_mm, albedo, specular, ambient, vignetting   # optics
+      stiffness, thickness                                                                 # gel
+      camera_shift_px, camera_rotate_deg, blur_px                                          # camera pose, focus
+      background_gain, background_shift_px, background_pool, coating, dust                 # background
+      shot_noise, read_noise, row_noise, column_noise                                      # camera noise
+      marker_radius, marker_grey                                                           # markers
     markers:                       # omit (or null) for no markers
       pitch_mm: float              # dot grid spacing, > 0
       radius_mm: float             # dot radius, in (0, pitch/2)
@@ -147,6 +155,33 @@ class Markers(Schema):
     grey_jitter: float = Field(0.15, ge=0.0, le=1.0, description="per-dot ink opacity variation (fraction)")
 
 
+class Randomize(Schema):
+    """Ranges `tacsim generate --randomize` draws from, once per press sequence (a = the value given)."""
+    led_intensity: float = Field(0.25, ge=0.0, le=0.9, description="each LED's intensity x U(1-a, 1+a)")
+    led_colour: float = Field(0.1, ge=0.0, le=0.5, description="each LED colour channel x U(1-a, 1+a)")
+    led_position_mm: float = Field(1.0, ge=0.0, le=20.0, description="each point LED moved by U(-a, a) in x, y")
+    albedo: float = Field(0.1, ge=0.0, le=0.5, description="membrane albedo per channel x U(1-a, 1+a)")
+    specular: float = Field(0.5, ge=0.0, le=1.0, description="specular strength x U(1-a, 1+a)")
+    ambient: float = Field(0.05, ge=0.0, le=0.5, description="ambient light per channel + U(0, a)")
+    vignetting: float = Field(0.2, ge=0.0, le=0.9, description="vignetting + U(0, a) (at most 0.95)")
+    stiffness: float = Field(0.3, ge=0.0, le=0.9, description="gel Young's modulus x U(1-a, 1+a)")
+    thickness: float = Field(0.1, ge=0.0, le=0.5, description="gel thickness x one of (1-a, 1, 1+a)")
+    camera_shift_px: float = Field(2.0, ge=0.0, le=50.0, description="camera pose: image shift U(-a, a) px")
+    camera_rotate_deg: float = Field(1.0, ge=0.0, le=30.0, description="camera pose: image rotation U(-a, a)")
+    blur_px: float = Field(0.8, ge=0.0, le=10.0, description="focus: Gaussian blur sigma U(0, a) px")
+    background_gain: float = Field(0.1, ge=0.0, le=0.5, description="background per channel x U(1-a, 1+a)")
+    background_shift_px: float = Field(3.0, ge=0.0, le=50.0, description="real background frame shift U(-a, a)")
+    background_pool: list[str] = Field([], description="more no-contact frames (paths) to draw the background from")
+    coating: float = Field(0.04, ge=0.0, le=0.5, description="uneven coating: smooth gain field of amplitude U(0, a)")
+    dust: int = Field(6, ge=0, le=500, description="up to this many dust specks")
+    shot_noise: float = Field(0.3, ge=0.0, le=10.0, description="shot-noise variance per grey level U(0, a)")
+    read_noise: float = Field(3.0, ge=0.0, le=50.0, description="read-noise std U(0, a) grey levels")
+    row_noise: float = Field(1.0, ge=0.0, le=50.0, description="per-row offset std U(0, a)")
+    column_noise: float = Field(0.5, ge=0.0, le=50.0, description="per-column offset std U(0, a)")
+    marker_radius: float = Field(0.15, ge=0.0, le=0.4, description="marker radius x U(1-a, 1+a)")
+    marker_grey: float = Field(0.3, ge=0.0, le=1.0, description="marker opacity jitter U(0, a), colour + U(0, a/3)")
+
+
 class SensorSpec(Schema):
     name: str = Field(description="sensor name")
     encoder: str = Field(description="FoTa encoder name")
@@ -156,6 +191,7 @@ class SensorSpec(Schema):
     camera: Camera
     optics: Optics
     markers: Optional[Markers] = None
+    randomize: Randomize = Field(default_factory=Randomize, description="domain-randomisation ranges")
 
 
 TAXIM_FRAMES = ("taxim:gelsight", "taxim:gelsight_mini")

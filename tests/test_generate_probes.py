@@ -57,3 +57,41 @@ def test_bad_probe_and_range_are_one_line(small_spec, tmp_path, capsys):
                    "--out", str(tmp_path)]) == 2
     assert "--depth-range" in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == []
+
+
+def shard_bytes(root):
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(Path(root).rglob("*.tar"))}
+
+
+def test_randomize_same_seed_same_bytes_and_draws_recorded(small_spec, tmp_path):
+    args = ["generate", "--sensor", str(small_spec), "--probe", "sphere:r=2", "-n", "8", "--seed", "5"]
+    assert tacsim(args + ["--randomize", "--out", str(tmp_path / "a")]) == 0
+    assert tacsim(args + ["--randomize", "--out", str(tmp_path / "b")]) == 0
+    assert tacsim(args + ["--out", str(tmp_path / "plain")]) == 0
+    a, b = shard_bytes(tmp_path / "a"), shard_bytes(tmp_path / "b")
+    assert a and a == b
+    assert a != shard_bytes(tmp_path / "plain")
+    meta = json.loads((tmp_path / "a" / "cnc_mini_small" / "metadata.json").read_text())
+    assert meta["generation"]["randomize"]["stiffness"] == 0.3  # the spec's ranges (defaults)
+    labels = samples(tmp_path / "a")
+    draws = [lab["randomization"] for lab in labels]
+    assert len({json.dumps(d, sort_keys=True) for d in draws}) == len(labels)  # one draw per sequence
+    for lab, d in zip(labels, draws):
+        assert 0.7 <= d["stiffness"] <= 1.3 and d["thickness"] in (0.9, 1.0, 1.1)
+        assert len(d["led_intensity"]) == 3 and lab["force_N"] > 0
+    # the drawn stiffness acts: the same placement pressed to the same force goes deeper in a softer gel
+    plain = {lab["sequence"]: lab for lab in samples(tmp_path / "plain")}
+    for lab in labels:
+        p = plain[lab["sequence"]]
+        assert lab["force_N"] == pytest.approx(p["force_N"], rel=1e-3)
+        if lab["randomization"]["thickness"] == 1.0:
+            assert (lab["depth_mm"] > p["depth_mm"]) == (lab["randomization"]["stiffness"] < 1.0)
+
+
+def test_randomize_ranges_are_validated(small_spec, tmp_path, capsys):
+    spec = yaml.safe_load(small_spec.read_text())
+    spec["randomize"] = {"stiffness": 1.5}
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(yaml.safe_dump(spec))
+    assert tacsim(["generate", "--sensor", str(bad), "--randomize", "--out", str(tmp_path / "o")]) == 2
+    assert "randomize.stiffness" in capsys.readouterr().err

@@ -44,6 +44,9 @@ def add_arguments(p):
                         "(sphere:r=2, cylinder:r=3,l=10, ...), a library probe (name or obj_idx) or a mesh file; "
                         "default: the first --probes gantry probes")
     g.add_argument("--units", default="mm", help="units of mesh files given with --probe (mm, cm, m, in)")
+    p.add_argument("--randomize", action="store_true",
+                   help="gantry: domain randomisation per press sequence (optics, gel, camera, background, noise, "
+                        "markers) from the spec's randomize: ranges; what was drawn goes into each label json")
     g.add_argument("--depth-range", type=float, nargs=2, metavar=("LO", "HI"),
                    help="depth-controlled presses, depth from first touch uniform in [LO, HI] mm (instead of forces)")
     f = p.add_argument_group("franka")
@@ -78,7 +81,13 @@ class GantryJob:
         from tacsim.sensors import load_sensor
 
         if self._gantry is None:
-            self._gantry = Gantry(load_sensor(self.sensor_name), self.probe_list or gantry_probes(), self.params)
+            sensor = load_sensor(self.sensor_name)
+            randomizer = None
+            if getattr(self.args, "randomize", False):
+                from tacsim.sensors.randomize import Randomizer
+
+                randomizer = Randomizer(sensor, self.args.seed)
+            self._gantry = Gantry(sensor, self.probe_list or gantry_probes(), self.params, randomizer)
         return self._gantry
 
     def plan(self):
@@ -105,7 +114,8 @@ class GantryJob:
                 "params": self.params.to_dict(), "force_range_N": list(g.force_range),
                 "probes": [{"obj_idx": int(p.obj_idx), "name": p.name,
                             **({"spec": p.shape} if hasattr(p, "shape") else {})} for p in g.probes],
-                "split": "by press sequence"}
+                "split": "by press sequence",
+                **({"randomize": g.sensor.spec["randomize"]} if getattr(self.args, "randomize", False) else {})}
 
     def extra_meta(self, dataset):
         from tacsim.protocols.gantry import LABEL_SCHEMA
@@ -134,6 +144,8 @@ class FrankaJob:
     """One sensor x tools x init poses: chunk = (tool, init pose, trajectory) -> left and right datasets."""
 
     def __init__(self, args, sensor_name):
+        if getattr(args, "randomize", False):
+            raise UserError("--randomize: only the gantry protocol randomises so far (use --protocol gantry)")
         self.args = args
         self.sensor_name = sensor_name
         self._rigs = {}

@@ -152,9 +152,10 @@ def probes_from_args(items, units="mm"):
 class Gantry:
     """Draws and simulates press sequences for one sensor and a list of probes."""
 
-    def __init__(self, sensor, probes, params: GantryParams):
+    def __init__(self, sensor, probes, params: GantryParams, randomizer=None):
         params.validate(len(probes))
         self.sensor = sensor
+        self.randomizer = randomizer  # a tacsim.sensors.randomize.Randomizer: a new look per sequence
         self.probes = probes[: params.n_probes]
         self.params = params
         self.force_range = tuple(params.force_range_N or sensor.force_range_N)
@@ -183,20 +184,32 @@ class Gantry:
         base = {"x_mm": pl.x, "y_mm": pl.y, "obj_idx": int(probe.obj_idx), "probe": probe.name,
                 "rot_deg": pl.rot, "sensor": self.sensor.name, "sequence": int(sequence)}
         noise_rng = np.random.default_rng([self.params.seed, sequence, 1])
-        probe_z = probe_heightfield(self.sensor.grid, probe, pl.x, pl.y, pl.rot)
+        sensor, drawn, stiff = self.sensor, None, 1.0
+        if self.randomizer is not None:
+            drawn = self.randomizer.draw(sequence)
+            sensor, stiff = self.randomizer.sensor_for(drawn), drawn["stiffness"]
+            base["randomization"] = drawn
+
+        def image(res):
+            if drawn is None:
+                return sensor.render(res, rng=noise_rng)
+            return self.randomizer.finish(sensor.render(res, noise=False), drawn, noise_rng)
+
+        probe_z = probe_heightfield(sensor.grid, probe, pl.x, pl.y, pl.rot)
         if not pl.contact:
-            gap = float((probe_z - self.sensor.grid.surface_z)[self.sensor.grid.gel_mask].min())
+            gap = float((probe_z - sensor.grid.surface_z)[sensor.grid.gel_mask].min())
             labels = dict(base, z_mm=LIFT_MM - gap, force_N=0.0, depth_mm=0.0, contact_area_mm2=0.0,
-                          max_pressure_kPa=0.0, has_contact=False, frame=0, **label_fields(self.sensor, 0.0))
-            yield self.sensor.render(None, rng=noise_rng), labels
+                          max_pressure_kPa=0.0, has_contact=False, frame=0)
+            yield image(None), labels
             return
         by_depth = self.params.depth_range_mm is not None
         for frame, level in enumerate(pl.forces(self.params.approach_frames)):
-            res = press(self.sensor, probe_z, depth=level) if by_depth else press(self.sensor, probe_z, force=level)
-            labels = dict(base, z_mm=-res.probe_offset_mm, force_N=res.force_N, depth_mm=res.depth_mm,
-                          contact_area_mm2=res.contact_area_mm2, max_pressure_kPa=res.max_pressure_kPa,
-                          has_contact=res.force_N > 0, frame=frame, **label_fields(self.sensor, res.depth_mm))
-            yield self.sensor.render(res, rng=noise_rng), labels
+            # a drawn stiffness s: the nominal gel at force F/s deforms as the drawn one at F (linear elasticity)
+            res = press(sensor, probe_z, depth=level) if by_depth else press(sensor, probe_z, force=level / stiff)
+            labels = dict(base, z_mm=-res.probe_offset_mm, force_N=res.force_N * stiff, depth_mm=res.depth_mm,
+                          contact_area_mm2=res.contact_area_mm2, max_pressure_kPa=res.max_pressure_kPa * stiff,
+                          has_contact=res.force_N > 0, frame=frame)
+            yield image(res), labels
 
     @property
     def frames_per_sequence(self):
