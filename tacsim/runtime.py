@@ -4,8 +4,10 @@ import os
 _state = {"arch": None}
 
 
-def ti_init():
-    """Initialise Taichi once. TACSIM_ARCH = cpu | cuda | auto (default: cuda if available, else cpu)."""
+def ti_init(threads=None):
+    """Initialise Taichi once. TACSIM_ARCH = cpu | cuda | auto (default: cuda if available, else cpu).
+    threads: Taichi's CPU thread pool size (generate's workers: 1, one core each); None: TACSIM_TI_THREADS if
+    set, else Taichi's default (all cores). Only the first call initialises; later calls return the arch."""
     import taichi as ti
 
     if _state["arch"] is not None:
@@ -26,8 +28,10 @@ def ti_init():
 
             raise UserError("TACSIM_ARCH=cuda but no CUDA device is available")
     kw = {}
-    if arch == "cpu" and os.environ.get("TACSIM_TI_THREADS"):
-        kw["cpu_max_num_threads"] = int(os.environ["TACSIM_TI_THREADS"])  # generate's workers: one core each
+    if threads is None and os.environ.get("TACSIM_TI_THREADS"):
+        threads = int(os.environ["TACSIM_TI_THREADS"])
+    if arch == "cpu" and threads:
+        kw["cpu_max_num_threads"] = int(threads)
     ti.init(arch=ti.cuda if arch == "cuda" else ti.cpu, default_fp=ti.f32, log_level=ti.WARN,
             offline_cache=True, random_seed=0, **kw)
     if arch == "cpu":

@@ -6,15 +6,11 @@ workers may finish chunks in any order, a rerun with the same arguments skips th
 (resume after Ctrl-C or kill -9), and the same seed gives the same bytes whatever --workers is.
 """
 import multiprocessing as mp
-import os
 import sys
 import time
 
-from tacsim import __version__
+from tacsim.dataset.jobs import GenerateParams, init_worker, make_job, run_chunk_in_worker
 from tacsim.errors import UserError
-from tacsim.io import encode_jpeg
-
-GANTRY_CHUNK_SEQUENCES = 25
 
 
 def add_arguments(p):
@@ -42,279 +38,77 @@ def add_arguments(p):
     f.add_argument("--grip-force", type=float, default=None, help="grip force (N); default: drawn per trajectory")
 
 
-# --------------------------------------------------------------------------------------------- jobs
-class GantryJob:
-    """One sensor's gantry dataset: chunk c = sequences [c*K, (c+1)*K)."""
-
-    def __init__(self, args, sensor_name):
-        from tacsim.protocols.gantry import GantryParams
-
-        self.args = args
-        self.sensor_name = sensor_name
-        self.params = GantryParams(n_probes=args.probes, force_range_N=tuple(args.force_range) if args.force_range
-                                   else None, approach_frames=args.approach_frames,
-                                   no_contact_fraction=args.no_contact, rotate=not args.no_rotate, seed=args.seed)
-        self._gantry = None
-
-    def setup(self):
-        from tacsim.protocols.gantry import Gantry
-        from tacsim.probes import gantry_probes
-        from tacsim.sensors import load_sensor
-
-        if self._gantry is None:
-            self._gantry = Gantry(load_sensor(self.sensor_name), gantry_probes(), self.params)
-        return self._gantry
-
-    def plan(self):
-        """Sequences until the frame count is reached (placements are cheap: no simulation)."""
-        g = self.setup()
-        seqs, total = [], 0
-        while total < self.args.frames:
-            pl = g.placement(len(seqs))
-            total += g.frames_per_sequence if pl.contact else 1
-            seqs.append(len(seqs))
-        self.n_sequences = len(seqs)
-        self.excess = total - self.args.frames  # frames cut from the last sequence's approach
-        k = GANTRY_CHUNK_SEQUENCES
-        self.chunks = list(range((len(seqs) + k - 1) // k))
-        g = self.setup()
-        self.datasets = {f"cnc_{g.sensor.name}": self.meta()}
-        return self.chunks
-
-    def meta(self):
-        g = self.setup()
-        return {"tool": "tacsim", "tool_version": __version__, "protocol": "gantry", "sensor": g.sensor.name,
-                "encoder": g.sensor.encoder, "sensor_spec": g.sensor.spec, "frames": self.args.frames,
-                "seed": self.args.seed, "val_fraction": self.args.val_fraction, "jpeg_quality": self.args.jpeg_quality,
-                "params": self.params.to_dict(), "force_range_N": list(g.force_range),
-                "probes": [{"obj_idx": int(p.obj_idx), "name": p.name} for p in g.probes],
-                "split": "by press sequence"}
-
-    def extra_meta(self, dataset):
-        from tacsim.protocols.gantry import LABEL_SCHEMA
-
-        return {"label_schema": LABEL_SCHEMA}
-
-    def run_chunk(self, chunk):
-        from tacsim.dataset.shards import assign_split
-
-        g = self.setup()
-        k = GANTRY_CHUNK_SEQUENCES
-        name = f"cnc_{g.sensor.name}"
-        out = []
-        for seq in range(chunk * k, min((chunk + 1) * k, self.n_sequences)):
-            split = assign_split(seq, self.args.seed, self.args.val_fraction)
-            frames = list(g.frames(seq))
-            if seq == self.n_sequences - 1 and self.excess:
-                frames = frames[self.excess:]  # keep the threshold frame, drop early approach frames
-            for image, labels in frames:
-                key = f"{g.sensor.name}_s{seq:07d}_f{labels['frame']:02d}"
-                out.append((name, key, split, encode_jpeg(image, self.args.jpeg_quality), labels))
-        return out
-
-
-class FrankaJob:
-    """One sensor x tools x init poses: chunk = (tool, init pose, trajectory) -> left and right datasets."""
-
-    def __init__(self, args, sensor_name):
-        self.args = args
-        self.sensor_name = sensor_name
-        self._rigs = {}
-        self._sensor = None
-
-    def sensor(self):
-        from tacsim.sensors import load_sensor
-
-        if self._sensor is None:
-            self._sensor = load_sensor(self.sensor_name)
-        return self._sensor
-
-    def plan(self):
-        from tacsim.protocols.franka import INIT_POSES, dataset_name
-        from tacsim.probes import tool_objects
-
-        if self.args.steps <= 0:
-            raise UserError(f"--steps {self.args.steps}: must be > 0")
-        names = {t.name: t for t in tool_objects()}
-        for t in self.args.tools:
-            if t not in names:
-                raise UserError(f"--tools {t!r}: unknown tool; available: {', '.join(sorted(names))}")
-        for k in self.args.init_poses:
-            if k not in INIT_POSES:
-                raise UserError(f"--init-poses {k}: allowed values are {sorted(INIT_POSES)}")
-        n_traj = max(1, -(-self.args.frames // self.args.steps))
-        self.chunks = [(t, k, j) for t in self.args.tools for k in self.args.init_poses for j in range(n_traj)]
-        s = self.sensor()
-        self.datasets = {}
-        for t in self.args.tools:
-            for k in self.args.init_poses:
-                for side in ("left", "right"):
-                    self.datasets[dataset_name(t, s, k, side)] = self.meta(t, k, side, n_traj)
-        return self.chunks
-
-    def meta(self, tool, init_pose, side, n_traj):
-        s = self.sensor()
-        return {"tool": "tacsim", "tool_version": __version__, "protocol": "franka", "sensor": s.name,
-                "encoder": s.encoder, "sensor_spec": s.spec, "object": tool, "init_pose": init_pose, "side": side,
-                "trajectories": n_traj, "steps": self.args.steps, "seed": self.args.seed,
-                "grip_force_N": self.args.grip_force, "val_fraction": self.args.val_fraction,
-                "jpeg_quality": self.args.jpeg_quality, "split": "by trajectory"}
-
-    def extra_meta(self, dataset):
-        """The label schema and the rig's set-up (object and grasp poses, mounting), enough to recompute labels."""
-        m = self.datasets[dataset]
-        return {"label_schema": FRANKA_LABEL_SCHEMA, "rig": self.rig(m["object"], m["init_pose"]).metadata()}
-
-    def rig(self, tool, init_pose):
-        from tacsim.protocols.franka import FrankaRig
-
-        key = (tool, init_pose)
-        if key not in self._rigs:
-            self._rigs[key] = FrankaRig(self.sensor(), tool, init_pose=init_pose,
-                                        grip_force_N=self.args.grip_force, seed=self.args.seed)
-        return self._rigs[key]
-
-    def run_chunk(self, chunk):
-        import numpy as np
-
-        from tacsim.protocols.franka import dataset_name, press_step
-        from tacsim.dataset.shards import assign_split
-
-        tool, init_pose, traj = chunk
-        rig = self.rig(tool, init_pose)
-        s = self.sensor()
-        split = assign_split(traj, self.args.seed, self.args.val_fraction)
-        out = []
-        for step in rig.trajectory(traj, self.args.steps):
-            rng = np.random.default_rng([self.args.seed, rig.tool.obj_idx, init_pose, traj, step.step,
-                                         0 if step.side == "left" else 1])
-            sample = press_step(s, step, rng)
-            key = f"t{traj:05d}_s{step.step:04d}_{step.side}"
-            labels = dict(sample.labels, sensor=s.name)
-            out.append((dataset_name(tool, s, init_pose, step.side), key, split,
-                        encode_jpeg(sample.image, self.args.jpeg_quality), labels))
-        return out
-
-
-def _key(type_, doc):
-    return {"type": type_, "doc": doc}
-
-
-FRANKA_LABEL_SCHEMA = {
-    "family": "franka",
-    "required": ["x_mm", "y_mm", "z_mm", "quat_x", "quat_y", "quat_z", "quat_w", "obj_idx", "obj_name", "side",
-                 "step", "trajectory", "force_N"],
-    "keys": {
-        **{k: _key("number", "object position in the sensor frame (mm)") for k in ("x_mm", "y_mm", "z_mm")},
-        **{k: _key("number", "object orientation in the sensor frame (unit quaternion x, y, z, w; w >= 0)")
-           for k in ("quat_x", "quat_y", "quat_z", "quat_w")},
-        "obj_idx": _key("integer", "tool object id"), "obj_name": _key("string", "tool object name"),
-        "side": _key("string", "left | right fingertip"), "step": _key("integer", "step within the trajectory"),
-        "trajectory": _key("integer", "trajectory id (the train/val split is by trajectory)"),
-        "init_pose": _key("integer", "initial grasp variant"), "force_N": _key("number", "grip force (N)"),
-        "contact_area_mm2": _key("number", "contact area (mm^2)"), "depth_mm": _key("number", "indentation (mm)"),
-        "sensor": _key("string", "sensor name"),
-    },
-}
-
-
-# --------------------------------------------------------------------------------------------- workers
-_worker_job = None
-
-
-def _worker_init(job_cls, args, sensor_name):
-    global _worker_job
-    import torch
-
-    # one process per core: K workers with 2 Taichi threads each oversubscribed the 2 cores (2 workers were no
-    # faster than 1, measured)
-    os.environ["TACSIM_TI_THREADS"] = "1"
-    torch.set_num_threads(1)
-    _worker_job = job_cls(args, sensor_name)
-    _worker_job.plan()
-
-
-def _worker_run(chunk):
-    return chunk, _worker_job.run_chunk(chunk)
-
-
-def chunk_id(job, chunk):
-    return job.chunks.index(chunk) if isinstance(chunk, tuple) else chunk
-
-
-def validate_args(args):
-    if args.frames <= 0:
-        raise UserError(f"-n {args.frames}: the number of frames must be > 0")
+# --------------------------------------------------------------------------------------------- runners
+def validate_run_args(args):
+    """Checks of the options that say how the work is run (the job's own are GenerateParams.validate)."""
     if args.workers <= 0:
         raise UserError(f"--workers {args.workers}: must be >= 1")
-    if not 0.0 <= args.val_fraction < 1.0:
-        raise UserError(f"--val-fraction {args.val_fraction}: must be in [0, 1)")
-    if not 1 <= args.jpeg_quality <= 100:
-        raise UserError(f"--jpeg-quality {args.jpeg_quality}: must be 1..100")
-    if not 1 <= args.shard_size <= 10000:
-        raise UserError(f"--shard-size {args.shard_size}: must be 1..10000 (FoTa shards hold at most 10,000)")
 
 
-def generate_one(args, sensor_name, log=print):
-    """Generate the dataset(s) of one sensor; returns {dataset name: folder}."""
+def run_local(job, todo, workers):
+    """Yield (chunk_id, samples) for the chunks in todo: in this process (with `job`), or in a pool of worker
+    processes (each builds its own job from job.params)."""
+    if workers == 1 or len(todo) <= 1:
+        for c in todo:
+            yield c, job.run_chunk(c)
+        return
+    ctx = mp.get_context("spawn")  # Taichi and pybullet state must not be forked
+    with ctx.Pool(workers, initializer=init_worker, initargs=(job.params,)) as pool:
+        yield from pool.imap_unordered(_pool_run, [(job.params, c) for c in todo])
+
+
+def _pool_run(item):
+    return run_chunk_in_worker(*item)
+
+
+def generate(params: GenerateParams, out, workers=1, overwrite=False, log=print):
+    """Generate the dataset(s) of one sensor under `out`; returns {dataset name: folder}."""
     from tqdm import tqdm
 
     from tacsim.dataset.shards import DatasetWriter
 
-    job_cls = GantryJob if args.protocol == "gantry" else FrankaJob
-    job = job_cls(args, sensor_name)
-    chunks = job.plan()
-    writers = {name: DatasetWriter(args.out, name, meta, shard_size=args.shard_size, overwrite=args.overwrite)
+    job = make_job(params)
+    writers = {name: DatasetWriter(out, name, meta, shard_size=params.shard_size, overwrite=overwrite)
                for name, meta in job.datasets.items()}
     done = set.intersection(*(set(w.done_chunks()) for w in writers.values()))
-    todo = [c for c in chunks if chunk_id(job, c) not in done]
+    todo = [c for c in range(job.n_chunks) if c not in done]
     if done:
-        log(f"resuming: {len(done)} of {len(chunks)} chunks already written")
-    total = args.frames if args.protocol == "gantry" else None
-    bar = tqdm(total=len(chunks), initial=len(chunks) - len(todo), unit="chunk", desc=f"{sensor_name}",
+        log(f"resuming: {len(done)} of {job.n_chunks} chunks already written")
+    bar = tqdm(total=job.n_chunks, initial=job.n_chunks - len(todo), unit="chunk", desc=params.sensor,
                dynamic_ncols=True, file=sys.stderr)
     n_frames = 0
     t0 = time.perf_counter()
-
-    def commit(chunk, samples):
-        nonlocal n_frames
-        cid = chunk_id(job, chunk)
+    for cid, samples in run_local(job, todo, workers):
         for name, w in writers.items():
-            w.write_chunk(cid, [(key, split, jpg, labels) for ds, key, split, jpg, labels in samples if ds == name])
+            w.write_chunk(cid, [(s.key, s.split, s.jpg, s.labels) for s in samples if s.dataset == name])
         n_frames += len(samples)
         bar.update(1)
         bar.set_postfix(frames_per_s=f"{n_frames / (time.perf_counter() - t0):.1f}")
-
-    if args.workers == 1 or len(todo) <= 1:
-        for c in todo:
-            commit(c, job.run_chunk(c))
-    else:
-        ctx = mp.get_context("spawn")  # Taichi and pybullet state must not be forked
-        with ctx.Pool(args.workers, initializer=_worker_init, initargs=(job_cls, args, sensor_name)) as pool:
-            for c, samples in pool.imap_unordered(_worker_run, todo):
-                commit(c, samples)
     bar.close()
     if todo:
-        log(f"{sensor_name}: {n_frames} frames in {time.perf_counter() - t0:.1f} s "
-            f"({n_frames / (time.perf_counter() - t0):.1f} frames/s, {args.workers} worker(s))")
-    background = job.sensor().background() if hasattr(job, "sensor") else job.setup().sensor.background()
-    out = {}
+        log(f"{params.sensor}: {n_frames} frames in {time.perf_counter() - t0:.1f} s "
+            f"({n_frames / (time.perf_counter() - t0):.1f} frames/s, {workers} worker(s))")
+    background = job.background()
+    made = {}
     for name, w in writers.items():
-        w.finalize({"chunks": len(chunks), **job.extra_meta(name)}, background=background,
-                   expected_chunks=len(chunks))
-        out[name] = str(w.dir)
-    return out
+        w.finalize({"chunks": job.n_chunks, **job.extra_meta(name)}, background=background,
+                   expected_chunks=job.n_chunks)
+        made[name] = str(w.dir)
+    return made
 
 
 def run(args):
-    validate_args(args)
+    validate_run_args(args)
+    all_params = [GenerateParams.from_args(args, s) for s in args.sensor]
+    for p in all_params:
+        p.validate()
     from tacsim.sensors import spec_path
 
     for s in args.sensor:
         spec_path(s)  # unknown sensors fail before any work starts
     made = {}
-    for s in args.sensor:
-        made.update(generate_one(args, s))
+    for p in all_params:
+        made.update(generate(p, args.out, workers=args.workers, overwrite=args.overwrite))
     for name, path in made.items():
         print(f"{name}: {path}")
     return 0
