@@ -205,3 +205,25 @@ def test_franka_dataset_labels_round_trip(small_spec, tmp_path):
             # only moves it along the sensor's z)
             T_world = step.T_world_sensor @ T
             assert np.allclose(T_world[:3, :3], step.T_world_object[:3, :3], atol=1e-5)
+
+
+def test_parts_then_merge_are_byte_identical_to_one_run(small_spec, dataset, tmp_path, capsys):
+    ds = tmp_path / "cnc_mini_small"
+    assert gen(small_spec, tmp_path, "--part", "2/2") == 0
+    assert not (ds / "metadata.json").exists() and not (ds / "train").exists()  # a part never assembles
+    capsys.readouterr()
+    assert tacsim(["merge", str(tmp_path)]) == 2  # part 1's chunk is missing: named, nothing written
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "chunk ids 0" in err and not (ds / "train").exists()
+    assert gen(small_spec, tmp_path, "--part", "1/2") == 0
+    assert gen(small_spec, tmp_path, "--part", "1/2") == 0  # resumes per part: nothing left to do
+    capsys.readouterr()
+    assert tacsim(["merge", str(tmp_path), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert [m["dataset"] for m in report["merged"]] == ["cnc_mini_small"]
+    assert shard_bytes(tmp_path) == shard_bytes(dataset)
+    assert (ds / "metadata.json").read_bytes() == (dataset / "cnc_mini_small" / "metadata.json").read_bytes()
+    assert (ds / "background.png").read_bytes() == (dataset / "cnc_mini_small" / "background.png").read_bytes()
+    for bad in ("3/2", "0/2", "x"):
+        assert gen(small_spec, tmp_path / "bad", "--part", bad) == 2
+        assert "--part" in capsys.readouterr().err

@@ -11,6 +11,7 @@ COMMANDS = {
     "press": ("tacsim.cli.press", "simulate one press and render its image"),
     "preview": ("tacsim.cli.preview", "render a gallery of presses for a person to look at"),
     "generate": ("tacsim.dataset.generate", "generate a FoTa-format dataset (gantry or franka protocol)"),
+    "merge": ("tacsim.dataset.merge", "assemble datasets generated part-wise (generate --part I/N)"),
     "check": ("tacsim.dataset.check", "validate a FoTa-format dataset"),
     "flat-filter": ("tacsim.dataset.flatfilter", "score frames for contact / no contact"),
 }

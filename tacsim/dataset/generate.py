@@ -26,6 +26,8 @@ def add_arguments(p):
     p.add_argument("--shard-size", type=int, default=10000, help="samples per shard (FoTa: 10,000)")
     p.add_argument("--jpeg-quality", type=int, default=90)
     p.add_argument("--overwrite", action="store_true", help="replace a finished dataset with the same name")
+    p.add_argument("--part", metavar="I/N", help="only the chunks of part I of N (array jobs on a shared --out; "
+                   "`tacsim merge OUT` or the same command without --part assembles them, byte-identical)")
     g = p.add_argument_group("gantry")
     g.add_argument("--approach-frames", type=int, default=0, help="frames at lower forces before each threshold")
     g.add_argument("--no-contact", type=float, default=0.0, help="share of no-contact frames (has_contact false)")
@@ -40,9 +42,14 @@ def add_arguments(p):
 
 # --------------------------------------------------------------------------------------------- runners
 def validate_run_args(args):
-    """Checks of the options that say how the work is run (the job's own are GenerateParams.validate)."""
+    """Check the options that say how the work is run (the job's own: GenerateParams.validate); returns part."""
     if args.workers <= 0:
         raise UserError(f"--workers {args.workers}: must be >= 1")
+    part = parse_part(args.part) if args.part else None
+    if part and args.overwrite:
+        raise UserError("--overwrite with --part: it would delete the other parts' chunks; remove the old "
+                        "dataset once before starting the parts")
+    return part
 
 
 def run_local(job, todo, workers):
@@ -61,20 +68,46 @@ def _pool_run(item):
     return run_chunk_in_worker(*item)
 
 
-def generate(params: GenerateParams, out, workers=1, overwrite=False, log=print):
-    """Generate the dataset(s) of one sensor under `out`; returns {dataset name: folder}."""
+def parse_part(text):
+    """'I/N' -> (I, N) with 1 <= I <= N."""
+    try:
+        i, n = (int(v) for v in str(text).split("/"))
+    except ValueError:
+        raise UserError(f"--part {text!r}: expected I/N, e.g. 1/4 (part I of N, counted from 1)") from None
+    if not 1 <= i <= n:
+        raise UserError(f"--part {text}: need 1 <= I <= N")
+    return i, n
+
+
+def part_chunks(n_chunks, part=None):
+    """The chunk ids of part (I, N): every N-th chunk from I-1, so parts get similar work; None: all."""
+    if part is None:
+        return list(range(n_chunks))
+    i, n = part
+    return list(range(i - 1, n_chunks, n))
+
+
+def generate(params: GenerateParams, out, workers=1, overwrite=False, part=None, log=print):
+    """Generate the dataset(s) of one sensor under `out`; returns {dataset name: folder}. part=(I, N): only
+    the chunks of part I of N, left unassembled in .parts/ (`tacsim merge`, or a run without part, finishes)."""
     from tqdm import tqdm
 
+    from tacsim.dataset.merge import merge_dataset, record_finish
     from tacsim.dataset.shards import DatasetWriter
 
     job = make_job(params)
     writers = {name: DatasetWriter(out, name, meta, shard_size=params.shard_size, overwrite=overwrite)
                for name, meta in job.datasets.items()}
+    background = job.background()
+    for name, w in writers.items():
+        record_finish(w, job.n_chunks, job.extra_meta(name), background)
     done = set.intersection(*(set(w.done_chunks()) for w in writers.values()))
-    todo = [c for c in range(job.n_chunks) if c not in done]
-    if done:
-        log(f"resuming: {len(done)} of {job.n_chunks} chunks already written")
-    bar = tqdm(total=job.n_chunks, initial=job.n_chunks - len(todo), unit="chunk", desc=params.sensor,
+    mine = part_chunks(job.n_chunks, part)
+    todo = [c for c in mine if c not in done]
+    what = f"part {part[0]}/{part[1]}: " if part else ""
+    if len(todo) < len(mine):
+        log(f"{what}resuming: {len(mine) - len(todo)} of {len(mine)} chunks already written")
+    bar = tqdm(total=len(mine), initial=len(mine) - len(todo), unit="chunk", desc=params.sensor,
                dynamic_ncols=True, file=sys.stderr)
     n_frames = 0
     t0 = time.perf_counter()
@@ -86,19 +119,20 @@ def generate(params: GenerateParams, out, workers=1, overwrite=False, log=print)
         bar.set_postfix(frames_per_s=f"{n_frames / (time.perf_counter() - t0):.1f}")
     bar.close()
     if todo:
-        log(f"{params.sensor}: {n_frames} frames in {time.perf_counter() - t0:.1f} s "
+        log(f"{what}{params.sensor}: {n_frames} frames in {time.perf_counter() - t0:.1f} s "
             f"({n_frames / (time.perf_counter() - t0):.1f} frames/s, {workers} worker(s))")
-    background = job.background()
-    made = {}
-    for name, w in writers.items():
-        w.finalize({"chunks": job.n_chunks, **job.extra_meta(name)}, background=background,
-                   expected_chunks=job.n_chunks)
-        made[name] = str(w.dir)
-    return made
+    if part:
+        left = job.n_chunks - len(set.intersection(*(set(w.done_chunks()) for w in writers.values())))
+        log(f"{what}done; {left} chunk(s) of other parts still missing" if left else
+            f"{what}done; every part is written: `tacsim merge {out}` assembles the shards")
+        return {name: str(w.dir) for name, w in writers.items()}
+    for w in writers.values():
+        merge_dataset(w.dir)  # the path `tacsim merge` takes: one way to finish, so the bytes agree
+    return {name: str(w.dir) for name, w in writers.items()}
 
 
 def run(args):
-    validate_run_args(args)
+    part = validate_run_args(args)
     all_params = [GenerateParams.from_args(args, s) for s in args.sensor]
     for p in all_params:
         p.validate()
@@ -108,7 +142,7 @@ def run(args):
         spec_path(s)  # unknown sensors fail before any work starts
     made = {}
     for p in all_params:
-        made.update(generate(p, args.out, workers=args.workers, overwrite=args.overwrite))
+        made.update(generate(p, args.out, workers=args.workers, overwrite=args.overwrite, part=part))
     for name, path in made.items():
         print(f"{name}: {path}")
     return 0
