@@ -1,16 +1,23 @@
 """`tacsim generate`: simulate a data-collection protocol and write FoTa-format datasets.
 
 Work is cut into numbered chunks (gantry: a run of press sequences; Franka: one trajectory of one tool and
-init pose, giving both fingertips' datasets). A chunk depends only on (arguments, seed, chunk id), so
-workers may finish chunks in any order, a rerun with the same arguments skips the chunks already committed
-(resume after Ctrl-C or kill -9), and the same seed gives the same bytes whatever --workers is.
+init pose, giving both fingertips' datasets; see tacsim.dataset.jobs). A chunk depends only on (parameters,
+chunk id), so workers may finish chunks in any order, a rerun with the same arguments skips the chunks already
+committed (resume after Ctrl-C or kill -9), `--part I/N` runs every N-th chunk only (N array jobs together
+write what one run writes), and the same seed gives the same bytes whatever --workers is.
 """
 import multiprocessing as mp
+import os
 import sys
 import time
+from pathlib import Path
 
 from tacsim.dataset.jobs import GenerateParams, init_worker, make_job, run_chunk_in_worker
 from tacsim.errors import UserError
+from tacsim.progress import note
+
+WORKER_MEMORY_GB = 0.8  # resident size of one worker (torch + Taichi + a sensor), measured ~0.8 GB
+PART_OPEN_WAIT_S = 120  # parts starting together take turns opening the dataset folder
 
 
 def add_arguments(p):
@@ -19,7 +26,8 @@ def add_arguments(p):
     p.add_argument("--probes", type=int, default=6, help="gantry: use the first N probes (obj_idx 0..N-1)")
     p.add_argument("-n", "--frames", type=int, default=1000,
                    help="gantry: frames per sensor; franka: steps per trajectory x trajectories (see --steps)")
-    p.add_argument("--out", default="out", help="root folder; datasets go to OUT/<dataset>/{train,val}")
+    p.add_argument("--out", default="out/data", help="root folder; datasets go to OUT/<dataset>/{train,val} "
+                   "(default out/data: where the shipped t3 configs look, $TACSIM_DATA)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=1, help="worker processes (each simulates whole chunks)")
     p.add_argument("--val-fraction", type=float, default=0.2, help="share of sequences/trajectories in val")
@@ -33,6 +41,13 @@ def add_arguments(p):
     g.add_argument("--no-contact", type=float, default=0.0, help="share of no-contact frames (has_contact false)")
     g.add_argument("--no-rotate", action="store_true", help="keep the probe's in-plane angle at 0")
     g.add_argument("--force-range", type=float, nargs=2, metavar=("LO", "HI"), help="override the spec's range (N)")
+    g.add_argument("--probe", action="append", metavar="PROBE",
+                   help="press this probe (repeatable; obj_idx follows the order given): an analytic shape "
+                        "(sphere:r=2, cylinder:r=3,l=10, ...), a library probe (name or obj_idx) or a mesh file; "
+                        "default: the first --probes gantry probes")
+    g.add_argument("--units", default="mm", help="units of mesh files given with --probe (mm, cm, m, in)")
+    g.add_argument("--depth-range", type=float, nargs=2, metavar=("LO", "HI"),
+                   help="depth-controlled presses, depth from first touch uniform in [LO, HI] mm (instead of forces)")
     f = p.add_argument_group("franka")
     f.add_argument("--tools", nargs="+", default=["screwdriver"], help="tool object names (tacsim.probes)")
     f.add_argument("--init-poses", type=int, nargs="+", default=[0], help="initial grasp variants")
@@ -60,8 +75,17 @@ def run_local(job, todo, workers):
             yield c, job.run_chunk(c)
         return
     ctx = mp.get_context("spawn")  # Taichi and pybullet state must not be forked
-    with ctx.Pool(workers, initializer=init_worker, initargs=(job.params,)) as pool:
+    with ctx.Pool(workers, initializer=_pool_init, initargs=(job.params,)) as pool:
         yield from pool.imap_unordered(_pool_run, [(job.params, c) for c in todo])
+
+
+def _pool_init(params):
+    import signal
+
+    # Ctrl-C reaches the whole process group: the parent reports it in one line and stops the pool; a worker's
+    # own KeyboardInterrupt traceback would only add noise
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    init_worker(params)
 
 
 def _pool_run(item):
@@ -87,20 +111,61 @@ def part_chunks(n_chunks, part=None):
     return list(range(i - 1, n_chunks, n))
 
 
-def generate(params: GenerateParams, out, workers=1, overwrite=False, part=None, log=print):
-    """Generate the dataset(s) of one sensor under `out`; returns {dataset name: folder}. part=(I, N): only
-    the chunks of part I of N, left unassembled in .parts/ (`tacsim merge`, or a run without part, finishes)."""
-    from tqdm import tqdm
+def take_lock(out, name, wait_s=0.0):
+    """shards.DatasetLock(out, name), retried for up to wait_s while another process holds it."""
+    from tacsim.dataset.shards import DatasetLock
 
-    from tacsim.dataset.merge import merge_dataset, record_finish
+    deadline = time.monotonic() + wait_s
+    while True:
+        try:
+            return DatasetLock(out, name)
+        except UserError as e:
+            if "in use by pid" not in str(e) or time.monotonic() > deadline:
+                raise
+            time.sleep(0.2)
+
+
+def generate(params: GenerateParams, out, workers=1, overwrite=False, part=None, log=note):
+    """Generate the dataset(s) of one sensor under `out`; returns {dataset name: folder}. part=(I, N): only
+    the chunks of part I of N, left unassembled in .parts/ (`tacsim merge`, or a run without part, finishes).
+
+    Locks (OUT/.<name>.lock): a whole run holds its datasets' locks throughout; a part holds its own
+    (OUT/.<name>.part-I-of-N.lock) throughout and the dataset's only while opening the folder, so the N parts
+    of an array job run side by side but never beside a whole run or a second copy of themselves."""
+    job = make_job(params)
+    locks = []
+    try:
+        for name in job.datasets:
+            if part:
+                locks.append(take_lock(out, f"{name}.part-{part[0]}-of-{part[1]}"))
+            locks.append(take_lock(out, name, wait_s=PART_OPEN_WAIT_S if part else 0.0))
+        writers = _open_writers(job, out, overwrite)
+        if part:
+            for lock in locks[1::2]:
+                lock.release()
+        return _generate_locked(job, writers, out, workers, part, log)
+    finally:
+        for lock in locks:
+            lock.release()
+
+
+def _open_writers(job, out, overwrite):
+    from tacsim.dataset.merge import record_finish
     from tacsim.dataset.shards import DatasetWriter
 
-    job = make_job(params)
-    writers = {name: DatasetWriter(out, name, meta, shard_size=params.shard_size, overwrite=overwrite)
+    writers = {name: DatasetWriter(out, name, meta, shard_size=job.params.shard_size, overwrite=overwrite)
                for name, meta in job.datasets.items()}
     background = job.background()
     for name, w in writers.items():
         record_finish(w, job.n_chunks, job.extra_meta(name), background)
+    return writers
+
+
+def _generate_locked(job, writers, out, workers, part, log):
+    from tacsim.dataset.merge import merge_dataset
+    from tacsim.progress import tqdm
+
+    params = job.params
     done = set.intersection(*(set(w.done_chunks()) for w in writers.values()))
     mine = part_chunks(job.n_chunks, part)
     todo = [c for c in mine if c not in done]
@@ -131,11 +196,37 @@ def generate(params: GenerateParams, out, workers=1, overwrite=False, part=None,
     return {name: str(w.dir) for name, w in writers.items()}
 
 
+def worker_cap(requested, mem_per_worker_gb=WORKER_MEMORY_GB):
+    """min(requested, usable cores, available memory / per-worker need); a note on stderr when it caps."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cores = os.cpu_count() or 1
+    avail_gb = None
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    avail_gb = int(line.split()[1]) / 2**20
+    except (OSError, ValueError, IndexError):
+        pass
+    cap = cores if avail_gb is None else max(1, min(cores, int(avail_gb // mem_per_worker_gb)))
+    if requested > cap:
+        mem = "" if avail_gb is None else f", {avail_gb:.1f} GB available at ~{mem_per_worker_gb:g} GB per worker"
+        note(f"--workers {requested}: using {cap} ({cores} usable core(s){mem})")
+        return cap
+    return requested
+
+
 def run(args):
     part = validate_run_args(args)
     all_params = [GenerateParams.from_args(args, s) for s in args.sensor]
     for p in all_params:
         p.validate()
+    args.workers = worker_cap(args.workers)
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out {args.out}: exists and is not a folder")
     from tacsim.sensors import spec_path
 
     for s in args.sensor:

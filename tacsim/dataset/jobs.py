@@ -34,6 +34,9 @@ class GenerateParams:
     no_contact: float = 0.0
     rotate: bool = True
     force_range: tuple | None = None
+    probe: tuple | None = None       # --probe specs (shapes, library probes, mesh files); None: the first `probes`
+    units: str = "mm"                # units of mesh files in `probe`
+    depth_range: tuple | None = None  # depth-controlled presses (mm) instead of forces
     # franka
     tools: tuple = ("screwdriver",)
     init_poses: tuple = (0,)
@@ -47,6 +50,8 @@ class GenerateParams:
                    val_fraction=args.val_fraction, shard_size=args.shard_size, jpeg_quality=args.jpeg_quality,
                    probes=args.probes, approach_frames=args.approach_frames, no_contact=args.no_contact,
                    rotate=not args.no_rotate, force_range=tuple(args.force_range) if args.force_range else None,
+                   probe=tuple(args.probe) if args.probe else None, units=args.units,
+                   depth_range=tuple(args.depth_range) if args.depth_range else None,
                    tools=tuple(args.tools), init_poses=tuple(args.init_poses), steps=args.steps,
                    grip_force=args.grip_force)
 
@@ -55,6 +60,14 @@ class GenerateParams:
 
     def validate(self):
         """UserError (naming the option) for values no protocol accepts; protocol-specific checks run in plan()."""
+        from tacsim.limits import check_finite
+
+        for opt, value in (("--val-fraction", self.val_fraction), ("--no-contact", self.no_contact),
+                           ("--grip-force", self.grip_force), *(("--force-range", v) for v in self.force_range or ())):
+            if value is not None:
+                check_finite(opt, value)
+        if self.grip_force is not None and self.grip_force <= 0:
+            raise UserError(f"--grip-force {self.grip_force}: must be > 0 (N)")
         if self.protocol not in PROTOCOLS:
             raise UserError(f"--protocol {self.protocol!r}: allowed values are {', '.join(PROTOCOLS)}")
         if self.frames <= 0:
@@ -116,13 +129,14 @@ class GantryJob(Job):
 
     def plan(self):
         from tacsim.probes import gantry_probes
-        from tacsim.protocols.gantry import Gantry, GantryParams
+        from tacsim.protocols.gantry import Gantry, GantryParams, probes_from_args
 
         p = self.params
-        self.gantry_params = GantryParams(n_probes=p.probes, force_range_N=p.force_range,
-                                          approach_frames=p.approach_frames, no_contact_fraction=p.no_contact,
-                                          rotate=p.rotate, seed=p.seed)
-        self.gantry = g = Gantry(self.sensor, gantry_probes(), self.gantry_params)
+        probes = probes_from_args(list(p.probe), p.units) if p.probe else None
+        self.gantry_params = GantryParams(n_probes=len(probes) if probes else p.probes, force_range_N=p.force_range,
+                                          depth_range_mm=p.depth_range, approach_frames=p.approach_frames,
+                                          no_contact_fraction=p.no_contact, rotate=p.rotate, seed=p.seed)
+        self.gantry = g = Gantry(self.sensor, probes or gantry_probes(), self.gantry_params)
         n_seq, total = 0, 0  # sequences until the frame count is reached (placements draw, nothing simulated)
         while total < p.frames:
             total += g.frames_per_sequence if g.placement(n_seq).contact else 1
@@ -139,13 +153,14 @@ class GantryJob(Job):
                 "encoder": g.sensor.encoder, "sensor_spec": g.sensor.spec, "frames": p.frames,
                 "seed": p.seed, "val_fraction": p.val_fraction, "jpeg_quality": p.jpeg_quality,
                 "params": self.gantry_params.to_dict(), "force_range_N": list(g.force_range),
-                "probes": [{"obj_idx": int(pr.obj_idx), "name": pr.name} for pr in g.probes],
+                "probes": [{"obj_idx": int(pr.obj_idx), "name": pr.name,
+                            **({"spec": pr.shape} if hasattr(pr, "shape") else {})} for pr in g.probes],
                 "split": "by press sequence"}
 
     def extra_meta(self, dataset):
         from tacsim.protocols.gantry import LABEL_SCHEMA
 
-        return {"label_schema": LABEL_SCHEMA}
+        return {"label_schema": with_range(LABEL_SCHEMA, "obj_idx", [pr.obj_idx for pr in self.gantry.probes])}
 
     def run_chunk(self, chunk_id):
         from tacsim.dataset.shards import assign_split
@@ -202,7 +217,8 @@ class FrankaJob(Job):
     def extra_meta(self, dataset):
         """The label schema and the rig's set-up (object and grasp poses, mounting), enough to recompute labels."""
         m = self.datasets[dataset]
-        return {"label_schema": FRANKA_LABEL_SCHEMA, "rig": self.rig(m["object"], m["init_pose"]).metadata()}
+        rig = self.rig(m["object"], m["init_pose"])
+        return {"label_schema": with_range(FRANKA_LABEL_SCHEMA, "obj_idx", [rig.tool.obj_idx]), "rig": rig.metadata()}
 
     def rig(self, tool, init_pose):
         from tacsim.protocols.franka import FrankaRig
@@ -244,6 +260,15 @@ def make_job(params: GenerateParams) -> Job:
     return JOBS[params.protocol](params)
 
 
+def with_range(schema, key, values):
+    """A copy of a label schema whose `key` entry has min/max (checked by `tacsim check`)."""
+    import copy
+
+    out = copy.deepcopy(schema)
+    out["keys"][key].update(min=int(min(values)), max=int(max(values)))
+    return out
+
+
 def _key(type_, doc):
     return {"type": type_, "doc": doc}
 
@@ -261,6 +286,8 @@ FRANKA_LABEL_SCHEMA = {
         "trajectory": _key("integer", "trajectory id (the train/val split is by trajectory)"),
         "init_pose": _key("integer", "initial grasp variant"), "force_N": _key("number", "grip force (N)"),
         "contact_area_mm2": _key("number", "contact area (mm^2)"), "depth_mm": _key("number", "indentation (mm)"),
+        "strain": _key("number", "nominal strain depth_mm / gel thickness (tacsim.limits)"),
+        "strain_warning": _key("bool", "strain above tacsim.limits.STRAIN_WARN: beyond small-strain elasticity"),
         "sensor": _key("string", "sensor name"),
     },
 }

@@ -92,9 +92,12 @@ def run(args):
         raise UserError(f"{d}: {len(m)} chunks not written yet (chunk ids {shown}; chunk c belongs to part "
                         f"c % N + 1 of N): run those parts first"
                         + (f" ({len(incomplete) - 1} more dataset(s) incomplete)" if len(incomplete) > 1 else ""))
+    from tacsim.dataset.generate import take_lock
+
     merged = []
     for d in datasets:
-        meta = merge_dataset(d, progress=not args.json)
+        with take_lock(d.parent, d.name):  # not beside a run still writing it
+            meta = merge_dataset(d, progress=not args.json)
         merged.append({"dataset": meta["dataset"], "path": str(d),
                        "count": {s: v["count"] for s, v in meta["splits"].items()}})
         if not args.json:
