@@ -227,3 +227,36 @@ def test_parts_then_merge_are_byte_identical_to_one_run(small_spec, dataset, tmp
     for bad in ("3/2", "0/2", "x"):
         assert gen(small_spec, tmp_path / "bad", "--part", bad) == 2
         assert "--part" in capsys.readouterr().err
+
+
+def _kill_first_ray_chunk_worker(stop, killed):
+    """Kill -9 the first Ray worker seen running a chunk (its process title is 'ray::_run_chunk')."""
+    while not stop.is_set() and not killed:
+        for cmdline in Path("/proc").glob("[0-9]*/cmdline"):
+            try:
+                if cmdline.read_bytes().startswith(b"ray::_run_chunk"):
+                    os.kill(int(cmdline.parent.name), signal.SIGKILL)
+                    killed.append(int(cmdline.parent.name))
+                    return
+            except OSError:
+                continue
+        time.sleep(0.05)
+
+
+@pytest.mark.slow  # starts a local Ray (2 CPUs) and its worker processes
+def test_ray_local_run_is_byte_identical_and_survives_a_dead_worker(small_spec, dataset, tmp_path):
+    import threading
+
+    pytest.importorskip("ray")
+    stop, killed = threading.Event(), []
+    killer = threading.Thread(target=_kill_first_ray_chunk_worker, args=(stop, killed), daemon=True)
+    killer.start()
+    try:
+        assert gen(small_spec, tmp_path, "--ray", "--workers", "2") == 0
+    finally:
+        stop.set()
+        killer.join()
+    assert killed, "no Ray worker was seen running a chunk"
+    assert shard_bytes(tmp_path) == shard_bytes(dataset)
+    keys = list(read_samples(tmp_path / "cnc_mini_small"))
+    assert len(keys) == len(set(keys)) == 30

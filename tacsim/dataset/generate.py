@@ -34,6 +34,9 @@ def add_arguments(p):
     p.add_argument("--shard-size", type=int, default=10000, help="samples per shard (FoTa: 10,000)")
     p.add_argument("--jpeg-quality", type=int, default=90)
     p.add_argument("--overwrite", action="store_true", help="replace a finished dataset with the same name")
+    p.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS",
+                   help="run the chunks as Ray tasks (pip install 'tacsim[ray]'): alone, a local Ray with --workers "
+                        "CPUs; 'auto' or HOST:PORT joins a running cluster")
     p.add_argument("--part", metavar="I/N", help="only the chunks of part I of N (array jobs on a shared --out; "
                    "`tacsim merge OUT` or the same command without --part assembles them, byte-identical)")
     g = p.add_argument_group("gantry")
@@ -111,6 +114,12 @@ def part_chunks(n_chunks, part=None):
     return list(range(i - 1, n_chunks, n))
 
 
+def how_run(workers, ray):
+    if ray and ray != "local":
+        return f"Ray cluster at {ray}"
+    return f"{workers} worker(s)" + (" on a local Ray" if ray else "")
+
+
 def take_lock(out, name, wait_s=0.0):
     """shards.DatasetLock(out, name), retried for up to wait_s while another process holds it."""
     from tacsim.dataset.shards import DatasetLock
@@ -125,9 +134,10 @@ def take_lock(out, name, wait_s=0.0):
             time.sleep(0.2)
 
 
-def generate(params: GenerateParams, out, workers=1, overwrite=False, part=None, log=note):
+def generate(params: GenerateParams, out, workers=1, overwrite=False, part=None, ray=None, log=note):
     """Generate the dataset(s) of one sensor under `out`; returns {dataset name: folder}. part=(I, N): only
     the chunks of part I of N, left unassembled in .parts/ (`tacsim merge`, or a run without part, finishes).
+    ray: run the chunks as Ray tasks ('local' or a cluster address; tacsim.dataset.ray_launch).
 
     Locks (OUT/.<name>.lock): a whole run holds its datasets' locks throughout; a part holds its own
     (OUT/.<name>.part-I-of-N.lock) throughout and the dataset's only while opening the folder, so the N parts
@@ -143,7 +153,7 @@ def generate(params: GenerateParams, out, workers=1, overwrite=False, part=None,
         if part:
             for lock in locks[1::2]:
                 lock.release()
-        return _generate_locked(job, writers, out, workers, part, log)
+        return _generate_locked(job, writers, out, workers, part, ray, log)
     finally:
         for lock in locks:
             lock.release()
@@ -161,7 +171,7 @@ def _open_writers(job, out, overwrite):
     return writers
 
 
-def _generate_locked(job, writers, out, workers, part, log):
+def _generate_locked(job, writers, out, workers, part, ray, log):
     from tacsim.dataset.merge import merge_dataset
     from tacsim.progress import tqdm
 
@@ -176,7 +186,13 @@ def _generate_locked(job, writers, out, workers, part, log):
                dynamic_ncols=True, file=sys.stderr)
     n_frames = 0
     t0 = time.perf_counter()
-    for cid, samples in run_local(job, todo, workers):
+    if ray and todo:
+        from tacsim.dataset.ray_launch import run_ray
+
+        results = run_ray(job, todo, ray, workers)
+    else:
+        results = run_local(job, todo, workers)
+    for cid, samples in results:
         for name, w in writers.items():
             w.write_chunk(cid, [(s.key, s.split, s.jpg, s.labels) for s in samples if s.dataset == name])
         n_frames += len(samples)
@@ -185,7 +201,7 @@ def _generate_locked(job, writers, out, workers, part, log):
     bar.close()
     if todo:
         log(f"{what}{params.sensor}: {n_frames} frames in {time.perf_counter() - t0:.1f} s "
-            f"({n_frames / (time.perf_counter() - t0):.1f} frames/s, {workers} worker(s))")
+            f"({n_frames / (time.perf_counter() - t0):.1f} frames/s, {how_run(workers, ray)})")
     if part:
         left = job.n_chunks - len(set.intersection(*(set(w.done_chunks()) for w in writers.values())))
         log(f"{what}done; {left} chunk(s) of other parts still missing" if left else
@@ -233,7 +249,7 @@ def run(args):
         spec_path(s)  # unknown sensors fail before any work starts
     made = {}
     for p in all_params:
-        made.update(generate(p, args.out, workers=args.workers, overwrite=args.overwrite, part=part))
+        made.update(generate(p, args.out, workers=args.workers, overwrite=args.overwrite, part=part, ray=args.ray))
     for name, path in made.items():
         print(f"{name}: {path}")
     return 0
