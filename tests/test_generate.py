@@ -205,3 +205,58 @@ def test_franka_dataset_labels_round_trip(small_spec, tmp_path):
             # only moves it along the sensor's z)
             T_world = step.T_world_sensor @ T
             assert np.allclose(T_world[:3, :3], step.T_world_object[:3, :3], atol=1e-5)
+
+
+def test_parts_then_merge_are_byte_identical_to_one_run(small_spec, dataset, tmp_path, capsys):
+    ds = tmp_path / "cnc_mini_small"
+    assert gen(small_spec, tmp_path, "--part", "2/2") == 0
+    assert not (ds / "metadata.json").exists() and not (ds / "train").exists()  # a part never assembles
+    capsys.readouterr()
+    assert tacsim(["merge", str(tmp_path)]) == 2  # part 1's chunk is missing: named, nothing written
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "chunk ids 0" in err and not (ds / "train").exists()
+    assert gen(small_spec, tmp_path, "--part", "1/2") == 0
+    assert gen(small_spec, tmp_path, "--part", "1/2") == 0  # resumes per part: nothing left to do
+    capsys.readouterr()
+    assert tacsim(["merge", str(tmp_path), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert [m["dataset"] for m in report["merged"]] == ["cnc_mini_small"]
+    assert shard_bytes(tmp_path) == shard_bytes(dataset)
+    assert (ds / "metadata.json").read_bytes() == (dataset / "cnc_mini_small" / "metadata.json").read_bytes()
+    assert (ds / "background.png").read_bytes() == (dataset / "cnc_mini_small" / "background.png").read_bytes()
+    for bad in ("3/2", "0/2", "x"):
+        assert gen(small_spec, tmp_path / "bad", "--part", bad) == 2
+        assert "--part" in capsys.readouterr().err
+
+
+def _kill_first_ray_chunk_worker(stop, killed):
+    """Kill -9 the first Ray worker seen running a chunk (its process title is 'ray::_run_chunk')."""
+    while not stop.is_set() and not killed:
+        for cmdline in Path("/proc").glob("[0-9]*/cmdline"):
+            try:
+                if cmdline.read_bytes().startswith(b"ray::_run_chunk"):
+                    os.kill(int(cmdline.parent.name), signal.SIGKILL)
+                    killed.append(int(cmdline.parent.name))
+                    return
+            except OSError:
+                continue
+        time.sleep(0.05)
+
+
+@pytest.mark.slow  # starts a local Ray (2 CPUs) and its worker processes
+def test_ray_local_run_is_byte_identical_and_survives_a_dead_worker(small_spec, dataset, tmp_path):
+    import threading
+
+    pytest.importorskip("ray")
+    stop, killed = threading.Event(), []
+    killer = threading.Thread(target=_kill_first_ray_chunk_worker, args=(stop, killed), daemon=True)
+    killer.start()
+    try:
+        assert gen(small_spec, tmp_path, "--ray", "--workers", "2") == 0
+    finally:
+        stop.set()
+        killer.join()
+    assert killed, "no Ray worker was seen running a chunk"
+    assert shard_bytes(tmp_path) == shard_bytes(dataset)
+    keys = list(read_samples(tmp_path / "cnc_mini_small"))
+    assert len(keys) == len(set(keys)) == 30

@@ -178,7 +178,7 @@ def test_check_flags_labels_out_of_range(tmp_path, capsys):
     from tacsim.dataset.shards import DatasetWriter
     from tacsim.io import encode_jpeg
     from tacsim.protocols.gantry import LABEL_SCHEMA
-    from tacsim.dataset.generate import with_range
+    from tacsim.dataset.jobs import with_range
 
     jpg = encode_jpeg(np.zeros((8, 8, 3), np.uint8), 90)
     labels = [{"x_mm": 0.0, "y_mm": 0.0, "z_mm": -1.0, "obj_idx": 2, "depth_mm": 1.0, "strain_warning": False},
