@@ -8,7 +8,7 @@ import numpy as np
 import trimesh
 
 from tacsim.errors import UserError
-from tacsim.io import load_yaml
+from tacsim.io import load_yaml, short_repr
 
 from .build import build_gantry_mesh, build_tool_mesh
 
@@ -101,8 +101,8 @@ def tool_objects():
 
 
 def get_probe(name_or_idx, units="mm"):
-    """A gantry probe by obj_idx (int or digit string) or name, a tool object by name (or "tool:<name>"),
-    or a user mesh file (STL/OBJ/PLY/...; `units` applies, recentred into the probe frame)."""
+    """A gantry probe by obj_idx (int or digit string) or name (or "gantry:<name|idx>"), a tool object by name
+    (or "tool:<name>"), or a user mesh file (STL/OBJ/PLY/...; `units` applies, recentred into the probe frame)."""
     from .user import MESH_SUFFIXES, user_probe
 
     if isinstance(name_or_idx, (int, np.integer)) and not isinstance(name_or_idx, bool):
@@ -111,6 +111,15 @@ def get_probe(name_or_idx, units="mm"):
             raise UserError(f"probe index {name_or_idx}: allowed 0..{len(probes) - 1}")
         return probes[int(name_or_idx)]
     key = str(name_or_idx)
+    if key.startswith("gantry:"):
+        rest = key[7:]
+        if rest.isdigit():
+            return get_probe(int(rest))
+        for probe in gantry_probes():
+            if probe.name == rest:
+                return probe
+        raise UserError(f"unknown gantry probe {short_repr(key)}; allowed: gantry:0-{len(gantry_probes()) - 1} or "
+                        f"gantry:{'|'.join(p.name for p in gantry_probes())}")
     if key.isdigit():
         return get_probe(int(key))
     if Path(key).suffix.lower() in MESH_SUFFIXES:
@@ -120,5 +129,47 @@ def get_probe(name_or_idx, units="mm"):
         if probe.name == wanted and (not key.startswith("tool:") or probe.kind == "tool"):
             return probe
     names = [p.name for p in gantry_probes()] + [p.name for p in tool_objects()]
-    raise UserError(f"unknown probe {key!r}; allowed: 0-{len(gantry_probes()) - 1}, {', '.join(names)}, "
+    raise UserError(f"unknown probe {short_repr(key)}; allowed: 0-{len(gantry_probes()) - 1}, {', '.join(names)}, "
                     f"or a mesh file ({', '.join(sorted(MESH_SUFFIXES))})")
+
+
+# One naming scheme for every --probe: each form is unambiguous; a bare name is accepted when only one form has it.
+PROBE_FORMS = ("SHAPE:PARAMS analytic (sphere:r=2, paraboloid:r=6, cylinder:r=3,l=10, punch:r=2, cone:r=3,angle=60, "
+               "edge:l=10, dimples:r=4), gantry:NAME|IDX a gantry probe (gantry:letters_t3, gantry:1), tool:NAME a "
+               "Franka tool object (tool:punch), or a mesh file (.stl .obj .ply ...; --units); a bare name or index "
+               "works when only one of these has it")
+
+
+def resolve_probe(text, units="mm"):
+    """("shape", spec string) for an analytic shape or ("probe", Probe) for a library probe or mesh file, by
+    PROBE_FORMS. A bare name several forms share (dimples: shape and gantry probe; punch: shape and tool) is
+    refused, naming the spellings."""
+    from tacsim.mechanics.shapes import SHAPES
+
+    from .user import MESH_SUFFIXES, user_probe
+
+    text = str(text)
+    if Path(text).suffix.lower() in MESH_SUFFIXES:
+        return "probe", user_probe(text, units=units)
+    prefix, colon, _ = text.partition(":")
+    if colon:
+        if prefix in ("gantry", "tool"):
+            return "probe", get_probe(text)
+        if prefix in SHAPES:
+            return "shape", text
+        raise UserError(f"--probe {short_repr(text)}: unknown form {prefix!r}:...; allowed: {PROBE_FORMS}")
+    matches = []
+    if text in SHAPES:
+        matches.append(("shape", text, f"{text}:PARAMS (analytic)"))
+    gantry = gantry_probes()
+    for probe in gantry:
+        if text == probe.name or (text.isdigit() and int(text) == probe.obj_idx):
+            matches.append(("probe", probe, f"gantry:{text}"))
+    for probe in tool_objects():
+        if text == probe.name:
+            matches.append(("probe", probe, f"tool:{text}"))
+    if len(matches) == 1:
+        return matches[0][:2]
+    if matches:
+        raise UserError(f"--probe {short_repr(text)} is ambiguous: write {' or '.join(m[2] for m in matches)}")
+    raise UserError(f"--probe {short_repr(text)}: not a probe; allowed: {PROBE_FORMS}")

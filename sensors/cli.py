@@ -8,6 +8,8 @@ SUMMARY_KEYS = ("name", "encoder", "geometry", "markers", "image_size", "grid", 
 def add_arguments(p):
     p.add_argument("specs", nargs="*", metavar="NAME|SPEC_FILE",
                    help="sensors to describe (default: all built-ins); a path to a spec .yaml works too")
+    p.add_argument("--sensor", nargs="+", default=[], metavar="NAME|SPEC_FILE", dest="sensor",
+                   help="the same, spelled as in the other commands")
     p.add_argument("--json", action="store_true", help="print one JSON list of objects instead of a table")
 
 
@@ -32,7 +34,7 @@ def summary(name_or_path):
 def run(args):
     from tacsim.sensors import list_sensors
 
-    rows = [summary(n) for n in (args.specs or list_sensors())]
+    rows = [summary(n) for n in (list(args.specs) + list(args.sensor) or list_sensors())]
     if args.json:
         print(json.dumps(rows, indent=1))
         return 0

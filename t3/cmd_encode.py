@@ -3,6 +3,7 @@
 Images are preprocessed as the paper's evaluation: resize the short side to 256/224 of the model's input size,
 centre crop, per-channel normalisation with the checkpoint's per-dataset mean/std (ImageNet's when it has none).
 Writes OUT (.npy, float32 [N, D] for cls/mean, [N, 2D] for both: cls first) and OUT's `.paths.txt` (row order)."""
+import os
 from pathlib import Path
 
 import numpy as np
@@ -31,7 +32,8 @@ def add_arguments(p, name):
     p.add_argument("--dataset", help="which of the checkpoint's per-dataset mean/std to use (default: the "
                                      "entries for --sensor, averaged when several)")
     p.add_argument("--size", choices=list(SIZES), help="original layout only: the size of the weights")
-    p.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto")
+    p.add_argument("--device", choices=["auto", "cpu", "cuda"], default=os.environ.get("TACSIM_ARCH", "auto"),
+                   help="where to run (default: $TACSIM_ARCH, else auto)")
 
 
 def collect_images(items) -> list[Path]:

@@ -36,7 +36,9 @@ def evaluate_checkpoint(cfg, checkpoint, max_batches=None, log=None):
         if ds.task not in model.decoders:
             raise UserError(f"{ds.where}.task: {ds.task!r} is not a decoder of {checkpoint} "
                             f"(decoders: {sorted(model.decoders)})")
-    device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    from tacsim.runtime import use_cuda
+
+    device = torch.device("cuda" if use_cuda() else "cpu")  # --device / TACSIM_ARCH
     data = DataSetup(cfg, norms=meta, splits=("val",), log=log, device_type=device.type)
     rows = evaluate(model.to(device), cfg, data, device, precision=cfg.train["precision"],
                     max_batches=max_batches, recon_dir=None)

@@ -15,8 +15,9 @@ PAPER_ENCODERS = 5  # the paper's parameter totals count five encoders plus the 
 
 
 def add_arguments(p, name):
-    p.add_argument("dir", help="checkpoint directory: ours (checkpoint.json + model.safetensors) or the original "
-                               "layout (trunk.pth, encoders/*.pth, decoders/*.pth)")
+    p.add_argument("dir", nargs="?", help="checkpoint directory: ours (checkpoint.json + model.safetensors) or the "
+                                          "original layout (trunk.pth, encoders/*.pth, decoders/*.pth)")
+    p.add_argument("--checkpoint", metavar="DIR", help="the same, spelled as in t3 eval / t3 encode")
     p.add_argument("--size", choices=list(SIZES), help="original layout only: the size the weights were trained "
                                                        "with (heads are not stored); checked against the shapes")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
@@ -119,7 +120,9 @@ def _print(info: dict):
 
 
 def run(args):
-    info = describe(args.dir, args.size)
+    if (args.dir is None) == (args.checkpoint is None):
+        raise UserError("t3 info: give the checkpoint directory once (as DIR or --checkpoint DIR)")
+    info = describe(args.dir or args.checkpoint, args.size)
     if args.json:
         print(json.dumps(info, indent=1, default=str))
     else:

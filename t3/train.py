@@ -31,7 +31,9 @@ import torch.nn.functional as F
 import yaml
 from tacsim.progress import tqdm
 
+from tacsim.dataset.shards import read_count
 from tacsim.errors import UserError
+from tacsim.runtime import use_cuda
 from tacsim.t3 import checkpoint as ckpt
 from tacsim.t3.augment import Geometry, to_model_input
 from tacsim.t3.config import Config
@@ -52,7 +54,7 @@ class Dist:
         self.rank = int(os.environ.get("RANK", "0"))
         self.local_rank = int(os.environ.get("LOCAL_RANK", "0"))
         self.local_world = int(os.environ.get("LOCAL_WORLD_SIZE", str(self.world)))
-        if torch.cuda.is_available():
+        if use_cuda():  # --device / TACSIM_ARCH
             self.device = torch.device("cuda", self.local_rank)
             torch.cuda.set_device(self.device)
         else:
@@ -108,10 +110,10 @@ class DataSetup:
             tr = SplitData(ds.name, ds.path / ds.train_split, ds.label, ds.pair_within) if "train" in splits else None
             va = None
             if "val" in splits:
-                if (ds.path / ds.val_split).is_dir():
+                if (ds.path / ds.val_split).is_dir() and read_count(ds.path / ds.val_split) != 0:
                     va = SplitData(ds.name, ds.path / ds.val_split, ds.label, ds.pair_within)
-                else:
-                    log(f"note: dataset {ds.name}: no {ds.val_split}/ split; it is not evaluated")
+                else:  # missing, or empty as in a tiny run (tacsim check warns alike)
+                    log(f"note: dataset {ds.name}: no samples in a {ds.val_split}/ split; it is not evaluated")
             ref = tr if tr is not None else va
             if ref is None:
                 raise UserError(f"{ds.where}.folder: {ds.path} has no {ds.val_split}/ split to evaluate")
@@ -161,7 +163,7 @@ class DataSetup:
             n_tr = f"{tr.n} train" if tr else ""
             n_va = f"{va.n} val" if va else "no val"
             log(f"dataset {ds.name}: sensor {ds.sensor} -> encoder {ds.encoder}, task {ds.task}, "
-                f"{', '.join(x for x in (n_tr, n_va) if x)}, images {size_hint[1]}x{size_hint[0]}, "
+                f"{', '.join(x for x in (n_tr, n_va) if x)}, images {size_hint[0]}x{size_hint[1]} (HxW), "
                 f"mean/std from {src}")
 
     def _fallback_target(self, ds, known: dict):

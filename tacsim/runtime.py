@@ -63,6 +63,23 @@ def stdout_silenced():
             os.close(saved)
 
 
+def use_cuda():
+    """Whether torch work goes to CUDA, by TACSIM_ARCH (what --device sets): cpu -> no; cuda -> yes (UserError
+    when there is none); auto (default) -> when a CUDA device is available."""
+    import torch
+
+    want = os.environ.get("TACSIM_ARCH", "auto").lower()
+    if want not in ("cpu", "cuda", "auto"):
+        from tacsim.errors import UserError
+
+        raise UserError(f"TACSIM_ARCH={want!r}: allowed values are cpu, cuda, auto")
+    if want == "cuda" and not torch.cuda.is_available():
+        from tacsim.errors import UserError
+
+        raise UserError("--device cuda (TACSIM_ARCH=cuda): no CUDA device is available")
+    return want != "cpu" and torch.cuda.is_available()
+
+
 def device():
     """The torch device whose tensors Taichi kernels read and write in place."""
     import torch

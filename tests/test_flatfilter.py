@@ -120,7 +120,7 @@ def test_flat_filter_command(tmp_path, capsys):
     small = tmp_path / "small.png"
     cv2.imwrite(str(small), flat[:10, :10])
     assert main(["flat-filter", str(ds2), "--flat", str(small)]) == 2
-    assert "is 320x240 but the flat frame (--flat" in capsys.readouterr().err
+    assert "is 240x320 (HxW) but the flat frame (--flat" in capsys.readouterr().err
 
 
 def test_rendered_contact_and_no_contact_frames():

@@ -196,3 +196,79 @@ def test_check_flags_labels_out_of_range(tmp_path, capsys):
     assert any("'obj_idx' = 99 is out of range" in p for p in ds["problems"])
     assert any("'depth_mm' = 3.5 is out of range" in p for p in ds["problems"])
     assert ds["strain_warnings"] == 2 and any("strain_warning" in w for w in ds["warnings"])
+
+
+# ------------------------------------------------------------------------ 5-7 names and conventions
+def test_one_probe_naming_scheme():
+    from tacsim.probes import PROBE_FORMS, resolve_probe
+
+    assert resolve_probe("dimples:r=4") == ("shape", "dimples:r=4")
+    kind, probe = resolve_probe("gantry:dimples")
+    assert kind == "probe" and probe.kind == "gantry" and probe.name == "dimples"
+    assert resolve_probe("gantry:1")[1].name == resolve_probe("1")[1].name == "dimples"
+    kind, probe = resolve_probe("tool:punch")
+    assert probe.kind == "tool" and probe.name == "punch"
+    assert resolve_probe("letters_t3")[1].obj_idx == 0  # a bare name only one form has
+    with pytest.raises(UserError, match="ambiguous: write dimples:PARAMS .* or gantry:dimples"):
+        resolve_probe("dimples")
+    with pytest.raises(UserError, match="ambiguous: write punch:PARAMS .* or tool:punch"):
+        resolve_probe("punch")
+    with pytest.raises(UserError, match="unknown form"):
+        resolve_probe("nope:r=1")
+    for form in ("gantry:NAME|IDX", "tool:NAME", "SHAPE:PARAMS", "mesh file"):
+        assert form in PROBE_FORMS
+
+
+def test_press_help_shows_the_naming_scheme(capsys):
+    with pytest.raises(SystemExit):
+        main(["press", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "gantry:NAME|IDX" in text and "tool:punch" in text and "--device" in text
+
+
+def test_auto_shard_size_gives_every_split_enough_shards_for_loader_workers(tmp_path):
+    from tacsim.dataset.shards import MIN_SHARDS, DatasetWriter, auto_shard_size, list_shards
+    from tacsim.io import encode_jpeg
+
+    assert auto_shard_size(30) == 4 and auto_shard_size(5) == 1 and auto_shard_size(10**6) == 10_000
+    assert auto_shard_size(80_001) == 10_000  # FoTa's cap wins: 9 shards
+    jpg = encode_jpeg(np.zeros((8, 8, 3), np.uint8), 90)
+    w = DatasetWriter(tmp_path, "cnc_x", {}, shard_size=None)
+    w.write_chunk(0, [(f"k{i:03d}", "val" if i % 10 == 0 else "train", jpg, {"x_mm": 0.0}) for i in range(50)])
+    meta = w.finalize(progress=False)
+    assert len(list_shards(tmp_path / "cnc_x/train")) == MIN_SHARDS  # 45 samples -> 6 per shard, 8 shards
+    assert len(list_shards(tmp_path / "cnc_x/val")) == 5  # 5 samples: one each
+    assert meta["shard_size"] == {"train": 6, "val": 1}
+
+
+def test_empty_val_split_is_a_warning_for_check_and_a_note_for_t3(tmp_path, monkeypatch):
+    """A tiny run can put every sequence in train: check and t3 agree that this is usable (train only)."""
+    sys.path.insert(0, str(REPO / "tests"))
+    from t3_shards import config, draw, encode, gantry_labels
+    from tacsim.dataset.check import check_path
+    from tacsim.dataset.shards import DatasetWriter
+    from tacsim.t3.config import validate
+    from tacsim.t3.train import train
+
+    monkeypatch.setenv("TACSIM_CACHE", str(tmp_path / "cache"))
+    rng = np.random.default_rng(0)
+    w = DatasetWriter(tmp_path / "data", "cnc_tiny", {})
+    samples = []
+    for i in range(12):
+        lab = gantry_labels(rng, i % 6, "svelte", i)
+        samples.append((f"k{i:03d}", "train", encode(draw(i % 6, 0.1, 0.1, 0.5, (48, 64), "svelte", rng)), lab))
+    w.write_chunk(0, samples)
+    w.finalize(progress=False)
+    report = check_path(tmp_path / "data", progress=False)
+    assert report["ok"] and any("val/: no samples" in x for x in report["datasets"][0]["warnings"])
+    raw = config(tmp_path / "data", tmp_path / "run", [{"folder": "cnc_tiny", "sensor": "svelte"}], steps=2)
+    assert train(validate(raw), quiet=True)["finished"]
+
+
+def test_one_spelling_for_sensors_and_checkpoints(capsys):
+    assert main(["sensors", "--sensor", "svelte", "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert [r["name"] for r in rows] == ["svelte"] and rows[0]["image_size"] == [320, 240]  # H, W as everywhere
+    from tacsim.t3.cli import main as t3
+
+    assert t3(["info"]) == 2 and "--checkpoint DIR" in capsys.readouterr().err

@@ -1,6 +1,7 @@
 """`tacsim` command line: one sub-command per module; each module has add_arguments(parser) and run(args) -> int."""
 import argparse
 import importlib
+import os
 import sys
 
 from tacsim.errors import UserError
@@ -17,6 +18,10 @@ COMMANDS = {
     "check": ("tacsim.dataset.check", "validate a FoTa-format dataset"),
     "flat-filter": ("tacsim.dataset.flatfilter", "score frames for contact / no contact"),
 }
+
+
+# commands that compute (Taichi / torch): they take --device, the same as TACSIM_ARCH
+DEVICE_COMMANDS = {"press", "preview", "generate", "pretrain", "finetune", "eval", "encode"}
 
 
 class HelpFormatter(argparse.RawDescriptionHelpFormatter):
@@ -49,6 +54,9 @@ def build_parser(prog, description, commands, pass_name=False):
         module.add_arguments(p, name) if pass_name else module.add_arguments(p)
         if "--quiet" not in p._option_string_actions:
             p.add_argument("-q", "--quiet", action="store_true", help="no progress bars or notes on stderr")
+        if name in DEVICE_COMMANDS and "--device" not in p._option_string_actions:
+            p.add_argument("--device", choices=("auto", "cpu", "cuda"), default=None,
+                           help="where to compute (default: $TACSIM_ARCH, else auto: cuda when available)")
         p.set_defaults(_run=module.run)
     return parser
 
@@ -59,6 +67,8 @@ def run_command(parser, argv=None):
 
     args = parser.parse_args(argv)
     set_quiet(getattr(args, "quiet", False))
+    if getattr(args, "device", None):
+        os.environ["TACSIM_ARCH"] = args.device  # one setting for Taichi and torch, read by tacsim.runtime
     try:
         return int(args._run(args) or 0)
     except UserError as e:

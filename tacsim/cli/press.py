@@ -8,9 +8,9 @@ import time
 
 def add_arguments(p):
     p.add_argument("--sensor", required=True, help="built-in sensor name or path to a sensor spec .yaml")
-    p.add_argument("--probe", default="sphere:r=2",
-                   help="analytic shape (sphere:r=2, cylinder:r=3,l=10, punch:r=2, cone:r=3,angle=60, edge:l=10, "
-                        "paraboloid:r=6, dimples:r=4), a probe of the library (name or obj_idx) or a mesh file")
+    from tacsim.probes.library import PROBE_FORMS
+
+    p.add_argument("--probe", default="sphere:r=2", help=PROBE_FORMS.replace("%", "%%") + " (default: sphere:r=2)")
     g = p.add_mutually_exclusive_group(required=True)
     g.add_argument("--depth", type=float, help="indentation depth from first touch (mm)")
     g.add_argument("--force", type=float, help="target normal force (N)")
@@ -27,25 +27,15 @@ def add_arguments(p):
 
 
 def probe_heightfield(sensor, probe, x=0.0, y=0.0, rot=0.0, units="mm"):
-    """Underside height field of an analytic shape spec, a library probe (name or index) or a mesh file."""
+    """Underside height field of a --probe (tacsim.probes.PROBE_FORMS: analytic shape, gantry:/tool: probe,
+    mesh file)."""
     from tacsim.mechanics import shapes
-    from tacsim.errors import UserError
+    from tacsim.probes import raster, resolve_probe
 
-    name = probe.partition(":")[0]
-    if name in shapes.SHAPES:
-        return shapes.heightfield(sensor.grid, probe, x=x, y=y, rot=rot)
-    from tacsim.probes import raster
-    from tacsim import probes as library
-
-    if os.path.splitext(probe)[1].lower() in (".stl", ".obj", ".ply", ".off", ".glb"):
-        mesh = library.load_mesh(probe, units=units)
-    else:
-        try:
-            mesh = library.get_probe(int(probe) if probe.isdigit() else probe).mesh
-        except UserError as e:
-            raise UserError(f"--probe {probe!r}: not an analytic shape ({', '.join(shapes.SHAPES)}), "
-                            f"and not a library probe: {e}") from None
-    return raster.heightfield(sensor.grid, mesh, raster.pose_matrix(x=x, y=y, yaw_deg=rot))
+    kind, value = resolve_probe(probe, units=units)
+    if kind == "shape":
+        return shapes.heightfield(sensor.grid, value, x=x, y=y, rot=rot)
+    return raster.heightfield(sensor.grid, value.mesh, raster.pose_matrix(x=x, y=y, yaw_deg=rot))
 
 
 def run(args):

@@ -157,6 +157,8 @@ def check_dataset(ds, root, progress=True):
             if in_shard == 0 and readable:
                 problem(f"{where}: empty shard")
             n += in_shard
+        if n == 0 and count == 0 and not shards:
+            warnings.append(f"{split}/: no samples (a tiny run; t3 trains without evaluating it)")
         if count is not None and count != n:
             problem(f"{split}/count.txt says {count}, the shards hold {n} samples")
         if metadata and isinstance(metadata.get("splits"), dict):

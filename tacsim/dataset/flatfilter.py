@@ -78,8 +78,8 @@ def flat_reference(frames):
 
 def _same_size(img, flat):
     if img.shape != flat.shape:
-        raise UserError(f"image is {img.shape[1]}x{img.shape[0]} but the flat frame is "
-                        f"{flat.shape[1]}x{flat.shape[0]}: they must match")
+        raise UserError(f"image is {img.shape[0]}x{img.shape[1]} (HxW) but the flat frame is "
+                        f"{flat.shape[0]}x{flat.shape[1]}: they must match")
 
 
 # -------------------------------------------------------------------------------------------------------- CLI
@@ -181,8 +181,8 @@ def score_dataset(ds, metric, threshold, flat_given=None, flat_path=None, progre
         if img is None:
             raise UserError(f"{ds}/{split}/{shard}: sample {key!r} has no decodable .jpg (run tacsim check)")
         if img.shape != flat.shape:
-            raise UserError(f"{ds}/{split}/{shard}: sample {key!r} is {img.shape[1]}x{img.shape[0]} but the flat "
-                            f"frame ({source}) is {flat.shape[1]}x{flat.shape[0]}")
+            raise UserError(f"{ds}/{split}/{shard}: sample {key!r} is {img.shape[0]}x{img.shape[1]} (HxW) but the flat "
+                            f"frame ({source}) is {flat.shape[0]}x{flat.shape[1]}")
         s = score(img, flat, metric)
         flat_frame = s < threshold
         entry = {"split": split, "shard": shard, "key": key, "score": round(s, 4), "flat": flat_frame}

@@ -31,7 +31,9 @@ def add_arguments(p):
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=1, help="worker processes (each simulates whole chunks)")
     p.add_argument("--val-fraction", type=float, default=0.2, help="share of sequences/trajectories in val")
-    p.add_argument("--shard-size", type=int, default=10000, help="samples per shard (FoTa: 10,000)")
+    p.add_argument("--shard-size", type=int, default=None,
+                   help="samples per shard (default: auto, each split in >= 8 shards so loaders with up to 8 "
+                        "workers get one each, at most FoTa's 10,000)")
     p.add_argument("--jpeg-quality", type=int, default=90)
     p.add_argument("--overwrite", action="store_true", help="replace a finished dataset with the same name")
     g = p.add_argument_group("gantry")
@@ -281,7 +283,7 @@ def validate_args(args):
         raise UserError(f"--val-fraction {args.val_fraction}: must be in [0, 1)")
     if not 1 <= args.jpeg_quality <= 100:
         raise UserError(f"--jpeg-quality {args.jpeg_quality}: must be 1..100")
-    if not 1 <= args.shard_size <= 10000:
+    if args.shard_size is not None and not 1 <= args.shard_size <= 10000:
         raise UserError(f"--shard-size {args.shard_size}: must be 1..10000 (FoTa shards hold at most 10,000)")
 
 

@@ -29,6 +29,7 @@ META_FILE = "metadata.json"
 BACKGROUND_FILE = "background.png"
 PARTS_DIR = ".parts"
 RUN_FILE = "run.json"
+MIN_SHARDS = 8  # auto shard size: every split in >= this many shards (>= the loader worker counts people use)
 STATS_IMAGES = 2000  # train images sampled (evenly over the split) for the per-channel mean/std
 KEY_RE = re.compile(r"^[A-Za-z0-9_\-]+$")
 SHARD_RE = re.compile(r"^data[-_](\d{6})\.tar$")  # the hub card once spelled data_000000.tar: read both
@@ -172,8 +173,9 @@ class DatasetWriter:
 
     def __init__(self, root, dataset_name, meta, shard_size=MAX_SHARD_SIZE, overwrite=False):
         name = safe_name(dataset_name, "dataset name")  # it becomes a folder under --out
-        if isinstance(shard_size, bool) or not isinstance(shard_size, int) or not 1 <= shard_size <= MAX_SHARD_SIZE:
-            raise UserError(f"shard_size {shard_size!r}: allowed 1..{MAX_SHARD_SIZE}")
+        if shard_size is not None and (isinstance(shard_size, bool) or not isinstance(shard_size, int)
+                                       or not 1 <= shard_size <= MAX_SHARD_SIZE):
+            raise UserError(f"shard_size {shard_size!r}: allowed 1..{MAX_SHARD_SIZE}, or None (auto)")
         self.name = name
         self.dir = Path(root) / name
         self.parts = self.dir / PARTS_DIR
@@ -293,7 +295,7 @@ class DatasetWriter:
                           .tolist()) if counts["train"] else set()
         acc = np.zeros((3, 3))  # per channel: pixels, sum, sum of squares (0-1 scale)
         sizes = set()
-        shards_per_split, seen = {}, set()
+        shards_per_split, sizes_per_split, seen = {}, {}, set()
         bar = tqdm(total=sum(counts.values()), desc=f"shards {self.name}", unit="img", disable=not progress,
                    leave=False)
         for split in SPLITS:
@@ -303,6 +305,7 @@ class DatasetWriter:
                 stale.unlink(missing_ok=True)
             written, index = 0, 0
             sink = None
+            per_shard = self.shard_size or auto_shard_size(counts[split])
             for chunk_id in chunks:
                 for key, s, jpg, js in self._iter_chunk(chunk_id):
                     if s != split:
@@ -319,7 +322,7 @@ class DatasetWriter:
                     if sink is None:
                         sink = ShardSink(split_dir / f"data-{written:06d}.tar")
                     sink.add(key, jpg, js)
-                    if sink.count == self.shard_size:
+                    if sink.count == per_shard:
                         sink.commit()
                         written, sink = written + 1, None
                     bar.update(1)
@@ -330,8 +333,10 @@ class DatasetWriter:
                 stale.unlink()
             atomic_write(split_dir / "count.txt", lambda f, n=counts[split]: f.write(f"{n}\n".encode()))
             shards_per_split[split] = written
+            sizes_per_split[split] = per_shard
         bar.close()
-        metadata = self._metadata(extra, counts, shards_per_split, acc, sizes, stats_every, background)
+        metadata = self._metadata(extra, counts, shards_per_split, acc, sizes, stats_every, background,
+                                  sizes_per_split)
         atomic_write(self.dir / META_FILE, lambda f: f.write(json.dumps(metadata, indent=1).encode()))
         shutil.rmtree(self.parts, ignore_errors=True)
         return metadata
@@ -343,12 +348,12 @@ class DatasetWriter:
                 counts[split] += 1
         return counts
 
-    def _metadata(self, extra, counts, shards_per_split, acc, sizes, stats_every, background):
+    def _metadata(self, extra, counts, shards_per_split, acc, sizes, stats_every, background, sizes_per_split):
         import tacsim
 
         meta = {"format": "FoTa webdataset (tacsim)", "tacsim_version": tacsim.__version__, "dataset": self.name,
                 "splits": {s: {"count": counts[s], "shards": shards_per_split[s]} for s in SPLITS},
-                "shard_size": self.shard_size}
+                "shard_size": self.shard_size or {s: sizes_per_split[s] for s in SPLITS}}
         if acc[0, 0] > 0:
             mean = acc[1] / acc[0]
             std = np.sqrt(np.maximum(acc[2] / acc[0] - mean * mean, 0.0))
@@ -374,6 +379,12 @@ class DatasetWriter:
         buf = io.BytesIO()
         Image.fromarray(arr).save(buf, format="PNG")
         atomic_write(self.dir / BACKGROUND_FILE, lambda f: f.write(buf.getvalue()))
+
+
+def auto_shard_size(n_samples, min_shards=MIN_SHARDS):
+    """Samples per shard so a split of n_samples has >= min_shards shards (when it has that many samples), at most
+    FoTa's 10,000: webdataset's loader gives each worker whole shards and fails with fewer shards than workers."""
+    return max(1, min(MAX_SHARD_SIZE, -(-int(n_samples) // min_shards)))
 
 
 def refuse_links(dataset_dir):
