@@ -17,10 +17,13 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from tacsim.t3.augment import denormalise, to_model_input
-from tacsim.t3.data import BatchDataset, d6_to_matrix, geodesic_deg, make_loader
+from tacsim.errors import UserError
+from tacsim.t3.augment import denormalise
+from tacsim.t3.batches import BatchDataset, make_loader
+from tacsim.t3.labels import d6_to_matrix, geodesic_deg
 from tacsim.t3.model import mae_reconstruction
 from tacsim.t3.sampler import eval_specs
+from tacsim.t3.tasks import forward_loss
 
 EVAL_SEED = 1234
 
@@ -33,6 +36,12 @@ def _pose_errors(pred: np.ndarray, true: np.ndarray, kind: str):
     r_pred = d6_to_matrix(torch.as_tensor(pred[:, 3:9]))
     r_true = d6_to_matrix(torch.as_tensor(true[:, 3:9]))
     return t_err, geodesic_deg(r_pred, r_true).numpy()
+
+
+def label_unit(keys) -> str | None:
+    """The unit the label keys share by their suffix (`x_mm, y_mm` -> mm, `force_N` -> N), else None."""
+    units = {k.rsplit("_", 1)[1] for k in keys if "_" in k}
+    return units.pop() if len(units) == 1 and all("_" in k for k in keys) else None
 
 
 def _rms(x):
@@ -65,24 +74,18 @@ def evaluate(model, cfg, data, device, precision: str = "bf16", max_batches: int
     gen = torch.Generator(device=device)
     for batch in loader:
         if batch.get("error"):
-            from tacsim.errors import UserError
-
             raise UserError(batch["error"])
         d = batch["dataset"]
         ds = cfg.datasets[present[d]]
         norm = data.image_norm[ds.name]
-        x = to_model_input(batch["images"], None, norm["mean"], norm["std"], device)
-        if "images2" in batch:
-            x = (x, to_model_input(batch["images2"], None, norm["mean"], norm["std"], device))
         kind = ds.decoder["type"]
         n = len(batch["images"])
         gen.manual_seed(EVAL_SEED + d)
-        with autocast:
-            out = model(x, encoder=ds.encoder, decoder=ds.task, mask_ratio=mr, generator=gen)
+        loss, out, x, y = forward_loss(model, batch, ds, norm, device, mr, autocast, generator=gen)
         a = acc[d]
         a["n"] += n
+        a["loss"] += float(loss) * n          # the batch's mean loss (the training objective)
         if kind == "mae":
-            a["loss"] += float(out["loss"]) * n
             if recon_dir is not None and recon_images and d not in recon_done:
                 save_recon_grid(x[:recon_images].float(), out["pred"][:recon_images], out["mask"][:recon_images],
                                 norm["mean"], norm["std"],
@@ -91,15 +94,12 @@ def evaluate(model, cfg, data, device, precision: str = "bf16", max_batches: int
                 recon_done.add(d)
             continue
         pred = out["pred"].float()
-        y = batch["target"].to(device)
         if kind == "cls":
-            a["loss"] += float(F.cross_entropy(pred, y, reduction="sum"))
             k = min(5, pred.shape[1])
             topk = pred.topk(k, dim=1).indices
             a["top1"] += int((topk[:, 0] == y).sum())
             a["top5"] += int((topk == y[:, None]).any(1).sum())
         else:
-            a["loss"] += float(F.mse_loss(pred, y, reduction="sum")) / pred.shape[1]
             a["pred"].append(pred.cpu().numpy())
             a["true"].append(y.cpu().numpy())
     for d, a in acc.items():
@@ -111,14 +111,27 @@ def evaluate(model, cfg, data, device, precision: str = "bf16", max_batches: int
             row["top1"] = a["top1"] / max(1, a["n"])
             row["top5"] = a["top5"] / max(1, a["n"])
         elif kind in ("reg", "pose") and a["pred"]:
-            t = data.targets[ds.name]
-            mean, std = np.asarray(t["mean"]), np.asarray(t["std"])
+            t = data.target_norm(ds)
+            mean, std = np.asarray(t["mean"], float), np.asarray(t["std"], float)
+            if mean.shape != (a["pred"][0].shape[1],):
+                raise ValueError(f"target normalisation of ({ds.name}, {ds.task}) has {mean.size} values for "
+                                 f"{a['pred'][0].shape[1]} outputs")
             pred = np.concatenate(a["pred"]) * std + mean
             true = np.concatenate(a["true"]) * std + mean
             base = np.broadcast_to(mean, true.shape)
             if kind == "reg":
-                row["rmse"] = _rms(pred - true)
-                row["baseline_rmse"] = _rms(base - true)
+                # rmse: RMS over samples of the error vector's length (one output: its absolute error), in the
+                # label's unit; rmse_<key>: per output
+                row["rmse"] = _rms(np.linalg.norm(pred - true, axis=1))
+                row["baseline_rmse"] = _rms(np.linalg.norm(base - true, axis=1))
+                keys = ds.label.keys if len(ds.label.keys) == pred.shape[1] else ()
+                if len(keys) > 1:
+                    for k, key in enumerate(keys):
+                        row[f"rmse_{key}"] = _rms(pred[:, k] - true[:, k])
+                        row[f"baseline_rmse_{key}"] = _rms(base[:, k] - true[:, k])
+                unit = label_unit(keys)
+                if unit:
+                    row["unit"] = unit
             else:
                 t_err, r_err = _pose_errors(pred, true, label_kind)
                 b_t, b_r = _pose_errors(np.array(base), true, label_kind)
@@ -165,8 +178,11 @@ def format_table(rows, title: str = "evaluation") -> str:
         base = r.get("baseline_rmse_mm", r.get("baseline_rmse"))
         if "baseline_rmse_deg" in r:
             base = f"{_fmt(base)} mm / {_fmt(r['baseline_rmse_deg'])} deg"
+        rmse = _fmt(r.get("rmse")) + (f" {r['unit']}" if r.get("unit") and "rmse" in r else "")
+        if "baseline_rmse" in r and r.get("unit"):
+            base = f"{_fmt(base)} {r['unit']}"
         lines.append([r["dataset"], r["task"], str(r["n"]), _fmt(r["loss"]), _fmt(r.get("top1"), True),
-                      _fmt(r.get("top5"), True), _fmt(r.get("rmse")), _fmt(r.get("rmse_mm")), _fmt(r.get("rmse_deg")),
+                      _fmt(r.get("top5"), True), rmse, _fmt(r.get("rmse_mm")), _fmt(r.get("rmse_deg")),
                       base if isinstance(base, str) else _fmt(base)])
     widths = [max(len(h), *(len(l[i]) for l in lines)) if lines else len(h) for i, h in enumerate(head)]
     out = [title, "  ".join(h.ljust(w) for h, w in zip(head, widths)), "  ".join("-" * w for w in widths)]

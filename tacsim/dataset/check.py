@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 
 from tacsim.errors import UserError
-from tacsim.io import short_repr
+from tacsim.io import decode_jpeg, short_repr
 
 MAX_LISTED = 50  # problems listed per dataset (the rest are counted)
 
@@ -93,8 +93,6 @@ def check_path(path, progress=True):
 
 
 def check_dataset(ds, root, progress=True):
-    import cv2
-    import numpy as np
     from tacsim.progress import tqdm
 
     from tacsim.dataset.shards import MAX_SHARD_SIZE, META_FILE, PARTS_DIR, SHARD_RE, SPLITS, iter_samples, \
@@ -147,8 +145,7 @@ def check_dataset(ds, root, progress=True):
             try:
                 for key, members in iter_samples(shard):
                     in_shard += 1
-                    check_sample(where, key, members, required, types, keys_seen, sizes, problem, cv2, np,
-                                 ranges, flagged)
+                    check_sample(where, key, members, required, types, keys_seen, sizes, problem, ranges, flagged)
             except Exception as e:  # tarfile.ReadError, EOFError, zlib errors...: the shard is broken
                 readable = False
                 problem(f"{where}: cannot read the tar ({type(e).__name__}: {e})")
@@ -181,8 +178,7 @@ def check_dataset(ds, root, progress=True):
             "problems": problems, "n_problems": n_problems[0], "warnings": warnings, "strain_warnings": flagged[0]}
 
 
-def check_sample(where, key, members, required, types, keys_seen, sizes, problem, cv2, np,
-                                 ranges, flagged):
+def check_sample(where, key, members, required, types, keys_seen, sizes, problem, ranges, flagged):
     from tacsim.dataset.shards import is_finite_number
 
     name = f"{where}: sample {key!r}"
@@ -195,7 +191,7 @@ def check_sample(where, key, members, required, types, keys_seen, sizes, problem
     if "jpg" not in members:
         problem(f"{name}: no .jpg")
     else:
-        img = cv2.imdecode(np.frombuffer(members["jpg"], np.uint8), cv2.IMREAD_COLOR)
+        img = decode_jpeg(members["jpg"])
         if img is None:
             problem(f"{name}: .jpg does not decode")
         else:
