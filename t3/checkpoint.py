@@ -100,6 +100,28 @@ def read_checkpoint_json(path) -> dict:
     return doc
 
 
+def non_finite_tensors(state: dict) -> list:
+    """Names of the floating-point tensors holding NaN or inf (a diverged run's weights)."""
+    return [k for k, v in state.items() if torch.is_floating_point(v) and not bool(torch.isfinite(v).all())]
+
+
+def check_finite_state(state: dict, where: str):
+    bad = non_finite_tensors(state)
+    if bad:
+        raise UserError(f"{where}: {len(bad)} tensor(s) hold NaN or inf (a diverged run?), e.g. {bad[0]}; "
+                        f"use an earlier checkpoint")
+
+
+def _load_weights_file(file: Path) -> dict:
+    """All tensors of a safetensors file (UserError for a missing, truncated or non-finite one)."""
+    try:
+        state = load_file(str(file))
+    except (FileNotFoundError, SafetensorError, OSError) as e:
+        raise UserError(f"{file}: cannot read the weights ({_first_line(e)})") from None
+    check_finite_state(state, str(file))
+    return state
+
+
 def build_from_architecture(arch: dict) -> T3:
     return build_t3(arch["size"], arch["encoders"], arch["decoders"], img_size=int(arch["img_size"]))
 
@@ -110,10 +132,7 @@ def load_checkpoint(path, map_location="cpu"):
     doc = read_checkpoint_json(path)
     with torch.device("meta"):  # no weight initialisation: every tensor comes from the file (checked below)
         model = build_from_architecture(doc["architecture"])
-    try:
-        state = load_file(str(path / WEIGHTS))
-    except (FileNotFoundError, SafetensorError, OSError) as e:
-        raise UserError(f"{path / WEIGHTS}: cannot read the weights ({e})") from None
+    state = _load_weights_file(path / WEIGHTS)
     missing, unexpected = _diff_keys(model.state_dict(), state)
     if missing or unexpected:
         raise UserError(f"{path / WEIGHTS}: weights do not match {ARCH_FILE}: missing {_short(missing)}, "
@@ -217,6 +236,7 @@ def _read_pth(file: Path) -> dict:
         raise UserError(f"{file}: cannot read this state dict ({_first_line(e)})") from None
     if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
         raise UserError(f"{file}: expected a plain state dict of tensors")
+    check_finite_state(state, str(file))
     return state
 
 
@@ -386,7 +406,7 @@ def load_weights_into(model: T3, path, strict: bool = False) -> dict:
         if doc["architecture"]["size"] != model.size:
             raise UserError(f"{root}: a {doc['architecture']['size']!r} checkpoint cannot initialise a "
                             f"{model.size!r} model")
-        flat = load_file(str(root / WEIGHTS))
+        flat = _load_weights_file(root / WEIGHTS)
         states = {}
         for key, tensor in flat.items():
             top, rest = key.split(".", 1)

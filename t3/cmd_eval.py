@@ -4,6 +4,7 @@ The checkpoint's per-dataset image and target normalisation are used; a dataset 
 sensor mapped to an existing encoder with model.sensor_map, zero-shot) takes the target normalisation of a
 dataset with the same task, and image statistics computed from its own train split."""
 import json
+import math
 import sys
 
 from tacsim.errors import UserError
@@ -52,7 +53,15 @@ def run(args):
     cfg = load_config(args.config, overrides=args.set)
     rows, _ = evaluate_checkpoint(cfg, args.checkpoint, args.batches)
     if args.json:
-        print(json.dumps({"checkpoint": args.checkpoint, "config": args.config, "results": rows}, indent=1))
+        finite = [{k: None if isinstance(v, float) and not math.isfinite(v) else v for k, v in r.items()}
+                  for r in rows]  # NaN is not JSON: null, and the exit status says it
+        print(json.dumps({"checkpoint": args.checkpoint, "config": args.config, "results": finite}, indent=1))
     else:
         print(format_table(rows, title=f"evaluation of {args.checkpoint} (val splits)"))
+    bad = [(r.get("dataset"), k) for r in rows for k, v in r.items()
+           if isinstance(v, float) and not math.isfinite(v)]
+    if bad:
+        print(f"error: {args.checkpoint}: non-finite results ({', '.join(f'{d} {k}' for d, k in bad[:4])}): the "
+              f"weights or the data give NaN/inf", file=sys.stderr)
+        return 1
     return 0

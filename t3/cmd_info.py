@@ -1,6 +1,7 @@
 """`t3 info DIR`: size, sensors/encoders, tasks/decoders and parameter counts of a checkpoint (ours or the original
 t3_{size}/ layout). Weights are not loaded into a model: the architecture is built on torch's meta device."""
 import json
+import sys
 from pathlib import Path
 
 import torch
@@ -8,7 +9,7 @@ from safetensors import SafetensorError, safe_open
 
 from tacsim.errors import UserError
 from tacsim.t3.checkpoint import (ARCH_FILE, WEIGHTS, _resolve, build_from_architecture, inspect_original,
-                                  is_original_layout, read_checkpoint_json)
+                                  is_original_layout, non_finite_tensors, read_checkpoint_json)
 from tacsim.t3.model import DEFAULT_IMG_SIZE, ENCODER_DEPTH, PATCH, SIZES, TRUNK_DEPTH, build_t3, param_counts
 
 PAPER_ENCODERS = 5  # the paper's parameter totals count five encoders plus the trunk
@@ -34,12 +35,16 @@ def _check_weights(root: Path, model) -> dict:
     try:
         with safe_open(str(root / WEIGHTS), framework="pt") as f:
             given = {k: tuple(f.get_slice(k).get_shape()) for k in f.keys()}
+            # one pass over the values too: a diverged run's NaN weights must not look healthy
+            non_finite = sorted(k for k in f.keys() if k in expected and expected[k] == given[k]
+                                and non_finite_tensors({k: f.get_tensor(k)}))
     except (FileNotFoundError, SafetensorError, OSError) as e:
         raise UserError(f"{root / WEIGHTS}: cannot read the weights ({e})") from None
     size_bytes = (root / WEIGHTS).stat().st_size
     return {"tensors": len(given), "bytes": size_bytes,
             "missing": sorted(set(expected) - set(given)), "unexpected": sorted(set(given) - set(expected)),
-            "shape_mismatch": sorted(k for k in set(expected) & set(given) if expected[k] != given[k])}
+            "shape_mismatch": sorted(k for k in set(expected) & set(given) if expected[k] != given[k]),
+            "non_finite": non_finite}
 
 
 def describe(path, size=None) -> dict:
@@ -105,11 +110,11 @@ def _print(info: dict):
     print(f"  {'(paper-style: 5 encoders + trunk)':<36} {_m(info['params_paper_style']):>9}")
     w = info.get("weights")
     if w is not None:
-        ok = not (w["missing"] or w["unexpected"] or w["shape_mismatch"])
+        ok = not (w["missing"] or w["unexpected"] or w["shape_mismatch"] or w["non_finite"])
         print(f"weights: {WEIGHTS}, {w['tensors']} tensors, {w['bytes'] / 1e6:.1f} MB, "
               + ("match the architecture" if ok else
                  f"DO NOT match: missing {len(w['missing'])}, unexpected {len(w['unexpected'])}, "
-                 f"shape mismatches {len(w['shape_mismatch'])}"))
+                 f"shape mismatches {len(w['shape_mismatch'])}, tensors with NaN/inf {len(w['non_finite'])}"))
         print(f"train state: {'yes' if info['train_state'] else 'no'}")
     meta = info.get("meta") or {}
     if meta:
@@ -128,4 +133,7 @@ def run(args):
     else:
         _print(info)
     w = info.get("weights")
-    return 1 if w and (w["missing"] or w["unexpected"] or w["shape_mismatch"]) else 0
+    if w and w["non_finite"]:
+        print(f"error: {info['dir']}: {len(w['non_finite'])} weight tensor(s) hold NaN or inf, e.g. "
+              f"{w['non_finite'][0]}", file=sys.stderr)
+    return 1 if w and (w["missing"] or w["unexpected"] or w["shape_mismatch"] or w["non_finite"]) else 0

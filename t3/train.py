@@ -342,6 +342,9 @@ class Trainer:
     def save(self, step: int, sampler_state: dict, final: bool = False):
         if not self.dist.main:
             return
+        if self.csv is not None:  # the metrics reach the disk with each checkpoint (a kill -9 keeps them)
+            self._csv_file.flush()
+            os.fsync(self._csv_file.fileno())
         path = self.run_dir / ("final" if final else f"checkpoints/step_{step:07d}")
         ckpt.save_checkpoint(path, self.model, self.meta(step), self.train_state(step, sampler_state))
         keep = self.cfg.train["keep_checkpoints"]
@@ -359,11 +362,16 @@ class Trainer:
         from torch.utils.tensorboard import SummaryWriter
 
         self.tb = SummaryWriter(str(self.run_dir / "tb"), purge_step=self.start_step or None)
-        new = not (self.run_dir / "metrics.csv").exists()
-        self._csv_file = open(self.run_dir / "metrics.csv", "a", newline="")
+        metrics = self.run_dir / "metrics.csv"
+        header = ["step", "time_s", "split", "dataset", "task", "metric", "value"]
+        # A resumed run continues from its checkpoint's step: rows written after it (by the killed run) go, and a
+        # file left empty or headerless by a kill gets its header back.
+        kept = _metric_rows_until(metrics, self.start_step) if self.start_step else []
+        with open(metrics, "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerows([header] + kept)
+        self._csv_file = open(metrics, "a", newline="")
         self.csv = csv.writer(self._csv_file)
-        if new:
-            self.csv.writerow(["step", "time_s", "split", "dataset", "task", "metric", "value"])
 
     def record(self, step: int, split: str, dataset: str, task: str, metric: str, value: float):
         if self.csv is None:
@@ -450,9 +458,11 @@ class Trainer:
         cfg, t = self.cfg, self.cfg.train
         self.t0 = time.time()
         self._open_logs()
-        if self.start_step >= self.total_steps:
-            self.log(f"{self.run_dir}: already trained to step {self.start_step}")
-            return {"steps": self.start_step, "stopped_early": False, "losses": []}
+        if self.start_step >= self.total_steps:  # said even under --quiet: the exit status alone would puzzle
+            print(f"{self.run_dir}: already trained to step {self.start_step} of {self.total_steps}; nothing to do",
+                  file=sys.stderr)
+            return {"steps": self.start_step, "finished": True, "stopped_early": False, "losses": [],
+                    "checkpoint": str(self.run_dir / "final")}
         dataset = BatchDataset(self.data.train)
         loader = make_loader(dataset, self.sampler, cfg.data["workers"], cfg.data["prefetch"],
                              pin_memory=self.device.type == "cuda")
@@ -530,6 +540,23 @@ class Trainer:
                 self._csv_file.close()
         self.dist.barrier()
         return summary
+
+
+def _metric_rows_until(path: Path, step: int) -> list:
+    """The data rows of metrics.csv with step <= `step` (none if the file is missing, empty or unreadable)."""
+    try:
+        with open(path, newline="") as f:
+            rows = list(csv.reader(f))
+    except (OSError, csv.Error, UnicodeDecodeError):
+        return []
+    out = []
+    for row in rows:
+        try:
+            if int(row[0]) <= step:
+                out.append(row)
+        except (ValueError, IndexError):  # the header, or a line cut by the kill
+            continue
+    return out
 
 
 def train(cfg: Config, resume: bool = False, stop_at: int | None = None, quiet: bool = False) -> dict:
