@@ -31,7 +31,9 @@ def add_arguments(p):
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=1, help="worker processes (each simulates whole chunks)")
     p.add_argument("--val-fraction", type=float, default=0.2, help="share of sequences/trajectories in val")
-    p.add_argument("--shard-size", type=int, default=10000, help="samples per shard (FoTa: 10,000)")
+    p.add_argument("--shard-size", type=int, default=None,
+                   help="samples per shard (default: auto, each split in >= 8 shards so loaders with up to 8 "
+                        "workers get one each, at most FoTa's 10,000)")
     p.add_argument("--jpeg-quality", type=int, default=90)
     p.add_argument("--overwrite", action="store_true", help="replace a finished dataset with the same name")
     p.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS",

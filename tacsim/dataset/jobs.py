@@ -26,7 +26,7 @@ class GenerateParams:
     frames: int = 1000
     seed: int = 0
     val_fraction: float = 0.2
-    shard_size: int = 10000
+    shard_size: int | None = None   # None: auto (each split in >= 8 shards, at most 10,000 samples each)
     jpeg_quality: int = 90
     # gantry
     probes: int = 6
@@ -76,7 +76,7 @@ class GenerateParams:
             raise UserError(f"--val-fraction {self.val_fraction}: must be in [0, 1)")
         if not 1 <= self.jpeg_quality <= 100:
             raise UserError(f"--jpeg-quality {self.jpeg_quality}: must be 1..100")
-        if not 1 <= self.shard_size <= 10000:
+        if self.shard_size is not None and not 1 <= self.shard_size <= 10000:
             raise UserError(f"--shard-size {self.shard_size}: must be 1..10000 (FoTa shards hold at most 10,000)")
 
 
