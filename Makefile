@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test install bench clean
+.PHONY: demo test install bench clean experiments
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -22,6 +22,11 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest tests
+
+# The T3 paper's experiments on tacsim data -> experiments/REPORT.md (QUICK=1: <= 15 min; default <= 90 min on
+# 2 cores; python experiments/run.py --scale gpu for paper-like sizes).
+experiments: $(STAMP)
+	$(BIN)/python experiments/run.py $(if $(filter-out 0,$(QUICK)),--scale quick,)
 
 bench: $(STAMP)
 	for b in bench/*.py; do $(BIN)/python $$b || exit 1; done

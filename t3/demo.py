@@ -1,6 +1,8 @@
 """The main job's T3 part: a short MAE pre-training over the generated gantry datasets (two sensors), then
 fine-tuning a 3D pose head (pose_estimation_3d: the probe displacement between two presses of one probe) on one
-sensor, evaluated on that sensor's held-out val split, next to the same fine-tuning from scratch. Prints the eval table and writes the MAE reconstruction grid.
+sensor, evaluated on that sensor's held-out val split, next to the same fine-tuning from scratch. Prints the eval
+table, writes the MAE reconstruction grid, and ends with the scratch-vs-pre-trained comparison and whether
+pre-training helped within the budget.
 
     from tacsim.t3.demo import run_demo
     summary = run_demo("out/data", "out/t3_demo", minutes_budget=8)
@@ -157,7 +159,31 @@ def run_demo(data_root, out_dir, minutes_budget: float = 11.0, img_size: int = 6
     print(f"MAE loss {a:.3f} -> {b:.3f} over {summary['mae_steps']} steps; fine-tuning loss {c:.3f} -> {d:.3f} over "
           f"{summary['finetune_steps']} steps; reconstruction grid(s): {', '.join(grids)}; "
           f"{summary['minutes']:.1f} min")
+    summary["verdict"] = scratch_vs_pretrained(runs, target, summary["mae_steps"])
+    (out / "demo_summary.json").write_text(json.dumps(summary, indent=1))
     return summary
+
+
+def scratch_vs_pretrained(runs: dict, target: dict, mae_steps: int) -> str:
+    """The demo's last word: the fine-tuned pose head from scratch against from the MAE weights, and whether
+    pre-training helped within this budget (printed as a table and one line)."""
+    def rmse(name):
+        rows = runs[name]["eval"] or []
+        return rows[0]["rmse_mm"] if rows else float("nan"), rows[0].get("baseline_rmse_mm") if rows else None
+
+    (scr, base), (pre, _) = rmse("finetune_from_scratch"), rmse("finetune_from_mae")
+    print(f"\n== scratch vs pre-trained: {DEMO_TASK['task']} on {target['folder']} val (RMSE mm, lower is better)")
+    print(f"{'from scratch':<28}{scr:8.2f}\n{'from the MAE pre-training':<28}{pre:8.2f}\n"
+          f"{'dataset mean (baseline)':<28}{base if base is not None else float('nan'):8.2f}")
+    if pre < scr:
+        verdict = (f"pre-training helped: {pre:.2f} mm against {scr:.2f} mm from scratch "
+                   f"({100 * (scr - pre) / scr:.0f}% lower)")
+    else:
+        verdict = (f"within this CPU budget ({mae_steps} MAE steps) pre-training does not help yet ({pre:.2f} mm "
+                   f"against {scr:.2f} mm from scratch); the evidence at larger scale is in experiments/REPORT.md "
+                   f"(`make experiments`)")
+    print(verdict)
+    return verdict
 
 
 def main(argv=None):
