@@ -35,10 +35,11 @@ scales:
     size: tiny
     batch_size: 32
     lr: 1.0e-3
-    mae_steps: 60
-    multitask_steps: 60
-    finetune_steps: 40
-    seeds: [0, 1, 2]
+    mae_steps: 50
+    multitask_steps: 50
+    finetune_steps: 30
+    seeds: [0, 1, 2]              # the main comparison
+    side_seeds: 1                 # seeds of the label curve, masking sweep and few-shot runs
     label_counts: [50, 150]       # label-count curve on the first held-out pair
     mask_sweep: [0.25, 0.5, 0.8, 0.9]
     few_shot: 50                  # labels for the zero-shot sensor's few-shot fine-tune
@@ -56,6 +57,7 @@ scales:
     multitask_steps: 400
     finetune_steps: 150
     seeds: [0, 1, 2]
+    side_seeds: 2
     label_counts: [100, 500, 1200]
     mask_sweep: [0.25, 0.5, 0.8, 0.9]
     few_shot: 100
@@ -73,6 +75,7 @@ scales:
     multitask_steps: 20000
     finetune_steps: 2000
     seeds: [0, 1, 2]
+    side_seeds: 3
     label_counts: [100, 500, 2000]
     mask_sweep: [0.25, 0.5, 0.8, 0.9]
     few_shot: 200

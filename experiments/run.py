@@ -174,7 +174,7 @@ class Experiments:
         for n in self.s["label_counts"]:
             for arm, init in (("scratch", None), ("mae_mt", self.final(p2))):
                 curve[(arm, n)] = [self.finetune(f"lc_{pair['name']}_{arm}_n{n}_s{seed}", pair, seed, init, limit=n)
-                                   for seed in self.s["seeds"][:2]]
+                                   for seed in self.s["seeds"][:self.s["side_seeds"]]]
         return curve
 
     def mask_sweep(self):
@@ -184,8 +184,8 @@ class Experiments:
             p1, _ = self.pretraining(mask_ratio=r)
             # at the default ratio these are the main arms' runs
             names = [f"ft_{pair['name']}_mae_s{seed}" if r == 0.8 else f"ms_{pair['name']}_m{int(round(r * 100))}_s{seed}"
-                     for seed in self.s["seeds"][:2]]
-            sweep[r] = [self.finetune(n, pair, seed, self.final(p1)) for n, seed in zip(names, self.s["seeds"][:2])]
+                     for seed in self.s["seeds"][:self.s["side_seeds"]]]
+            sweep[r] = [self.finetune(n, pair, seed, self.final(p1)) for n, seed in zip(names, self.s["seeds"][:self.s["side_seeds"]])]
         return sweep
 
     def sizes(self, p1: str):
@@ -229,7 +229,7 @@ class Experiments:
             for arm, init, smap in (("few-shot", self.final(p2), {z: enc}), ("scratch", None, None)):
                 out[(pair["name"], arm)] = [self.finetune(f"fs_{pair['name']}_{arm}_s{seed}", pair, seed, init,
                                                           limit=self.s["few_shot"], sensor_map=smap)
-                                            for seed in self.s["seeds"][:2]]
+                                            for seed in self.s["seeds"][:self.s["side_seeds"]]]
         return out
 
     def attention(self, p2: str):
