@@ -14,11 +14,11 @@ import tarfile
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from tacsim.dataset.shards import image_moments, list_shards, moments_to_stats, read_count, split_key
 from tacsim.errors import UserError
+from tacsim.io import atomic_write, decode_jpeg
 
 IMAGE_EXTS = ("jpg", "jpeg", "png")
 
@@ -121,10 +121,8 @@ def index_split(split_dir: Path, use_cache: bool = True) -> SplitIndex:
     if use_cache:
         try:
             cache.parent.mkdir(parents=True, exist_ok=True)
-            tmp = cache.with_suffix(f".tmp{os.getpid()}.npz")
-            np.savez(tmp, fingerprint=fp, shard=idx.shard, img_off=idx.img_off, img_len=idx.img_len,
-                     json_off=idx.json_off, json_len=idx.json_len)
-            os.replace(tmp, cache)
+            atomic_write(cache, lambda f: np.savez(f, fingerprint=fp, shard=idx.shard, img_off=idx.img_off,
+                                                   img_len=idx.img_len, json_off=idx.json_off, json_len=idx.json_len))
         except OSError:
             pass  # a read-only home only costs re-indexing
     return idx
@@ -182,14 +180,8 @@ class SampleReader:
 
 
 def decode_image(buf: bytes, reduce: int = 1) -> np.ndarray | None:
-    """JPEG/PNG bytes -> uint8 [H, W, 3] RGB, or None when the bytes do not decode.
-    `reduce` in 1/2/4/8 lets libjpeg decode at 1/reduce scale (much cheaper when the crop is small)."""
-    flag = {1: cv2.IMREAD_COLOR, 2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4,
-            8: cv2.IMREAD_REDUCED_COLOR_8}[reduce]
-    img = cv2.imdecode(np.frombuffer(buf, np.uint8), flag)
-    if img is None or img.ndim != 3 or img.shape[0] < 2 or img.shape[1] < 2:
-        return None
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    """JPEG/PNG bytes -> uint8 [H, W, 3] RGB, or None when the bytes do not decode (tacsim.io.decode_jpeg)."""
+    return decode_jpeg(buf, reduce)
 
 
 def image_stats(index: SplitIndex, n: int = 100):
@@ -216,9 +208,7 @@ def image_stats(index: SplitIndex, n: int = 100):
     mean, std = mean.tolist(), np.maximum(std, 1e-3).tolist()
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(f".tmp{os.getpid()}")
-        tmp.write_text(json.dumps({"mean": mean, "std": std}))
-        os.replace(tmp, path)
+        atomic_write(path, json.dumps({"mean": mean, "std": std}))
     except OSError:
         pass
     return mean, std

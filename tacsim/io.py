@@ -90,6 +90,19 @@ def short_repr(value, limit=80):
     return text if len(text) <= limit else text[:limit - 3] + "..."
 
 
+SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]{0,127}$")
+
+
+def safe_name(name, what):
+    """`name` if it is safe as one path component (letters, digits, _ . + -; no '/', no '..', no leading dot);
+    UserError naming `what` otherwise. For names from specs/configs that become file or folder names."""
+    text = str(name)
+    if not SAFE_NAME.match(text) or ".." in text:
+        raise UserError(f"{what} {short_repr(name)}: not usable as a file name; allowed: letters, digits, "
+                        f"'_', '.', '+', '-' (no '/', no '..', not starting with a dot), at most 128 characters")
+    return text
+
+
 # --------------------------------------------------------------------------------------------------- JSON
 def json_default(value):
     """json.dumps fallback: numpy scalars/arrays (and tensors, paths) as plain JSON data."""
@@ -204,9 +217,14 @@ def encode_jpeg(image_rgb, quality):
     return buf.tobytes()
 
 
-def decode_jpeg(data):
-    """JPEG (or PNG) bytes -> uint8 RGB [H, W, 3]; None if the bytes are not an image."""
+def decode_jpeg(data, reduce=1):
+    """JPEG/PNG bytes -> uint8 RGB [H, W, 3], or None when the bytes are not an image (or a degenerate one).
+    `reduce` in 1/2/4/8 lets libjpeg decode at 1/reduce scale (much cheaper when only a small view is needed)."""
     import cv2
 
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
-    return None if img is None else np.ascontiguousarray(img[..., ::-1])
+    flag = {1: cv2.IMREAD_COLOR, 2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4,
+            8: cv2.IMREAD_REDUCED_COLOR_8}[reduce]
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), flag)
+    if img is None or img.ndim != 3 or img.shape[0] < 2 or img.shape[1] < 2:
+        return None
+    return np.ascontiguousarray(img[..., ::-1])
