@@ -2,7 +2,8 @@
 
 Each image is preprocessed as `t3 encode` does (the paper's evaluation crop, the checkpoint's mean/std for the
 sensor) and written as DIR/<image stem>_attention.png: image | rollout through the sensor's encoder | rollout
-through encoder + trunk, each map normalised to 0..1 and laid over the image (jet: red = most attended)."""
+through encoder + trunk, each map normalised to 0..1 and laid over the image (jet: red = most attended);
+small inputs are enlarged (nearest) to at least 192 px tall."""
 from pathlib import Path
 
 import cv2
@@ -10,6 +11,8 @@ import numpy as np
 
 from tacsim.errors import UserError
 from tacsim.t3.model import SIZES
+
+MIN_HEIGHT = 192   # px of a written panel
 
 
 def add_arguments(p, name):
@@ -46,6 +49,9 @@ def run(args):
         stem = path.stem if path.stem not in stems else f"{path.stem}_{stems[path.stem]}"
         stems[path.stem] = stems.get(path.stem, 0) + 1
         file = out / f"{stem}_attention.png"
+        k = -(-MIN_HEIGHT // panel.shape[0])     # small inputs (64 px) shown enlarged, whole pixels per pixel
+        if k > 1:
+            panel = cv2.resize(panel, None, fx=k, fy=k, interpolation=cv2.INTER_NEAREST)
         cv2.imwrite(str(file), cv2.cvtColor(np.ascontiguousarray(panel), cv2.COLOR_RGB2BGR))
     print(f"wrote {len(paths)} attention panel(s) to {out} (image | encoder rollout | encoder+trunk rollout; "
           f"encoder {encoder!r}, normalisation: {source})")

@@ -56,8 +56,9 @@ def test_cli_writes_one_panel_per_image(model, tmp_path, capsys):
     pngs = sorted(out.glob("*.png"))
     assert [p.name for p in pngs] == ["press0_attention.png", "press1_attention.png"]
     panel = cv2.imread(str(pngs[0]))
-    assert panel.shape == (32, 96, 3)
-    assert not np.array_equal(panel[:, :32], panel[:, 32:64])            # the overlay changes the image
+    assert panel.shape == (192, 576, 3)                                  # 32 px input enlarged 6x
+    assert np.array_equal(panel[::6, ::6], cv2.resize(panel, (96, 32), interpolation=cv2.INTER_NEAREST))
+    assert not np.array_equal(panel[:, :192], panel[:, 192:384])         # the overlay changes the image
     assert t3_main(["attention", "--checkpoint", str(tmp_path / "ck"), "--sensor", "wedge",
                     str(files[0]), "--out", str(out)]) == 2
     assert "sensor/encoder 'wedge' is not in this model" in capsys.readouterr().err
