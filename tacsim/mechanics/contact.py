@@ -165,8 +165,9 @@ class ContactSolver:
         outside[i0:i1, j0:j1] = False
         return bool(outside.any())
 
-    def _solve_window(self, h0_full, win, force, depth, start):
-        """CG on one window, started from a uniform pressure over the cells below the `start` approach."""
+    def _solve_window(self, h0_full, win, force, depth, start, p0=None):
+        """CG on one window, started from a uniform pressure over the cells below the `start` approach (or from
+        the pressure p0 on the window: a re-solve after a small change of the gap, e.g. by the shear traction)."""
         ck = self.ck
         i0, i1, j0, j1 = win
         h0 = h0_full[i0:i1, j0:j1].contiguous()
@@ -181,6 +182,8 @@ class ContactSolver:
             p *= force / (dA * float(p.sum()))
         else:
             p *= self.layer.estar * max(depth, 1e-6) / (wx * self.dx)
+        if p0 is not None and bool((p0 > 0).any()):
+            p = p0.clone()
         S = torch.zeros((ck.N_PLANES, wy, wx), **f32)
         S[ck.H0] = h0
         S[ck.P] = p

@@ -5,6 +5,7 @@ from dataclasses import dataclass
 import torch
 
 from tacsim.mechanics.contact import NO_PROBE, ContactSolver, Layer
+from tacsim.mechanics.friction import INTERFACES, Interface, solve_interface
 from tacsim.errors import UserError
 
 @dataclass
@@ -23,10 +24,21 @@ class PressResult:
     probe_offset_mm: float
     iterations: int = 0
     converged: bool = True
+    shear_x: torch.Tensor = None    # MPa, tangential traction of the probe on the gel (x); None: frictionless, no shear
+    shear_y: torch.Tensor = None
+    stick: torch.Tensor = None      # bool, contact cells in stick
+    shear_force_N: tuple = (0.0, 0.0)   # (Fx, Fy) the probe exerts on the gel
+    twist_torque_Nmm: float = 0.0       # about z, at the contact's pressure centroid
+    stick_ratio: float = 1.0            # stick area / contact area
+    slip_state: str = "none"            # none (no contact or no tangential solve) | stick | partial | gross
+    interface: str = "frictionless"
 
     def summary(self):
-        return {k: getattr(self, k) for k in ("force_N", "depth_mm", "contact_area_mm2", "max_pressure_kPa",
-                                               "probe_offset_mm", "iterations", "converged")}
+        out = {k: getattr(self, k) for k in ("force_N", "depth_mm", "contact_area_mm2", "max_pressure_kPa",
+                                              "probe_offset_mm", "iterations", "converged", "twist_torque_Nmm",
+                                              "stick_ratio", "slip_state", "interface")}
+        out["shear_force_N"] = list(self.shear_force_N)
+        return out
 
 
 _solvers = {}
@@ -83,11 +95,30 @@ def _no_contact(grid, probe_z, offset):
                        grid.surface_z.clone(), probe_z - offset, 0.0, 0.0, 0.0, 0.0, offset)
 
 
-def press(sensor, probe_z, force=None, depth=None, shear=(0.0, 0.0), tol=DEFAULT_TOL, stride=None):
+def interface_of(sensor, interface=None, mu=None):
+    """The probe-gel interface: the press argument, else the spec's mechanics.interface / mechanics.friction."""
+    mech = (getattr(sensor, "spec", None) or {}).get("mechanics", {})
+    kind = interface if interface is not None else mech.get("interface", "frictionless")
+    if kind not in INTERFACES:
+        raise UserError(f"press: interface {kind!r}: allowed: {', '.join(INTERFACES)}")
+    if kind != "coulomb":
+        return Interface(kind)
+    mu = mu if mu is not None else mech.get("friction", 1.0)
+    if not (math.isfinite(mu) and mu > 0):
+        raise UserError(f"press: friction coefficient mu must be a finite number > 0, got {mu}")
+    return Interface(kind, float(mu))
+
+
+def press(sensor, probe_z, force=None, depth=None, shear=(0.0, 0.0), tol=DEFAULT_TOL, stride=None,
+          interface=None, mu=None, twist_deg=0.0):
     """Press `probe_z` (underside height field on sensor.grid) into the gel, force- or depth-controlled.
 
     force: target normal force (N); depth: rigid approach from first touch (mm). shear: a tangential probe
-    displacement (mm) applied after loading, under full stick in the contact area.
+    displacement (mm) applied after loading; twist_deg: a probe rotation about z (at the contact's pressure centroid).
+    interface: "frictionless" (the normal load slides freely; a shear/twist is then carried under full stick, no
+    normal-tangential coupling), "no_slip" (bonded from first touch) or "coulomb" (friction coefficient mu: stick
+    and slip zones, gross slip when the shear exceeds mu x the normal force); default: the spec's
+    mechanics.interface / mechanics.friction, else frictionless.
     stride: solve the contact on stride x stride blocks (default: the spec's mechanics.solve_stride), ~4x
     faster per block size step. Blocks take the mean gap over them; the displacements are interpolated back
     to the grid and the gel then follows the probe's fine shape wherever it is in contact, so textures finer
@@ -99,6 +130,9 @@ def press(sensor, probe_z, force=None, depth=None, shear=(0.0, 0.0), tol=DEFAULT
     target = force if force is not None else depth
     if not (math.isfinite(target) and target >= 0):
         raise UserError(f"press: {'force' if force is not None else 'depth'} must be a finite number >= 0, got {target}")
+    if not all(math.isfinite(float(v)) for v in (*shear, twist_deg)):
+        raise UserError(f"press: shear {tuple(shear)} and twist {twist_deg} must be finite numbers")
+    iface = interface_of(sensor, interface, mu)
     grid = sensor.grid
     probe_z = probe_z.to(grid.surface_z.device, torch.float32)
     if tuple(probe_z.shape) != (grid.ny, grid.nx):
@@ -115,7 +149,11 @@ def press(sensor, probe_z, force=None, depth=None, shear=(0.0, 0.0), tol=DEFAULT
     hc = block_mean(h0, stride)
     sol = solver.solve(hc, force=force, depth=depth)
     coarse_shape = hc.shape
-    uz, ux, uy = (upsample(f, stride, h0.shape) for f in _fields(solver, sol, coarse_shape, shear))
+    tang = None
+    if iface.kind != "frictionless" or any(float(v) for v in shear) or twist_deg:
+        shift = _probe_shift(sol, solver.dx, coarse_shape, shear, twist_deg)
+        sol, tang = solve_interface(solver, hc, sol, force, depth, shift, iface)
+    uz, ux, uy = (upsample(f, stride, h0.shape) for f in _fields(solver, sol, coarse_shape, tang, iface))
     pc = torch.zeros(coarse_shape, dtype=torch.float32, device=h0.device)
     i0, i1, j0, j1 = sol.window
     pc[i0:i1, j0:j1] = sol.pressure
@@ -135,58 +173,81 @@ def press(sensor, probe_z, force=None, depth=None, shear=(0.0, 0.0), tol=DEFAULT
             p = p * (sol.force / (total * grid.dx_mm ** 2))
     dA = grid.dx_mm ** 2
     contact = p > 0
-    return PressResult(
+    res = PressResult(
         pressure=p, uz=uz, ux=ux, uy=uy, contact=contact, surface_z=grid.surface_z - uz,
         probe_z=final_probe, force_N=sol.force, depth_mm=sol.approach,
         contact_area_mm2=float(contact.sum()) * dA, max_pressure_kPa=float(p.max()) * 1e3,
-        probe_offset_mm=offset, iterations=sol.iterations, converged=sol.converged)
+        probe_offset_mm=offset, iterations=sol.iterations, converged=sol.converged, interface=iface.kind)
+    if tang is not None:
+        _shear_labels(res, sol, tang, solver.dx, coarse_shape, stride, h0.shape)
+    return res
 
 
-def _fields(solver, sol, shape, shear):
-    """uz, ux, uy on the whole solve grid (`shape`) from the window's pressure: one zero-padded FFT convolution
-    over the grid (its kernel spectrum is cached per sensor), so the fields have no cut-off anywhere."""
+def _centroid(sol, dx, shape):
+    """Pressure centroid (x, y) in mm, grid-centred coordinates, and the window's cell-centre coordinates."""
     i0, i1, j0, j1 = sol.window
-    p = torch.zeros(shape, dtype=torch.float32, device=sol.pressure.device)
-    p[i0:i1, j0:j1] = sol.pressure
-    f = solver.conv.expand(p, shape)
+    ny, nx = shape
+    ys = (torch.arange(i0, i1, dtype=torch.float32, device=sol.pressure.device) - (ny - 1) / 2) * dx
+    xs = (torch.arange(j0, j1, dtype=torch.float32, device=sol.pressure.device) - (nx - 1) / 2) * dx
+    Y, X = torch.meshgrid(ys, xs, indexing="ij")
+    w = sol.pressure.double()
+    tot = float(w.sum())
+    if tot <= 0:
+        return 0.0, 0.0, X, Y
+    return float((w * X).sum()) / tot, float((w * Y).sum()) / tot, X, Y
+
+
+def _probe_shift(sol, dx, shape, shear, twist_deg):
+    """Tangential probe displacement on the window: the shear plus a small rotation about the pressure centroid."""
     sx, sy = float(shear[0]), float(shear[1])
-    if sx or sy:
-        unit = _stick_unit_field(solver, sol, shape)
-        f["x"] = f["x"] + sx * unit
-        f["y"] = f["y"] + sy * unit
-    return [f[k].contiguous() for k in ("n", "x", "y")]
+    if not twist_deg:
+        return sx, sy
+    cx, cy, X, Y = _centroid(sol, dx, shape)
+    th = math.radians(float(twist_deg))
+    return sx - th * (Y - cy), sy + th * (X - cx)
 
 
-def _stick_unit_field(solver, sol, shape, iters=60, tol=1e-5):
-    """In-plane displacement field for a unit tangential probe shift under full stick.
-
-    Tangential traction q on the contact set such that the surface there moves with the probe (u_t = 1).
-    Kernel: the layer's normal kernel scaled by the ratio of the half-space Cerruti response, averaged over
-    direction, to the Boussinesq response, (2 - nu) / (2 (1 - nu)) — an isotropic approximation.
-    """
-    nu = solver.layer.nu
-    ratio = (2.0 - nu) / (2.0 * (1.0 - nu))
-    cm = (sol.pressure > 0).float()
-
-    def apply(q):
-        return solver.conv.same(q) * ratio * cm
-
-    b = cm.clone()
-    q = torch.zeros_like(b)
-    r = b.clone()
-    d = r.clone()
-    rr = float((r * r).sum())
-    for _ in range(iters):
-        Ad = apply(d)
-        alpha = rr / max(float((d * Ad).sum()), 1e-30)
-        q = q + alpha * d
-        r = r - alpha * Ad
-        rr_new = float((r * r).sum())
-        if rr_new < tol * tol * float(cm.sum()):
-            break
-        d = r + (rr_new / rr) * d
-        rr = rr_new
+def _shear_labels(res, sol, tang, dx, shape, stride, fine_shape):
+    dA = dx * dx
+    qx, qy = tang.qx.double(), tang.qy.double()
+    res.shear_force_N = (float(qx.sum()) * dA, float(qy.sum()) * dA)
+    cx, cy, X, Y = _centroid(sol, dx, shape)
+    res.twist_torque_Nmm = float(((X - cx).double() * qy - (Y - cy).double() * qx).sum()) * dA
+    contact = sol.pressure > 0
+    n = int(contact.sum())
+    res.stick_ratio = float(tang.stick.sum()) / n if n else 1.0
+    res.slip_state = "none" if n == 0 else ("stick" if res.stick_ratio >= 1.0 else
+                                            "gross" if res.stick_ratio == 0.0 else "partial")
     i0, i1, j0, j1 = sol.window
-    q_full = torch.zeros(shape, dtype=torch.float32, device=q.device)
-    q_full[i0:i1, j0:j1] = q
-    return solver.conv.expand(q_full, shape, which=("n",))["n"] * ratio
+    full = []
+    for a in (tang.qx, tang.qy, tang.stick.float()):
+        f = torch.zeros(shape, dtype=torch.float32, device=a.device)
+        f[i0:i1, j0:j1] = a
+        full.append(f.repeat_interleave(stride, 0).repeat_interleave(stride, 1)[: fine_shape[0], : fine_shape[1]])
+    res.shear_x, res.shear_y = full[0], full[1]
+    res.stick = (full[2] > 0.5) & res.contact
+    res.iterations += tang.iterations
+    res.converged = res.converged and tang.converged
+
+
+def _fields(solver, sol, shape, tang, iface):
+    """uz, ux, uy on the whole solve grid (`shape`) from the window's pressure and tangential traction: one
+    zero-padded FFT convolution per source over the grid (kernel spectra cached per sensor), so the fields have no
+    cut-off anywhere. Frictionless interface: the traction's normal displacement is left out (no coupling)."""
+    i0, i1, j0, j1 = sol.window
+
+    def full(a):
+        f = torch.zeros(shape, dtype=torch.float32, device=a.device)
+        f[i0:i1, j0:j1] = a
+        return f
+
+    f = solver.conv.expand(full(sol.pressure), shape)
+    if tang is not None:
+        zq = ("zx", "zy") if iface.kind != "frictionless" else ()
+        gx = solver.conv.expand(full(tang.qx), shape, which=("xx", "xy") + zq[:1])
+        gy = solver.conv.expand(full(tang.qy), shape, which=("xy", "yy") + zq[1:])
+        f["x"] = f["x"] + gx["xx"] + gy["xy"]
+        f["y"] = f["y"] + gx["xy"] + gy["yy"]
+        if zq:
+            f["n"] = f["n"] + gx["zx"] + gy["zy"]
+    return [f[k].contiguous() for k in ("n", "x", "y")]

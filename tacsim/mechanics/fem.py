@@ -150,6 +150,7 @@ class LayerFEM:
         xs = self.surface_x()
         g = gap(xs)
         active = g < depth * 0.5  # start from the Hertz-like half-depth set
+        seen = {active.tobytes()}
         for _ in range(max_iter):
             idx = np.nonzero(active)[0]
             fixed = [self.clamped, self.top_y[idx]]
@@ -166,13 +167,13 @@ class LayerFEM:
             ry = -react[self.top_y]
             uy = x[self.top_y]
             new = active.copy()
-            new[active & (ry < 0)] = False            # adhesive (pulling) nodes leave
-            new[~active & (-uy > depth - g + 1e-12)] = True  # penetrating nodes join
-            if np.array_equal(new, active):
+            new[active & (ry < -1e-9 * np.abs(ry).max())] = False   # adhesive (pulling) nodes leave
+            new[~active & (uy > g - depth + 1e-7 * depth)] = True   # nodes above the probe's underside join
+            key = new.tobytes()
+            if np.array_equal(new, active) or key in seen:  # settled, or cycling between two sets at one node
                 break
+            seen.add(key)
             active = new
         force = float(ry[active].sum()) * (2 * math.pi if self.axi else 1.0)
         edge = float(xs[active].max()) if active.any() else 0.0
-        if self.axi:
-            return force, edge, self._surface(x)
         return force, edge, self._surface(x)

@@ -1,0 +1,205 @@
+"""Tangential contact: the interface between probe and gel (frictionless / no-slip / Coulomb with partial slip).
+
+Unknowns on the contact window: the tangential traction q = (qx, qy) the probe exerts on the gel. The gel
+surface moves by u_t = T_p * p + T_q * q (layer kernels: in-plane from pressure "x", "y"; from shear traction
+"xx", "xy", "yy") and its normal displacement gains Z_q * q ("zx", "zy"). The probe is shifted tangentially by
+`shift` (mm). Relative slip w = shift - u_t. Conditions (Coulomb, |q| <= mu p):
+    stick  (|q| < mu p):  w = 0
+    slip   (|q| = mu p):  q parallel to w (the probe drags the gel along its relative motion)
+Solved as the convex problem  min 1/2 q.T_q q - q.b  over |q_i| <= mu p_i  (b = shift - T_p p), whose optimality
+conditions are exactly these, with an active-set iteration (Kalker's CONTACT does the same): conjugate gradients on
+the stick cells with the slip cells' traction fixed at mu p along their slip direction; cells whose traction
+exceeds the bound join the slip zone, slip cells whose slip runs against their traction rejoin the stick zone.
+One-step (monotonic, proportional) loading: the Cattaneo-Mindlin path. No-slip is mu = inf (stick everywhere).
+"""
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import torch
+
+INTERFACES = ("frictionless", "no_slip", "coulomb")
+
+
+@dataclass(frozen=True)
+class Interface:
+    kind: str = "frictionless"   # one of INTERFACES
+    mu: float = math.inf         # Coulomb friction coefficient (coulomb only)
+
+    @property
+    def bound(self):
+        return self.mu if self.kind == "coulomb" else math.inf
+
+
+@dataclass
+class Tangential:
+    qx: torch.Tensor     # MPa on the window
+    qy: torch.Tensor
+    stick: torch.Tensor  # bool: contact cells in stick
+    iterations: int      # CG iterations in all
+    converged: bool
+
+
+class ShearOperator:
+    """Window convolutions with the tangential kernels (one forward FFT per traction component)."""
+
+    def __init__(self, conv):
+        self.conv = conv
+
+    def __call__(self, qx, qy):
+        shape, spec = self.conv._spec(tuple(qx.shape), tuple(qx.shape), ("xx", "xy", "yy"))
+        QX = torch.fft.rfft2(qx, s=shape)
+        QY = torch.fft.rfft2(qy, s=shape)
+        wy, wx = qx.shape
+        ux = torch.fft.irfft2(QX * spec["xx"] + QY * spec["xy"], s=shape)[:wy, :wx]
+        uy = torch.fft.irfft2(QX * spec["xy"] + QY * spec["yy"], s=shape)[:wy, :wx]
+        return ux, uy
+
+    def pressure_in_plane(self, p):
+        shape, spec = self.conv._spec(tuple(p.shape), tuple(p.shape), ("x", "y"))
+        P = torch.fft.rfft2(p, s=shape)
+        wy, wx = p.shape
+        return (torch.fft.irfft2(P * spec["x"], s=shape)[:wy, :wx],
+                torch.fft.irfft2(P * spec["y"], s=shape)[:wy, :wx])
+
+    def normal_from_shear(self, qx, qy):
+        shape, spec = self.conv._spec(tuple(qx.shape), tuple(qx.shape), ("zx", "zy"))
+        Q = torch.fft.rfft2(qx, s=shape) * spec["zx"] + torch.fft.rfft2(qy, s=shape) * spec["zy"]
+        return torch.fft.irfft2(Q, s=shape)[: qx.shape[0], : qx.shape[1]]
+
+
+def _cg(op, bx, by, mask, x0, y0, tol, max_iter):
+    """Conjugate gradients for T_q q = b on the cells of `mask` (q fixed outside it at x0, y0 given the rhs).
+    Returns (qx, qy, iterations)."""
+    m = mask.float()
+    qx, qy = x0 * m, y0 * m
+    ax, ay = op(qx, qy)
+    rx, ry = (bx - ax) * m, (by - ay) * m
+    dx_, dy_ = rx.clone(), ry.clone()
+    rr = float((rx * rx + ry * ry).double().sum())
+    bb = float(((bx * bx + by * by) * m).double().sum())
+    it = 0
+    while it < max_iter and rr > tol * tol * max(bb, 1e-30):
+        it += 1
+        ax, ay = op(dx_, dy_)
+        ax, ay = ax * m, ay * m
+        dad = float((dx_ * ax + dy_ * ay).double().sum())
+        if dad <= 0:
+            break
+        alpha = rr / dad
+        qx, qy = qx + alpha * dx_, qy + alpha * dy_
+        rx, ry = rx - alpha * ax, ry - alpha * ay
+        rr_new = float((rx * rx + ry * ry).double().sum())
+        beta = rr_new / rr
+        dx_, dy_ = rx + beta * dx_, ry + beta * dy_
+        rr = rr_new
+    return qx, qy, it
+
+
+def _largest_eigenvalue(op, mask, iters=20):
+    """Power iteration for the largest eigenvalue of T_q restricted to `mask` (deterministic start)."""
+    m = mask.float()
+    vx, vy = m.clone(), m * 0.5
+    lam = 0.0
+    for _ in range(iters):
+        ux, uy = op(vx, vy)
+        ux, uy = ux * m, uy * m
+        n = float(torch.sqrt((ux * ux + uy * uy).double().sum()))
+        lam = n / max(float(torch.sqrt((vx * vx + vy * vy).double().sum())), 1e-30)
+        vx, vy = ux / n, uy / n
+    return lam
+
+
+def _project(qx, qy, bound, contact):
+    mag = torch.sqrt(qx * qx + qy * qy)
+    s = torch.where(mag > bound, bound / torch.clamp(mag, min=1e-30), torch.ones_like(mag)) * contact
+    return qx * s, qy * s
+
+
+def solve_tangential(op, p, bx, by, mu, tol=1e-4, max_cg=200, max_iter=3000, q0=None):
+    """Tangential traction for pressure p (window), target displacements b = (bx, by) (shift minus the in-plane
+    displacement from p) and friction bound mu (math.inf: no slip).
+
+    No slip: conjugate gradients on the contact cells. Coulomb: the no-slip traction projected onto the friction
+    disks starts an accelerated projected gradient (FISTA with adaptive restart; O'Donoghue & Candes 2015) on the
+    convex problem; the step is 1 / the operator's largest eigenvalue. A cell sticks where |q| < mu p."""
+    contact = p > 0
+    if not bool(contact.any()):
+        z = torch.zeros_like(p)
+        return Tangential(z, z.clone(), contact, 0, True)
+    x0 = q0[0] * contact if q0 is not None else torch.zeros_like(p)
+    y0 = q0[1] * contact if q0 is not None else torch.zeros_like(p)
+    if not math.isfinite(mu):
+        qx, qy, it = _cg(op, bx, by, contact, x0, y0, tol, max_cg)
+        return Tangential(qx * contact, qy * contact, contact.clone(), it, True)
+    bound = mu * p
+    if q0 is None:
+        x0, y0, it0 = _cg(op, bx, by, contact, x0, y0, tol, max_cg)
+    else:
+        it0 = 0
+    L = _largest_eigenvalue(op, contact)
+    qx, qy = _project(x0, y0, bound, contact)
+    yx, yy = qx, qy
+    t = 1.0
+    scale = max(float((bound * contact).double().sum()), 1e-30)
+    converged = False
+    k = 0
+    for k in range(1, max_iter + 1):
+        ux, uy = op(yx, yy)
+        nx_, ny_ = _project(yx - (ux - bx) / L, yy - (uy - by) / L, bound, contact)
+        dx_, dy_ = nx_ - qx, ny_ - qy
+        change = float(torch.sqrt(dx_ * dx_ + dy_ * dy_).double().sum()) / scale
+        if float(((yx - nx_) * dx_ + (yy - ny_) * dy_).double().sum()) > 0:
+            t = 1.0  # the momentum points uphill: restart
+        tn = 0.5 * (1.0 + math.sqrt(1.0 + 4.0 * t * t))
+        yx, yy = nx_ + (t - 1.0) / tn * dx_, ny_ + (t - 1.0) / tn * dy_
+        qx, qy, t = nx_, ny_, tn
+        if change < tol:
+            converged = True
+            break
+    stick = contact & (torch.sqrt(qx * qx + qy * qy) < bound * (1.0 - 1e-3))
+    return Tangential(qx, qy, stick, it0 + k, converged)
+
+
+def solve_interface(solver, h0, sol, force, depth, shift, interface, tol=1e-3, max_couple=8):
+    """Tangential traction and, for a no-slip or Coulomb interface, the normal contact re-solved with the normal
+    displacement the traction causes (alternating until the pressure changes by < tol, L1-relative).
+
+    shift: (sx, sy) probe displacement (mm) on the window, floats or tensors (a twist gives a field).
+    frictionless: the normal load slides freely (no traction from it, no coupling); a nonzero shift is then
+    applied under full stick (the probe grips after loading). Returns (ContactSolution, Tangential)."""
+    op = ShearOperator(solver.conv)
+    i0, i1, j0, j1 = sol.window
+    coupled = interface.kind != "frictionless"
+    bound = interface.bound if coupled else math.inf
+    p = sol.pressure
+    sx = torch.as_tensor(shift[0], dtype=p.dtype, device=p.device).expand_as(p)
+    sy = torch.as_tensor(shift[1], dtype=p.dtype, device=p.device).expand_as(p)
+
+    def tangential(p, prev):
+        q0 = (prev.qx, prev.qy) if prev is not None else None
+        if coupled:
+            tx, ty = op.pressure_in_plane(p)
+            return solve_tangential(op, p, sx - tx, sy - ty, bound, q0=q0)
+        return solve_tangential(op, p, sx, sy, bound, q0=q0)
+
+    tang = tangential(p, None)
+    if not coupled:
+        return sol, tang
+    base = h0[i0:i1, j0:j1]
+    normal_its, tang_its, ok = sol.iterations, tang.iterations, sol.converged and tang.converged
+    for _ in range(max_couple):
+        h0c = h0.clone()
+        h0c[i0:i1, j0:j1] = base + op.normal_from_shear(tang.qx, tang.qy)
+        new = solver._solve_window(h0c, sol.window, force, depth, sol.approach, p0=sol.pressure)
+        change = float((new.pressure - sol.pressure).abs().double().sum()) / max(float(sol.pressure.double().sum()), 1e-30)
+        sol = new
+        tang = tangential(sol.pressure, tang)
+        normal_its += sol.iterations
+        tang_its += tang.iterations
+        if change < tol:
+            break
+    else:
+        ok = False  # the normal-tangential alternation did not settle
+    sol = dataclasses.replace(sol, iterations=normal_its, converged=ok and sol.converged)
+    return sol, dataclasses.replace(tang, iterations=tang_its, converged=tang.converged)
