@@ -24,21 +24,22 @@ import sys
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
 import torch.distributed as dist
-import torch.nn.functional as F
 import yaml
-from tqdm import tqdm
+from tacsim.progress import tqdm
 
 from tacsim.errors import UserError
 from tacsim.t3 import checkpoint as ckpt
-from tacsim.t3.augment import Geometry, to_model_input
+from tacsim.t3 import tasks
+from tacsim.t3.batches import BatchDataset, make_loader
 from tacsim.t3.config import Config
-from tacsim.t3.data import (BatchDataset, LoaderEntry, SplitData, cached_image_stats, fit_target_norm,
-                            image_size_of, make_loader, tacsim_image_stats)
 from tacsim.t3.model import build_t3
-from tacsim.t3.sampler import MixtureSampler, eval_specs, mixture_weights
+from tacsim.t3.plots import loss_curve
+from tacsim.t3.setup import DataSetup
+from tacsim.t3.sampler import MixtureSampler, mixture_weights
 
 
 # ----------------------------------------------------------------------------------------------
@@ -91,107 +92,6 @@ def default_threads(local_world: int = 1) -> int:
 
 
 # ----------------------------------------------------------------------------------------------
-# data set-up: indexes, label checks, image and target normalisation, loader entries
-# ----------------------------------------------------------------------------------------------
-class DataSetup:
-    """The config's datasets made ready for loading: one LoaderEntry per dataset and split."""
-
-    def __init__(self, cfg: Config, norms: dict | None = None, splits=("train", "val"), log=print,
-                 device_type: str = "cpu"):
-        d, aug, img = cfg.data, cfg.augment, cfg.model["img_size"]
-        norms = norms or {}
-        known_images, known_targets = norms.get("image_norm", {}), norms.get("targets", {})
-        self.specs = cfg.datasets
-        self.train, self.val = [], []
-        self.image_norm, self.targets, self.info = {}, {}, {}
-        for ds in cfg.datasets:
-            tr = SplitData(ds.name, ds.path / ds.train_split, ds.label, ds.pair_within) if "train" in splits else None
-            va = None
-            if "val" in splits:
-                if (ds.path / ds.val_split).is_dir():
-                    va = SplitData(ds.name, ds.path / ds.val_split, ds.label, ds.pair_within)
-                else:
-                    log(f"note: dataset {ds.name}: no {ds.val_split}/ split; it is not evaluated")
-            ref = tr if tr is not None else va
-            if ref is None:
-                raise UserError(f"{ds.where}.folder: {ds.path} has no {ds.val_split}/ split to evaluate")
-            ref.check_labels()
-            if ds.image_stats is not None:
-                mean, std, src = ds.image_stats["mean"], ds.image_stats["std"], "config"
-            elif ds.name in known_images:
-                mean, std, src = known_images[ds.name]["mean"], known_images[ds.name]["std"], "checkpoint"
-            else:
-                stats = tacsim_image_stats(ds.path)
-                src = "tacsim metadata"
-                if stats is None:
-                    stats = cached_image_stats(ref, d["image_stats_samples"])
-                    src = f"{min(d['image_stats_samples'], ref.n)} images"
-                mean, std = stats
-            self.image_norm[ds.name] = {"sensor": ds.sensor, "mean": list(mean), "std": list(std)}
-            kind = ds.label.kind
-            if kind in ("reg", "pose3", "pose6"):
-                t = known_targets.get(ds.name)
-                if t is None or t.get("task") != ds.task:
-                    t = self._fallback_target(ds, known_targets)
-                if t is None:
-                    if tr is None:
-                        tr_fit = SplitData(ds.name, ds.path / ds.train_split, ds.label, ds.pair_within)
-                    else:
-                        tr_fit = tr
-                    mean_t, std_t = fit_target_norm(tr_fit, seed=cfg.run["seed"])
-                    t = {"task": ds.task, "kind": kind, "mean": mean_t, "std": std_t, "from": "train split"}
-                self.targets[ds.name] = t
-            size_hint = image_size_of(ref)
-            jitter_on_loader = aug_jitter_on_loader(ds.augment, device_type)
-            pose = ds.decoder["type"] == "pose"
-            train_geo = Geometry(img, random_crop=ds.augment["random_crop"] and not pose,
-                                 crop_scale=tuple(ds.augment["crop_scale"]),
-                                 hflip=0.5 if ds.augment["flips"] and not pose else 0.0,
-                                 vflip=0.5 if ds.augment["flips"] and not pose else 0.0)
-            t = self.targets.get(ds.name, {})
-            if tr is not None:
-                self.train.append(LoaderEntry(tr, train_geo, ds.augment["jitter"], jitter_on_loader, size_hint,
-                                              t.get("mean"), t.get("std")))
-            self.val.append(None if va is None else
-                            LoaderEntry(va, Geometry(img), None, True, size_hint, t.get("mean"), t.get("std")))
-            self.info[ds.name] = {"sensor": ds.sensor, "encoder": ds.encoder, "task": ds.task,
-                                  "label": ds.label.name, "train_size": tr.n if tr else None,
-                                  "val_size": va.n if va else None, "image_size": list(size_hint),
-                                  "image_norm_from": src}
-            n_tr = f"{tr.n} train" if tr else ""
-            n_va = f"{va.n} val" if va else "no val"
-            log(f"dataset {ds.name}: sensor {ds.sensor} -> encoder {ds.encoder}, task {ds.task}, "
-                f"{', '.join(x for x in (n_tr, n_va) if x)}, images {size_hint[1]}x{size_hint[0]}, "
-                f"mean/std from {src}")
-
-    def _fallback_target(self, ds, known: dict):
-        """Zero-shot eval of a dataset the checkpoint never saw: the stats of a dataset with the same task."""
-        same = [(n, t) for n, t in known.items() if t.get("task") == ds.task]
-        if not same:
-            return None
-        enc = [(n, t) for n, t in same if t.get("encoder") == ds.encoder]
-        name, t = (enc or same)[0]
-        return {**t, "from": f"checkpoint ({name})"}
-
-    def meta(self) -> dict:
-        targets = {}
-        for ds in self.specs:
-            if ds.name in self.targets:
-                targets[ds.name] = {**self.targets[ds.name], "encoder": ds.encoder}
-        return {"image_norm": self.image_norm, "targets": targets, "datasets": self.info}
-
-
-def aug_jitter_on_loader(aug: dict, device_type: str) -> bool:
-    """Where colour jitter runs: in the loader (OpenCV, ~18x faster than batched torch on this CPU) or on
-    the training device (batched torch, the better place on a GPU)."""
-    if aug["jitter_on"] == "loader":
-        return True
-    if aug["jitter_on"] == "device":
-        return False
-    return device_type != "cuda"
-
-
-# ----------------------------------------------------------------------------------------------
 # optimisation pieces
 # ----------------------------------------------------------------------------------------------
 def lr_lambda(warmup: int, total: int, min_ratio: float):
@@ -218,15 +118,6 @@ def param_groups(model, lr: float, weight_decay: float, nontrunk_scale: float):
                            "name": f"{'trunk' if trunk else 'nontrunk'}_{'decay' if decay else 'nodecay'}"}
         groups[key]["params"].append(p)
     return [groups[k] for k in sorted(groups)]
-
-
-def task_loss(kind: str, out: dict, target):
-    if kind == "mae":
-        return out["loss"]
-    pred = out["pred"].float()
-    if kind == "cls":
-        return F.cross_entropy(pred, target)
-    return F.mse_loss(pred, target)
 
 
 def step_seed(seed: int, step: int, micro: int, rank: int) -> int:
@@ -416,25 +307,11 @@ class Trainer:
             return torch.autocast(self.device.type, dtype=torch.bfloat16)
         return contextlib.nullcontext()
 
-    def _inputs(self, batch, entry_list):
-        """uint8 batch -> model input on the device (colour jitter here when not done in the loader)."""
-        d = batch["dataset"]
-        name = self.cfg.datasets[d].name
-        norm = self.data.image_norm[name]
-        x = to_model_input(batch["images"], batch.get("jitter"), norm["mean"], norm["std"], self.device)
-        if "images2" in batch:
-            x = (x, to_model_input(batch["images2"], batch.get("jitter"), norm["mean"], norm["std"], self.device))
-        return x
-
-    def forward_loss(self, module, batch, entries):
+    def forward_loss(self, module, batch):
         ds = self.cfg.datasets[batch["dataset"]]
-        x = self._inputs(batch, entries)
-        target = batch.get("target")
-        if target is not None:
-            target = target.to(self.device, non_blocking=True)
-        with self._autocast():
-            out = module(x, encoder=ds.encoder, decoder=ds.task, mask_ratio=self.cfg.train["mask_ratio"])
-        return task_loss(ds.decoder["type"], out, target), out, x
+        loss, out, x, _ = tasks.forward_loss(module, batch, ds, self.data.image_norm[ds.name], self.device,
+                                             self.cfg.train["mask_ratio"], self._autocast())
+        return loss, out, x
 
     def _take(self, it):
         batch = next(it)
@@ -454,9 +331,8 @@ class Trainer:
 
     def train_state(self, step: int, sampler_state: dict) -> dict:
         return {"step": step, "optimizer": self.optimizer.state_dict(), "scheduler": self.scheduler.state_dict(),
-                "sampler": sampler_state, "world_size": self.dist.world, "seed": self.cfg.run["seed"],
+                "sampler": sampler_state, "world_size": self.dist.world,
                 "unfrozen": bool(self.frozen_parts) and not self.is_frozen_now(),
-                "rng": {"torch": torch.get_rng_state(), "numpy": np.random.get_state()},
                 "corrupt": self.corrupt}
 
     def is_frozen_now(self) -> bool:
@@ -511,7 +387,39 @@ class Trainer:
                     self.record(step, "val", r["dataset"], r["task"], k, float(v))
         if final:
             self.log(format_table(rows, title=f"evaluation at step {step} (val splits)"))
+        self._log_images(step)
         return rows
+
+    def _log_images(self, step: int, n: int = 4):
+        """TensorBoard images: this step's MAE grids (original | masked | reconstruction) and attention-rollout
+        panels (image | encoder | encoder+trunk) of the first n val images of each dataset."""
+        if self.tb is None:
+            return
+        from tacsim.t3.attention import attention_panels
+        from tacsim.t3.augment import Geometry, load_view, to_model_input
+
+        for png in sorted((self.run_dir / "recon").glob(f"step_{step:07d}_*.png")):
+            img = cv2.cvtColor(cv2.imread(str(png)), cv2.COLOR_BGR2RGB)
+            self.tb.add_image(f"recon/{png.stem[len(f'step_{step:07d}_'):]}", img, step, dataformats="HWC")
+        done = set()
+        was_training = self.model.training
+        self.model.eval()
+        for ds, entry in zip(self.cfg.datasets, self.data.val):
+            if entry is None or ds.name in done:
+                continue
+            done.add(ds.name)
+            rng = np.random.default_rng(0)
+            views = [load_view(entry.split.reader.image_bytes(i), entry.size_hint, Geometry(self.cfg.model["img_size"]), rng)
+                     for i in range(min(n, entry.split.n))]
+            views = [v for v in views if v is not None]
+            if not views:
+                continue
+            norm = self.data.image_norm[ds.name]
+            x = to_model_input(torch.from_numpy(np.stack(views)).permute(0, 3, 1, 2), None, norm["mean"], norm["std"],
+                               self.device)
+            panels = attention_panels(self.model, x, ds.encoder, norm["mean"], norm["std"])
+            self.tb.add_image(f"attention/{ds.name}", np.concatenate(list(panels), axis=0), step, dataformats="HWC")
+        self.model.train(was_training)
 
     def train_step(self, step: int, batches: list):
         """One optimizer step over len(batches) accumulated micro-batches -> (loss, [(dataset, loss)], grad norm)."""
@@ -522,7 +430,7 @@ class Trainer:
             torch.manual_seed(step_seed(self.cfg.run["seed"], step, micro, self.dist.rank))
             sync = micro == len(batches) - 1 or not self.dist.enabled
             with (contextlib.nullcontext() if sync else self.ddp.no_sync()):
-                loss, _, _ = self.forward_loss(self.ddp, batch, self.data.train)
+                loss, _, _ = self.forward_loss(self.ddp, batch)
                 (loss / len(batches)).backward()
             value = float(loss.detach())
             step_loss += value / len(batches)
@@ -609,6 +517,10 @@ class Trainer:
                          f"{self.corrupt[0]}")
             if rows is not None:
                 (self.run_dir / "eval.json").write_text(json.dumps(rows, indent=1))
+            if self.tb is not None:
+                self._csv_file.flush()
+                loss_curve(self.run_dir / "metrics.csv", self.run_dir / "loss_curve.png",
+                           f"{self.cfg.run['name']} ({t['phase']})")
             if finished and t.get("export_original"):
                 ckpt.export_original(self.model, self.run_dir / "final_original")
                 self.log(f"exported the original component layout to {self.run_dir / 'final_original'}")

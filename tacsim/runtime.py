@@ -1,5 +1,7 @@
 """Taichi initialisation and the torch device that goes with it (cuda when Taichi runs on cuda)."""
+import contextlib
 import os
+import sys
 
 _state = {"arch": None}
 
@@ -28,8 +30,11 @@ def ti_init():
     kw = {}
     if arch == "cpu" and os.environ.get("TACSIM_TI_THREADS"):
         kw["cpu_max_num_threads"] = int(os.environ["TACSIM_TI_THREADS"])  # generate's workers: one core each
-    ti.init(arch=ti.cuda if arch == "cuda" else ti.cpu, default_fp=ti.f32, log_level=ti.WARN,
-            offline_cache=True, random_seed=0, **kw)
+    # Taichi prints "[Taichi] Starting on arch=..." on stdout, which --json owns; on stderr it would be a second
+    # line beside every one-line error. The arch is runtime.device() / TACSIM_ARCH.
+    with stdout_silenced():
+        ti.init(arch=ti.cuda if arch == "cuda" else ti.cpu, default_fp=ti.f32, log_level=ti.WARN,
+                offline_cache=True, random_seed=0, **kw)
     if arch == "cpu":
         # torch's OpenMP workers spin after each op and starve Taichi's thread pool on a small machine:
         # measured 5-10x slower presses with 2 torch threads than with 1 beside Taichi on 2 cores.
@@ -38,6 +43,24 @@ def ti_init():
         torch.set_num_threads(int(os.environ.get("TACSIM_TORCH_THREADS", "1")))
     _state["arch"] = arch
     return arch
+
+
+@contextlib.contextmanager
+def stdout_silenced():
+    """Drop everything written to stdout meanwhile (Python prints and C/C++ writes to fd 1); stderr is kept."""
+    sys.stdout.flush()
+    with open(os.devnull, "w") as null, contextlib.redirect_stdout(null):
+        try:
+            saved = os.dup(1)
+        except OSError:  # no fd 1 (embedded use): the Python-level redirect only
+            yield
+            return
+        try:
+            os.dup2(null.fileno(), 1)
+            yield
+        finally:
+            os.dup2(saved, 1)
+            os.close(saved)
 
 
 def device():

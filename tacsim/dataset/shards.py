@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from tacsim.errors import UserError
+from tacsim.io import atomic_write, canonical_json, fsync_path, json_default, safe_name
 
 SPLITS = ("train", "val")
 MAX_SHARD_SIZE = 10_000  # FoTa's limit per shard
@@ -54,14 +55,6 @@ def assign_split(group_id, seed, val_fraction=0.2):
     return "val" if u < float(val_fraction) else "train"
 
 
-def canonical_json(obj, what):
-    """obj after a JSON round trip (tuples -> lists, ...); UserError naming `what` if it is not JSON data."""
-    try:
-        return json.loads(json.dumps(obj, allow_nan=False, sort_keys=True))
-    except (TypeError, ValueError) as e:
-        raise UserError(f"{what}: not JSON-serialisable with finite numbers ({e})") from None
-
-
 def differing_keys(old, new, prefix=""):
     """Dotted paths where two JSON trees differ."""
     if isinstance(old, dict) and isinstance(new, dict):
@@ -76,37 +69,7 @@ def differing_keys(old, new, prefix=""):
     return [] if old == new else [prefix.rstrip(".") or "(root)"]
 
 
-# --------------------------------------------------------------------------------------- atomic file writing
-def fsync_dir(path):
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
-def atomic_write(path, write):
-    """write(fileobj) into a temp file beside `path`, fsync, then os.replace: readers and a rerun after a
-    kill see either the old file or the complete new one, never a truncated one."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        with open(tmp, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    fsync_dir(path.parent)
-
-
+# ------------------------------------------------------------------------------------------------ shard files
 def tar_add(tar, name, data):
     info = tarfile.TarInfo(name)
     info.size = len(data)
@@ -136,7 +99,7 @@ class ShardSink:
         os.fsync(self.file.fileno())
         self.file.close()
         os.replace(self.tmp, self.path)
-        fsync_dir(self.path.parent)
+        fsync_path(self.path.parent)
 
 
 # -------------------------------------------------------------------------------------------- shard reading
@@ -147,6 +110,31 @@ def list_shards(split_dir):
         return []
     found = [(int(m.group(1)), p) for p in split_dir.iterdir() if (m := SHARD_RE.match(p.name))]
     return [p for _, p in sorted(found)]
+
+
+def split_key(member_name):
+    """(key, extension) of a tar member by webdataset's rule: the key is the path up to the first dot of the
+    basename, the extension the rest (lower-cased); (None, None) for a name without a dot."""
+    head, _, base = member_name.rpartition("/")
+    k, dot, ext = base.partition(".")
+    if not dot or not k:
+        return None, None
+    return (f"{head}/{k}" if head else k), ext.lower()
+
+
+def image_moments(jpg):
+    """Per-channel [pixels, sum, sum of squares] (RGB, 0-1 scale) of one encoded image, shape [3, 3]; the
+    dataset's img_norm is moments_to_stats of their sum."""
+    from PIL import Image
+
+    px = np.asarray(Image.open(io.BytesIO(jpg)).convert("RGB"), dtype=np.float64).reshape(-1, 3) / 255.0
+    return np.array([[len(px)] * 3, px.sum(0), (px * px).sum(0)])
+
+
+def moments_to_stats(acc):
+    """(mean, std) per channel from summed image_moments."""
+    mean = acc[1] / acc[0]
+    return mean, np.sqrt(np.maximum(acc[2] / acc[0] - mean * mean, 0.0))
 
 
 def iter_samples(shard_path):
@@ -208,9 +196,7 @@ class DatasetWriter:
     """
 
     def __init__(self, root, dataset_name, meta, shard_size=MAX_SHARD_SIZE, overwrite=False):
-        name = str(dataset_name)
-        if not name or name.startswith(".") or "/" in name or "\\" in name or name != name.strip():
-            raise UserError(f"dataset name {dataset_name!r}: must be a plain folder name (no '/', no leading dot)")
+        name = safe_name(dataset_name, "dataset name")  # it becomes a folder under --out
         if isinstance(shard_size, bool) or not isinstance(shard_size, int) or not 1 <= shard_size <= MAX_SHARD_SIZE:
             raise UserError(f"shard_size {shard_size!r}: allowed 1..{MAX_SHARD_SIZE}")
         self.name = name
@@ -218,6 +204,7 @@ class DatasetWriter:
         self.parts = self.dir / PARTS_DIR
         self.shard_size = shard_size
         self.run = {"meta": canonical_json(meta, f"{self.dir}: meta"), "shard_size": shard_size}
+        refuse_links(self.dir)
         if overwrite and self.dir.exists():
             self._remove_previous()
         self._open()
@@ -283,7 +270,7 @@ class DatasetWriter:
             if not isinstance(labels, dict):
                 raise ValueError(f"sample {key}: labels must be a dict")
             try:
-                text = json.dumps(labels, allow_nan=False, default=plain_json)
+                text = json.dumps(labels, allow_nan=False, default=json_default)
             except (TypeError, ValueError) as e:
                 raise ValueError(f"sample {key}: labels not JSON with finite numbers ({e})") from None
             encoded.append((key, split, bytes(jpg), text.encode()))
@@ -315,7 +302,7 @@ class DatasetWriter:
         background: optional uint8 [H, W, 3] RGB no-contact image (used by `tacsim flat-filter`).
         expected_chunks: when given, every id in range(expected_chunks) must be done. Returns the metadata."""
         from PIL import Image
-        from tqdm import tqdm
+        from tacsim.progress import tqdm
 
         extra = canonical_json(extra_meta or {}, f"{self.dir}: extra_meta")
         clash = RESERVED_META & set(extra)
@@ -349,10 +336,8 @@ class DatasetWriter:
                         raise ValueError(f"{self.dir}: duplicate sample key {key!r} (chunk {chunk_id})")
                     seen.add(key)
                     if split == "train" and index in stats_every:
-                        img = np.asarray(Image.open(io.BytesIO(jpg)).convert("RGB"), dtype=np.float64) / 255.0
-                        sizes.add(img.shape[:2])
-                        px = img.reshape(-1, 3)
-                        acc += [[len(px)] * 3, px.sum(0), (px * px).sum(0)]
+                        sizes.add(Image.open(io.BytesIO(jpg)).size[::-1])
+                        acc += image_moments(jpg)
                     index += 1
                     if sink is None:
                         sink = ShardSink(split_dir / f"data-{written:06d}.tar")
@@ -388,8 +373,7 @@ class DatasetWriter:
                 "splits": {s: {"count": counts[s], "shards": shards_per_split[s]} for s in SPLITS},
                 "shard_size": self.shard_size}
         if acc[0, 0] > 0:
-            mean = acc[1] / acc[0]
-            std = np.sqrt(np.maximum(acc[2] / acc[0] - mean * mean, 0.0))
+            mean, std = moments_to_stats(acc)
             meta["img_norm"] = {"mean": [round(float(v), 5) for v in mean], "std": [round(float(v), 5) for v in std],
                                 "images": len(stats_every), "split": "train", "scale": "RGB, 0-1 (ToTensor)",
                                 "sampling": f"evenly spaced over the split, up to {STATS_IMAGES}"}
@@ -414,13 +398,77 @@ class DatasetWriter:
         atomic_write(self.dir / BACKGROUND_FILE, lambda f: f.write(buf.getvalue()))
 
 
-def plain_json(value):
-    """json.dumps fallback: numpy scalars/arrays as plain numbers/lists."""
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    raise TypeError(f"{type(value).__name__} is not JSON data")
+def refuse_links(dataset_dir):
+    """UserError if the dataset folder, or anything in it, is a symbolic link: resuming or --overwrite deletes
+    and replaces files there, and must never do that through a link it did not make (to someone's data)."""
+    dataset_dir = Path(dataset_dir)
+    if dataset_dir.is_symlink():
+        raise UserError(f"{dataset_dir}: is a symbolic link; refusing to write or delete through it "
+                        f"(give the real folder as --out, or another --out)")
+    if not dataset_dir.is_dir():
+        return
+    for folder, dirs, files in os.walk(dataset_dir):  # walk does not descend into linked folders
+        for name in dirs + files:
+            if os.path.islink(os.path.join(folder, name)):
+                raise UserError(f"{os.path.join(folder, name)}: is a symbolic link inside a dataset folder; "
+                                f"refusing to write or delete through it (remove the link or use another --out)")
+
+
+class DatasetLock:
+    """An exclusive lock on OUT/<dataset> for one generating process: OUT/.<dataset>.lock, flock'ed, holding the
+    owner's pid. A second run on the same folder stops at once with "in use by pid N" instead of both writing.
+    The kernel drops the lock when the process dies (kill -9 included), so a stale file never blocks a rerun;
+    release() removes the file while still holding the lock, and a taker checks it locked the file that is
+    still at the path (else it retries), so two runs can never both hold it."""
+
+    def __init__(self, root, dataset_name):
+        import fcntl
+
+        name = safe_name(dataset_name, "dataset name")
+        self.path = Path(root) / f".{name}.lock"
+        self.fd = None
+        for _ in range(20):
+            try:
+                Path(root).mkdir(parents=True, exist_ok=True)
+                fd = os.open(self.path, os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0), 0o644)
+            except OSError as e:
+                raise UserError(f"{self.path}: cannot create the lock file for --out ({e.strerror or e})") from None
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                owner = os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
+                os.close(fd)
+                raise UserError(f"{Path(root) / name}: in use by pid {owner} (another tacsim generate writing the "
+                                f"same dataset); wait for it to finish or use another --out") from None
+            try:
+                same = os.fstat(fd).st_ino == os.stat(self.path, follow_symlinks=False).st_ino
+            except OSError:
+                same = False
+            if same:
+                os.ftruncate(fd, 0)
+                os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+                self.fd = fd
+                return
+            os.close(fd)  # the previous owner removed that file meanwhile: take the new one
+        raise UserError(f"{self.path}: could not take the lock (the file keeps changing)")
+
+    def release(self):
+        if self.fd is not None:
+            try:
+                self.path.unlink()  # while still locked, so no one can be holding the removed file
+            except OSError:
+                pass
+            os.close(self.fd)
+            self.fd = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.release()
+
+    def __getstate__(self):
+        raise TypeError("DatasetLock belongs to the process that took it")
 
 
 def is_finite_number(value):

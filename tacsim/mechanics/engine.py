@@ -7,6 +7,7 @@ import torch
 from tacsim.mechanics.contact import NO_PROBE, ContactSolver, Layer
 from tacsim.mechanics.friction import INTERFACES, Interface, solve_interface
 from tacsim.errors import UserError
+from tacsim.limits import check_finite, check_press_args, check_result
 
 @dataclass
 class PressResult:
@@ -127,11 +128,11 @@ def press(sensor, probe_z, force=None, depth=None, shear=(0.0, 0.0), tol=DEFAULT
     """
     if (force is None) == (depth is None):
         raise UserError("press: give exactly one of force (N) or depth (mm)")
+    check_press_args(sensor, force, depth, shear)  # finite numbers; a prescribed depth inside the gel
     target = force if force is not None else depth
     if not (math.isfinite(target) and target >= 0):
         raise UserError(f"press: {'force' if force is not None else 'depth'} must be a finite number >= 0, got {target}")
-    if not all(math.isfinite(float(v)) for v in (*shear, twist_deg)):
-        raise UserError(f"press: shear {tuple(shear)} and twist {twist_deg} must be finite numbers")
+    check_finite("press: twist (deg)", twist_deg)
     iface = interface_of(sensor, interface, mu)
     grid = sensor.grid
     probe_z = probe_z.to(grid.surface_z.device, torch.float32)
@@ -180,7 +181,7 @@ def press(sensor, probe_z, force=None, depth=None, shear=(0.0, 0.0), tol=DEFAULT
         probe_offset_mm=offset, iterations=sol.iterations, converged=sol.converged, interface=iface.kind)
     if tang is not None:
         _shear_labels(res, sol, tang, solver.dx, coarse_shape, stride, h0.shape)
-    return res
+    return check_result(sensor, res, force)
 
 
 def _centroid(sol, dx, shape):
