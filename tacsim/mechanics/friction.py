@@ -45,6 +45,16 @@ class ShearOperator:
 
     def __init__(self, conv):
         self.conv = conv
+        self._norms = {}
+
+    def norm(self, shape):
+        """Largest eigenvalue of the window operator, bounded by that of its circulant (zero-padded FFT) embedding:
+        the max over wave numbers of the 2x2 symbol's largest eigenvalue."""
+        if shape not in self._norms:
+            _, spec = self.conv._spec(tuple(shape), tuple(shape), ("xx", "xy", "yy"))
+            a, b, c = spec["xx"].abs(), spec["xy"].abs(), spec["yy"].abs()
+            self._norms[shape] = float((0.5 * (a + c) + torch.sqrt(0.25 * (a - c) ** 2 + b * b)).max())
+        return self._norms[shape]
 
     def __call__(self, qx, qy):
         shape, spec = self.conv._spec(tuple(qx.shape), tuple(qx.shape), ("xx", "xy", "yy"))
@@ -96,27 +106,13 @@ def _cg(op, bx, by, mask, x0, y0, tol, max_iter):
     return qx, qy, it
 
 
-def _largest_eigenvalue(op, mask, iters=20):
-    """Power iteration for the largest eigenvalue of T_q restricted to `mask` (deterministic start)."""
-    m = mask.float()
-    vx, vy = m.clone(), m * 0.5
-    lam = 0.0
-    for _ in range(iters):
-        ux, uy = op(vx, vy)
-        ux, uy = ux * m, uy * m
-        n = float(torch.sqrt((ux * ux + uy * uy).double().sum()))
-        lam = n / max(float(torch.sqrt((vx * vx + vy * vy).double().sum())), 1e-30)
-        vx, vy = ux / n, uy / n
-    return lam
-
-
 def _project(qx, qy, bound, contact):
     mag = torch.sqrt(qx * qx + qy * qy)
     s = torch.where(mag > bound, bound / torch.clamp(mag, min=1e-30), torch.ones_like(mag)) * contact
     return qx * s, qy * s
 
 
-def solve_tangential(op, p, bx, by, mu, tol=1e-4, max_cg=200, max_iter=3000, q0=None):
+def solve_tangential(op, p, bx, by, mu, tol=3e-4, max_cg=200, max_iter=3000, q0=None):
     """Tangential traction for pressure p (window), target displacements b = (bx, by) (shift minus the in-plane
     displacement from p) and friction bound mu (math.inf: no slip).
 
@@ -137,7 +133,7 @@ def solve_tangential(op, p, bx, by, mu, tol=1e-4, max_cg=200, max_iter=3000, q0=
         x0, y0, it0 = _cg(op, bx, by, contact, x0, y0, tol, max_cg)
     else:
         it0 = 0
-    L = _largest_eigenvalue(op, contact)
+    L = op.norm(tuple(p.shape))
     qx, qy = _project(x0, y0, bound, contact)
     yx, yy = qx, qy
     t = 1.0
