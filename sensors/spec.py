@@ -25,6 +25,8 @@ gel surface, x right in the image, y down in the image, z out of the gel towards
       solve_stride                 # contact solve on n x n blocks of cells, fine geometry kept (default 2)
       active_area_mm: [w, h]       # centred region the gantry may press (default: the whole footprint)
       force_range_N: [lo, hi]      # gantry force thresholds (default [0.3, 2.1])
+      interface                    # probe-gel contact: frictionless | no_slip | coulomb (default frictionless)
+      friction                     # Coulomb friction coefficient mu, > 0 (default 1.0; used by coulomb and --shear)
     camera:                        # pinhole at (0, 0, -distance_mm) looking along +z
       resolution: [H, W]           # image size in pixels, positive integers
       distance_mm                  # from the camera centre to the gel apex, > gel depth
@@ -107,6 +109,9 @@ class Mechanics(Schema):
     solve_stride: int = Field(2, ge=1, le=8, description="contact solve on n x n blocks of grid cells")
     active_area_mm: Optional[Pos2] = Field(None, description="gantry area [w, h]")
     force_range_N: Pos2 = Field([0.3, 2.1], description="gantry force range [lo, hi]")
+    interface: Literal["frictionless", "no_slip", "coulomb"] = Field("frictionless",
+                                                                    description="probe-gel contact interface")
+    friction: float = Field(1.0, gt=0.0, le=100.0, description="Coulomb friction coefficient")
 
 
 class Camera(Schema):

@@ -124,3 +124,41 @@ def test_interface_from_spec_and_bad_values():
         press(s, probe, force=0.3, interface="coulomb", mu=-1)
     with pytest.raises(UserError, match="finite"):
         press(s, probe, force=0.3, shear=(math.nan, 0))
+
+
+def test_generate_shear_sequences_reach_gross_slip(tmp_path):
+    """`tacsim generate --shear N`: each press is followed by N frames of rising shift that end in gross slip, with
+    the shear force rising to mu x the normal force; markers follow the gel (the image changes frame to frame)."""
+    import json
+    import tarfile
+    from pathlib import Path
+
+    import yaml
+
+    from tacsim.cli import main as tacsim
+
+    repo = Path(__file__).resolve().parents[1]
+    spec = yaml.safe_load((repo / "sensors/specs/mini.yaml").read_text())
+    spec["name"] = "mini_small"
+    spec["mechanics"]["dx_mm"] = 0.24
+    spec["camera"]["resolution"] = [60, 80]
+    path = tmp_path / "mini_small.yaml"
+    path.write_text(yaml.safe_dump(spec))
+    out = tmp_path / "data"
+    assert tacsim(["generate", "--sensor", str(path), "--probes", "2", "-n", "12", "--out", str(out), "--seed", "1",
+                   "--shear", "5", "--friction", "0.8", "--val-fraction", "0"]) == 0
+    labels = []
+    for tar in sorted((out / "cnc_mini_small").rglob("*.tar")):
+        with tarfile.open(tar) as t:
+            labels += [json.load(t.extractfile(m)) for m in t.getmembers() if m.name.endswith(".json")]
+    by_seq = {}
+    for lab in labels:
+        by_seq.setdefault(lab["sequence"], []).append(lab)
+    assert len(by_seq) == 2
+    for seq in by_seq.values():
+        seq.sort(key=lambda lab: lab["frame"])
+        assert len(seq) == 6 and "slip_state" not in seq[0]
+        shear = [math.hypot(lab["shear_x_N"], lab["shear_y_N"]) for lab in seq[1:]]
+        assert all(a < b + 1e-9 for a, b in zip(shear, shear[1:]))
+        assert seq[1]["slip_state"] in ("stick", "partial") and seq[-1]["slip_state"] == "gross"
+        assert abs(shear[-1] / (0.8 * seq[-1]["force_N"]) - 1) < 0.01

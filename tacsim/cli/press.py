@@ -18,7 +18,12 @@ def add_arguments(p):
     p.add_argument("--y", type=float, default=0.0, help="probe position in the sensor frame (mm)")
     p.add_argument("--rot", type=float, default=0.0, help="probe rotation about the sensor's z axis (degrees)")
     p.add_argument("--shear", type=float, nargs=2, default=(0.0, 0.0), metavar=("SX", "SY"),
-                   help="tangential probe displacement after loading, full stick (mm)")
+                   help="tangential probe displacement after loading (mm); stick/slip per --interface")
+    p.add_argument("--twist", type=float, default=0.0, help="probe rotation about z after loading (degrees)")
+    p.add_argument("--interface", choices=("frictionless", "no_slip", "coulomb"), default=None,
+                   help="probe-gel contact (default: the spec's mechanics.interface); frictionless carries a "
+                        "shear/twist under full stick")
+    p.add_argument("--friction", type=float, default=None, help="Coulomb friction coefficient (default: the spec's)")
     p.add_argument("--units", default="mm", help="units of a mesh file given as --probe (mm, cm, m, in)")
     p.add_argument("--seed", type=int, default=0, help="camera-noise seed")
     p.add_argument("--no-noise", action="store_true", help="render without camera noise")
@@ -71,7 +76,9 @@ def run(args):
     sensor = load_sensor(args.sensor)
     t0 = time.perf_counter()
     probe_z = probe_heightfield(sensor, args.probe, args.x, args.y, args.rot, args.units)
-    res = press(sensor, probe_z, force=args.force, depth=args.depth, shear=tuple(args.shear))
+    res = press(sensor, probe_z, force=args.force, depth=args.depth, shear=tuple(args.shear),
+                interface=getattr(args, "interface", None), mu=getattr(args, "friction", None),
+                twist_deg=getattr(args, "twist", 0.0))
     t1 = time.perf_counter()
     img = sensor.render(res, rng=np.random.default_rng(args.seed), noise=not args.no_noise)
     t2 = time.perf_counter()
@@ -80,6 +87,8 @@ def run(args):
            "force_N": res.force_N, "depth_mm": res.depth_mm, "contact_area_mm2": res.contact_area_mm2,
            "max_pressure_kPa": res.max_pressure_kPa, "contact": res.force_N > 0,
            **label_fields(sensor, res.depth_mm), "converged": res.converged, "iterations": res.iterations,
+           "interface": res.interface, "shear_force_N": list(res.shear_force_N),
+           "twist_torque_Nmm": res.twist_torque_Nmm, "stick_ratio": res.stick_ratio, "slip_state": res.slip_state,
            "mechanics_ms": round((t1 - t0) * 1e3, 2), "optics_ms": round((t2 - t1) * 1e3, 2),
            "image": os.path.abspath(args.out)}
     if out["strain_warning"]:

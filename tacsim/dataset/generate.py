@@ -39,6 +39,10 @@ def add_arguments(p):
     g.add_argument("--no-contact", type=float, default=0.0, help="share of no-contact frames (has_contact false)")
     g.add_argument("--no-rotate", action="store_true", help="keep the probe's in-plane angle at 0")
     g.add_argument("--force-range", type=float, nargs=2, metavar=("LO", "HI"), help="override the spec's range (N)")
+    g.add_argument("--shear", type=int, default=0, metavar="N", help="N frames after each threshold: the probe "
+                   "shifts sideways (Coulomb friction) from stick through partial slip to gross slip")
+    g.add_argument("--friction", type=float, default=None, metavar="MU",
+                   help="friction coefficient of --shear frames (default: the spec's mechanics.friction, else 1)")
     f = p.add_argument_group("franka")
     f.add_argument("--tools", nargs="+", default=["screwdriver"], help="tool object names (tacsim.probes)")
     f.add_argument("--init-poses", type=int, nargs="+", default=[0], help="initial grasp variants")
@@ -57,7 +61,8 @@ class GantryJob:
         self.sensor_name = sensor_name
         self.params = GantryParams(n_probes=args.probes, force_range_N=tuple(args.force_range) if args.force_range
                                    else None, approach_frames=args.approach_frames,
-                                   no_contact_fraction=args.no_contact, rotate=not args.no_rotate, seed=args.seed)
+                                   no_contact_fraction=args.no_contact, rotate=not args.no_rotate, seed=args.seed,
+                                   shear_frames=getattr(args, "shear", 0), friction=getattr(args, "friction", None))
         self._gantry = None
 
     def setup(self):

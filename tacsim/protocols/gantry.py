@@ -41,9 +41,18 @@ LABEL_SCHEMA = {
         "strain_warning": _key("bool", "strain above tacsim.limits.STRAIN_WARN: beyond small-strain elasticity"),
         "sensor": _key("string", "sensor name"),
         "sequence": _key("integer", "press sequence id (the train/val split is by sequence)"),
-        "frame": _key("integer", "frame index within the sequence (the last one is at the force threshold)"),
+        "frame": _key("integer", "frame index within the sequence (the last one is at the force threshold, or "
+                                 "with --shear the last shear frame)"),
+        "shift_mm": _key("number", "--shear: tangential probe displacement after reaching the threshold (mm)"),
+        "shear_dir_deg": _key("number", "--shear: direction of the tangential displacement in the sensor frame (deg)"),
+        "shear_x_N": _key("number", "--shear: tangential force on the gel along x (N)"),
+        "shear_y_N": _key("number", "--shear: tangential force on the gel along y (N)"),
+        "stick_ratio": _key("number", "--shear: stick area / contact area"),
+        "slip_state": _key("string", "--shear: stick | partial | gross (slip)"),
     },
 }
+
+SHEAR_OVERSHOOT = 1.25  # last shear frame: this times the half-space Mindlin shift to gross slip (a layer needs less)
 
 
 @dataclass
@@ -56,6 +65,8 @@ class GantryParams:
     rotate: bool = True               # draw an in-plane probe rotation
     edge_margin_mm: float = 0.0       # keep the probe axis this far inside the active area
     seed: int = 0
+    shear_frames: int = 0             # frames of rising tangential shift after the threshold, up to gross slip
+    friction: float = None            # Coulomb mu of the shear frames (None: the spec's mechanics.friction, else 1)
 
     def validate(self, n_available):
         if not 1 <= self.n_probes <= n_available:
@@ -64,6 +75,10 @@ class GantryParams:
             raise UserError(f"--approach-frames {self.approach_frames}: must be >= 0")
         if not 0.0 <= self.no_contact_fraction < 1.0:
             raise UserError(f"--no-contact {self.no_contact_fraction}: must be in [0, 1)")
+        if self.shear_frames < 0:
+            raise UserError(f"--shear {self.shear_frames}: must be >= 0 (frames)")
+        if self.friction is not None and not 0 < self.friction < 100:
+            raise UserError(f"--friction {self.friction}: allowed: a friction coefficient in (0, 100)")
         if self.force_range_N is not None:
             lo, hi = self.force_range_N
             if not 0 < lo <= hi:
@@ -135,7 +150,34 @@ class Gantry:
                           contact_area_mm2=res.contact_area_mm2, max_pressure_kPa=res.max_pressure_kPa,
                           has_contact=res.force_N > 0, frame=frame, **label_fields(self.sensor, res.depth_mm))
             yield self.sensor.render(res, rng=noise_rng), labels
+        yield from self._shear_frames(pl, probe_z, res, base, noise_rng)
+
+    def _shear_frames(self, pl, probe_z, res, base, noise_rng):
+        """At the threshold force, shift the probe tangentially in even steps (direction drawn per sequence) until
+        past the shift that gross slip needs on a half-space (Mindlin: 3 mu P (2 - nu) / (16 G a)): the frames go
+        stick -> partial slip -> gross slip, with a Coulomb interface."""
+        from tacsim.mechanics.engine import interface_of, press
+
+        n = self.params.shear_frames
+        if n == 0 or res.force_N <= 0:
+            return
+        mu = self.params.friction if self.params.friction is not None else interface_of(self.sensor, "coulomb").mu
+        gel = self.sensor.gel
+        G = gel.E_MPa / (2 * (1 + gel.nu))
+        a = max(np.sqrt(res.contact_area_mm2 / np.pi), self.sensor.grid.dx_mm)
+        gross = 3 * mu * res.force_N * (2 - gel.nu) / (16 * G * a)
+        direction = float(np.random.default_rng([self.params.seed, pl.sequence, 2]).uniform(0.0, 360.0))
+        c, s = np.cos(np.radians(direction)), np.sin(np.radians(direction))
+        for k in range(1, n + 1):
+            shift = SHEAR_OVERSHOOT * gross * k / n
+            r = press(self.sensor, probe_z, force=pl.force, shear=(shift * c, shift * s), interface="coulomb", mu=mu)
+            labels = dict(base, z_mm=-r.probe_offset_mm, force_N=r.force_N, depth_mm=r.depth_mm,
+                          contact_area_mm2=r.contact_area_mm2, max_pressure_kPa=r.max_pressure_kPa,
+                          has_contact=r.force_N > 0, frame=self.params.approach_frames + k, shift_mm=shift,
+                          shear_dir_deg=direction, shear_x_N=r.shear_force_N[0], shear_y_N=r.shear_force_N[1],
+                          stick_ratio=r.stick_ratio, slip_state=r.slip_state, **label_fields(self.sensor, r.depth_mm))
+            yield self.sensor.render(r, rng=noise_rng), labels
 
     @property
     def frames_per_sequence(self):
-        return self.params.approach_frames + 1
+        return self.params.approach_frames + 1 + self.params.shear_frames
