@@ -159,7 +159,8 @@ def test_block_solve_matches_full_grid_and_keeps_fine_texture(spec, depth_tol):
     block = press(s, probe, force=2.0, stride=2)
     assert abs(block.force_N / full.force_N - 1) < 1e-3
     assert abs(block.depth_mm / full.depth_mm - 1) < depth_tol
-    assert abs(block.contact_area_mm2 / full.contact_area_mm2 - 1) < 0.08
+    # the block solve's contact area is low (measured: -3.3% sphere, -2.9% cylinder, -1.2% dimples; README)
+    assert -0.05 < block.contact_area_mm2 / full.contact_area_mm2 - 1 < 0.005
     # the dimples (0.25 mm, 5 cells) still show in the deformed surface: it follows the probe where touching
     gap = block.probe_z - block.surface_z
     assert float(gap[block.contact].abs().max()) < 1e-3

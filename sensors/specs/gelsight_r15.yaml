@@ -10,7 +10,7 @@ gel:
   width_mm: 18.88                # taxim: 640 px x 0.0295 mm/px (the gel fills the image)
   height_mm: 14.16               # taxim: 480 px x 0.0295 mm/px
   thickness_mm: 4.0              # estimate
-  E_MPa: 0.3                     # estimate (typical GelSight silicone; E* ~ 0.3 MPa in CONTACT_NOTES)
+  E_MPa: 0.23                    # estimate: E* = E / (1 - nu^2) = 0.3 MPa, the typical GelSight figure (CONTACT_NOTES)
   nu: 0.48                       # estimate: nearly incompressible silicone
 mechanics:
   dx_mm: 0.059                   # choice: 2 image pixels per cell, 320 x 240 grid

@@ -9,7 +9,7 @@ gel:
   width_mm: 19.2                 # estimate: the gel is a little larger than the 18.88 mm the camera sees
   height_mm: 14.4                # estimate: a little larger than the 14.16 mm seen (taxim: 480 px x 0.0295)
   thickness_mm: 3.0              # estimate (no published figure found)
-  E_MPa: 0.6                     # estimate: stiffer than the ~0.3 MPa GelSight gels (T3 paper: higher stiffness)
+  E_MPa: 0.6                     # estimate: E* = 0.78 MPa, 2.6x the GelSight E* ~ 0.3 MPa (T3 paper: higher stiffness)
   nu: 0.48                       # estimate: nearly incompressible silicone
 mechanics:
   dx_mm: 0.06                    # choice: 320 x 240 grid

@@ -168,7 +168,7 @@ def press(sensor, probe_z, force=None, depth=None, shear=(0.0, 0.0), tol=DEFAULT
         surf = torch.minimum(grid.surface_z - uz, final_probe)
         uz = torch.where(grid.gel_mask, grid.surface_z - surf, uz)
         touching = grid.gel_mask & (final_probe <= surf + 1e-4)
-        p = pc.repeat_interleave(stride, 0).repeat_interleave(stride, 1)[: h0.shape[0], : h0.shape[1]] * touching
+        p = upsample(pc, stride, h0.shape).clamp(min=0) * touching
         total = float(p.double().sum())
         if total > 0:
             p = p * (sol.force / (total * grid.dx_mm ** 2))
