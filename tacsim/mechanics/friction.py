@@ -56,14 +56,21 @@ class ShearOperator:
             self._norms[shape] = float((0.5 * (a + c) + torch.sqrt(0.25 * (a - c) ** 2 + b * b)).max())
         return self._norms[shape]
 
+    def _matrix(self, shape):
+        """The 2x2 spectral matrix [[xx, xy], [xy, yy]] of the window (one batched FFT pair per application)."""
+        key = ("m", shape)
+        if key not in self._norms:
+            fshape, spec = self.conv._spec(shape, shape, ("xx", "xy", "yy"))
+            m = torch.stack([torch.stack([spec["xx"], spec["xy"]]), torch.stack([spec["xy"], spec["yy"]])])
+            self._norms[key] = (fshape, m)
+        return self._norms[key]
+
     def __call__(self, qx, qy):
-        shape, spec = self.conv._spec(tuple(qx.shape), tuple(qx.shape), ("xx", "xy", "yy"))
-        QX = torch.fft.rfft2(qx, s=shape)
-        QY = torch.fft.rfft2(qy, s=shape)
         wy, wx = qx.shape
-        ux = torch.fft.irfft2(QX * spec["xx"] + QY * spec["xy"], s=shape)[:wy, :wx]
-        uy = torch.fft.irfft2(QX * spec["xy"] + QY * spec["yy"], s=shape)[:wy, :wx]
-        return ux, uy
+        fshape, m = self._matrix((wy, wx))
+        Q = torch.fft.rfft2(torch.stack([qx, qy]), s=fshape)
+        u = torch.fft.irfft2((m * Q[None]).sum(1), s=fshape)[:, :wy, :wx]
+        return u[0], u[1]
 
     def pressure_in_plane(self, p):
         shape, spec = self.conv._spec(tuple(p.shape), tuple(p.shape), ("x", "y"))
