@@ -53,6 +53,10 @@ def add_arguments(p):
     g.add_argument("--units", default="mm", help="units of mesh files given with --probe (mm, cm, m, in)")
     g.add_argument("--depth-range", type=float, nargs=2, metavar=("LO", "HI"),
                    help="depth-controlled presses, depth from first touch uniform in [LO, HI] mm (instead of forces)")
+    g.add_argument("--shear", type=int, default=0, metavar="N", help="N frames after each threshold: the probe "
+                   "shifts sideways (Coulomb friction) from stick through partial slip to gross slip")
+    g.add_argument("--friction", type=float, default=None, metavar="MU",
+                   help="friction coefficient of --shear frames (default: the spec's mechanics.friction, else 1)")
     f = p.add_argument_group("franka")
     f.add_argument("--tools", nargs="+", default=["screwdriver"], help="tool object names (tacsim.probes)")
     f.add_argument("--init-poses", type=int, nargs="+", default=[0], help="initial grasp variants")

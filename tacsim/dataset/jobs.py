@@ -37,6 +37,8 @@ class GenerateParams:
     probe: tuple | None = None       # --probe specs (shapes, library probes, mesh files); None: the first `probes`
     units: str = "mm"                # units of mesh files in `probe`
     depth_range: tuple | None = None  # depth-controlled presses (mm) instead of forces
+    shear: int = 0                   # frames of rising tangential shift after each threshold (to gross slip)
+    friction: float | None = None    # Coulomb mu of those frames (None: the spec's mechanics.friction)
     # franka
     tools: tuple = ("screwdriver",)
     init_poses: tuple = (0,)
@@ -52,6 +54,7 @@ class GenerateParams:
                    rotate=not args.no_rotate, force_range=tuple(args.force_range) if args.force_range else None,
                    probe=tuple(args.probe) if args.probe else None, units=args.units,
                    depth_range=tuple(args.depth_range) if args.depth_range else None,
+                   shear=args.shear, friction=args.friction,
                    tools=tuple(args.tools), init_poses=tuple(args.init_poses), steps=args.steps,
                    grip_force=args.grip_force)
 
@@ -63,7 +66,8 @@ class GenerateParams:
         from tacsim.limits import check_finite
 
         for opt, value in (("--val-fraction", self.val_fraction), ("--no-contact", self.no_contact),
-                           ("--grip-force", self.grip_force), *(("--force-range", v) for v in self.force_range or ())):
+                           ("--grip-force", self.grip_force), ("--friction", self.friction),
+                           *(("--force-range", v) for v in self.force_range or ())):
             if value is not None:
                 check_finite(opt, value)
         if self.grip_force is not None and self.grip_force <= 0:
@@ -135,7 +139,8 @@ class GantryJob(Job):
         probes = probes_from_args(list(p.probe), p.units) if p.probe else None
         self.gantry_params = GantryParams(n_probes=len(probes) if probes else p.probes, force_range_N=p.force_range,
                                           depth_range_mm=p.depth_range, approach_frames=p.approach_frames,
-                                          no_contact_fraction=p.no_contact, rotate=p.rotate, seed=p.seed)
+                                          no_contact_fraction=p.no_contact, rotate=p.rotate, seed=p.seed,
+                                          shear_frames=p.shear, friction=p.friction)
         self.gantry = g = Gantry(self.sensor, probes or gantry_probes(), self.gantry_params)
         n_seq, total = 0, 0  # sequences until the frame count is reached (placements draw, nothing simulated)
         while total < p.frames:
