@@ -9,7 +9,9 @@ half only; the table scores the odd half. Rendered side by side for each held-ou
   parametric  the built-in spec's LED model (its LEDs were least-squared on the same training half earlier)
               on the same press fields
   taxim       taxim's own renderer (jax backend, shadows on) of a 2 mm sphere at the labelled centre, its press
-              depth = k * a^2 / (2 R) with k chosen on the training half. NB: taxim's bundled polynomial table
+              depth = k * a^2 / (2 R) with k chosen on the training half, put on the real frame as
+              f0 + (render - taxim's own no-contact render) (as tacsim does; the Mini's own background is ~18
+              grey levels off the data pack's f0, which alone costs its raw render ~18 in every metric). NB: taxim's bundled polynomial table
               was calibrated by its authors on all of these presses, the held-out ones included.
 Metrics (0..255 RGB): SSIM (Gaussian window sigma 1.5, Wang et al. constants), PSNR, L1, MSE on the box of
 +-2 contact radii around each press (the rest of the frame is the same real background for all three), the
@@ -68,6 +70,11 @@ class TaximRender:
 
         self.sim = Taxim(calib_folder=taxim_calib_dir(calib), backend="jax")
         self.pixmm = self.sim.sensor_params.pixmm
+        # taxim's own no-contact image (its processed background; for the Mini set it is ~18 grey levels off
+        # the data pack's f0): its press images are used as f0 + (press - own background), like tacsim's
+        far = np.full((self.sim.height, self.sim.width), 10.0, dtype=np.float32)
+        self.own_bg = np.asarray(self.sim.render(far, with_shadow=True)) * 255
+        self.frame = None
 
     def __call__(self, centre, radius_px, factor):
         H, W = self.sim.height, self.sim.width
@@ -76,7 +83,8 @@ class TaximRender:
         q = R ** 2 - (u - centre[0]) ** 2 - (v - centre[1]) ** 2
         hm = np.where(q > 0, (R - np.sqrt(np.maximum(q, 0))) * self.pixmm, 10.0).astype(np.float32)
         depth = factor * (radius_px * self.pixmm) ** 2 / (2 * BALL_RADIUS_MM)
-        return np.clip(np.asarray(self.sim.render(hm, with_shadow=True, press_depth=depth)) * 255, 0, 255)
+        img = np.asarray(self.sim.render(hm, with_shadow=True, press_depth=depth)) * 255
+        return np.clip(img if self.frame is None else self.frame + img - self.own_bg, 0, 255)
 
 
 def summarise(rows):
@@ -111,6 +119,7 @@ def main(argv=None):
         if not args.no_taxim:
             t1 = time.time()
             tx = TaximRender(calib)
+            tx.frame = presses.frame
             fit_idx = train[:args.taxim_fit_presses]
             err = {f: np.mean([metrics(tx(presses.centres[k], presses.radii[k], f), presses.images[k], presses.frame,
                                        presses.centres[k], presses.radii[k])["disk_mae"] for k in fit_idx])

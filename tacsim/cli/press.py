@@ -8,9 +8,9 @@ import time
 
 def add_arguments(p):
     p.add_argument("--sensor", required=True, help="built-in sensor name or path to a sensor spec .yaml")
-    p.add_argument("--probe", default="sphere:r=2",
-                   help="analytic shape (sphere:r=2, cylinder:r=3,l=10, punch:r=2, cone:r=3,angle=60, edge:l=10, "
-                        "paraboloid:r=6, dimples:r=4), a probe of the library (name or obj_idx) or a mesh file")
+    from tacsim.probes.library import PROBE_FORMS
+
+    p.add_argument("--probe", default="sphere:r=2", help=PROBE_FORMS.replace("%", "%%") + " (default: sphere:r=2)")
     g = p.add_mutually_exclusive_group(required=True)
     g.add_argument("--depth", type=float, help="indentation depth from first touch (mm)")
     g.add_argument("--force", type=float, help="target normal force (N)")
@@ -18,7 +18,12 @@ def add_arguments(p):
     p.add_argument("--y", type=float, default=0.0, help="probe position in the sensor frame (mm)")
     p.add_argument("--rot", type=float, default=0.0, help="probe rotation about the sensor's z axis (degrees)")
     p.add_argument("--shear", type=float, nargs=2, default=(0.0, 0.0), metavar=("SX", "SY"),
-                   help="tangential probe displacement after loading, full stick (mm)")
+                   help="tangential probe displacement after loading (mm); stick/slip per --interface")
+    p.add_argument("--twist", type=float, default=0.0, help="probe rotation about z after loading (degrees)")
+    p.add_argument("--interface", choices=("frictionless", "no_slip", "coulomb"), default=None,
+                   help="probe-gel contact (default: the spec's mechanics.interface); frictionless carries a "
+                        "shear/twist under full stick")
+    p.add_argument("--friction", type=float, default=None, help="Coulomb friction coefficient (default: the spec's)")
     p.add_argument("--units", default="mm", help="units of a mesh file given as --probe (mm, cm, m, in)")
     p.add_argument("--seed", type=int, default=0, help="camera-noise seed")
     p.add_argument("--no-noise", action="store_true", help="render without camera noise")
@@ -27,25 +32,15 @@ def add_arguments(p):
 
 
 def probe_heightfield(sensor, probe, x=0.0, y=0.0, rot=0.0, units="mm"):
-    """Underside height field of an analytic shape spec, a library probe (name or index) or a mesh file."""
+    """Underside height field of a --probe (tacsim.probes.PROBE_FORMS: analytic shape, gantry:/tool: probe,
+    mesh file)."""
     from tacsim.mechanics import shapes
-    from tacsim.errors import UserError
+    from tacsim.probes import raster, resolve_probe
 
-    name = probe.partition(":")[0]
-    if name in shapes.SHAPES:
-        return shapes.heightfield(sensor.grid, probe, x=x, y=y, rot=rot)
-    from tacsim.probes import raster
-    from tacsim import probes as library
-
-    if os.path.splitext(probe)[1].lower() in (".stl", ".obj", ".ply", ".off", ".glb"):
-        mesh = library.load_mesh(probe, units=units)
-    else:
-        try:
-            mesh = library.get_probe(int(probe) if probe.isdigit() else probe).mesh
-        except UserError as e:
-            raise UserError(f"--probe {probe!r}: not an analytic shape ({', '.join(shapes.SHAPES)}), "
-                            f"and not a library probe: {e}") from None
-    return raster.heightfield(sensor.grid, mesh, raster.pose_matrix(x=x, y=y, yaw_deg=rot))
+    kind, value = resolve_probe(probe, units=units)
+    if kind == "shape":
+        return shapes.heightfield(sensor.grid, value, x=x, y=y, rot=rot)
+    return raster.heightfield(sensor.grid, value.mesh, raster.pose_matrix(x=x, y=y, yaw_deg=rot))
 
 
 def run(args):
@@ -71,7 +66,9 @@ def run(args):
     sensor = load_sensor(args.sensor)
     t0 = time.perf_counter()
     probe_z = probe_heightfield(sensor, args.probe, args.x, args.y, args.rot, args.units)
-    res = press(sensor, probe_z, force=args.force, depth=args.depth, shear=tuple(args.shear))
+    res = press(sensor, probe_z, force=args.force, depth=args.depth, shear=tuple(args.shear),
+                interface=getattr(args, "interface", None), mu=getattr(args, "friction", None),
+                twist_deg=getattr(args, "twist", 0.0))
     t1 = time.perf_counter()
     img = sensor.render(res, rng=np.random.default_rng(args.seed), noise=not args.no_noise)
     t2 = time.perf_counter()
@@ -80,6 +77,8 @@ def run(args):
            "force_N": res.force_N, "depth_mm": res.depth_mm, "contact_area_mm2": res.contact_area_mm2,
            "max_pressure_kPa": res.max_pressure_kPa, "contact": res.force_N > 0,
            **label_fields(sensor, res.depth_mm), "converged": res.converged, "iterations": res.iterations,
+           "interface": res.interface, "shear_force_N": list(res.shear_force_N),
+           "twist_torque_Nmm": res.twist_torque_Nmm, "stick_ratio": res.stick_ratio, "slip_state": res.slip_state,
            "mechanics_ms": round((t1 - t0) * 1e3, 2), "optics_ms": round((t2 - t1) * 1e3, 2),
            "image": os.path.abspath(args.out)}
     if out["strain_warning"]:
