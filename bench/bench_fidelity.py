@@ -9,9 +9,9 @@ half only; the table scores the odd half. Rendered side by side for each held-ou
   parametric  the built-in spec's LED model (its LEDs were least-squared on the same training half earlier)
               on the same press fields
   taxim       taxim's own renderer (jax backend, shadows on) of a 2 mm sphere at the labelled centre, its press
-              depth = k * a^2 / (2 R) with k chosen on the training half, put on the real frame as
-              f0 + (render - taxim's own no-contact render) (as tacsim does; the Mini's own background is ~18
-              grey levels off the data pack's f0, which alone costs its raw render ~18 in every metric). NB: taxim's bundled polynomial table
+              depth = k * a^2 / (2 R), and either its raw image or its change put on the real frame,
+              f0 + (render - taxim's own no-contact render) (the Mini's own background is ~18 grey levels off
+              the data pack's f0), k and the variant chosen by the contact-disk MAE on training presses. NB: taxim's bundled polynomial table
               was calibrated by its authors on all of these presses, the held-out ones included.
 Metrics (0..255 RGB): SSIM (Gaussian window sigma 1.5, Wang et al. constants), PSNR, L1, MSE on the box of
 +-2 contact radii around each press (the rest of the frame is the same real background for all three), the
@@ -84,7 +84,7 @@ class TaximRender:
         hm = np.where(q > 0, (R - np.sqrt(np.maximum(q, 0))) * self.pixmm, 10.0).astype(np.float32)
         depth = factor * (radius_px * self.pixmm) ** 2 / (2 * BALL_RADIUS_MM)
         img = np.asarray(self.sim.render(hm, with_shadow=True, press_depth=depth)) * 255
-        return np.clip(img if self.frame is None else self.frame + img - self.own_bg, 0, 255)
+        return {"raw": np.clip(img, 0, 255), "on f0": np.clip(self.frame + img - self.own_bg, 0, 255)}
 
 
 def summarise(rows):
@@ -121,11 +121,15 @@ def main(argv=None):
             tx = TaximRender(calib)
             tx.frame = presses.frame
             fit_idx = train[:args.taxim_fit_presses]
-            err = {f: np.mean([metrics(tx(presses.centres[k], presses.radii[k], f), presses.images[k], presses.frame,
-                                       presses.centres[k], presses.radii[k])["disk_mae"] for k in fit_idx])
-                   for f in TAXIM_DEPTH_FACTORS}
+            err = {}
+            for f in TAXIM_DEPTH_FACTORS:
+                imgs = [tx(presses.centres[k], presses.radii[k], f) for k in fit_idx]
+                for mode in ("raw", "on f0"):
+                    err[(f, mode)] = np.mean([metrics(im[mode], presses.images[k], presses.frame, presses.centres[k],
+                                                      presses.radii[k])["disk_mae"] for im, k in zip(imgs, fit_idx)])
             best = min(err, key=err.get)
-            renders[f"taxim (depth x{best})"] = [tx(presses.centres[k], presses.radii[k], best) for k in test]
+            renders[f"taxim (depth x{best[0]}, {best[1]})"] = [tx(presses.centres[k], presses.radii[k], best[0])[best[1]]
+                                                              for k in test]
             print(f"  {spec_name}: taxim depth factor {best} (training MAE {err[best]:.2f}), "
                   f"{time.time() - t1:.0f} s", file=sys.stderr)
         for label, imgs in renders.items():

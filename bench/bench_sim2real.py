@@ -1,0 +1,203 @@
+"""Sim-to-real: does a model trained on tacsim frames localise a ball on a *real* sensor?
+
+Real data: taxim's real GelSight R1.5 presses (48 frames of a 2 mm-radius ball at labelled pixel centres; MIT
+licence), or the Mini's (24). The even half is the real training set (and the calibration set), the odd half the
+held-out real test set. Label: the contact centre in the sensor frame (x_mm, y_mm), from the labelled pixel
+centre through the camera model. Arms, all T3-tiny (`build_t3` through the project's trainer: `t3 finetune`,
+from scratch, a 2-output regression head `label: {keys: [x_mm, y_mm], kind: reg}`), scored by `t3 eval` on the
+real test half:
+  tacsim            frames of `tacsim generate` with the spec `tacsim calibrate` fitted on the real training half
+                    (a 2 mm sphere at random places, depths spanning the fitted calibration depths)
+  tacsim+randomize  the same with `--randomize`
+  real              the real training half only (imported into the FoTa layout by `import_presses` below)
+  mixed             one config, both datasets (tacsim and real training half)
+beside two baselines: the mean of the real training labels, and the centroid of the blurred difference image
+(real - no-contact frame) mapped through the camera.
+
+    python bench/bench_sim2real.py                    # the full setting (~20-30 min on 2 cores)
+    python bench/bench_sim2real.py --quick            # a small one (a few minutes; what a test could run)
+    python bench/bench_sim2real.py --sensor mini      # the GelSight Mini set
+
+`import_presses` is also the documented way to bring a user's own real frames into the FoTa layout: any folder
+`tacsim calibrate` reads (background.png + images + presses.csv) becomes OUT/<name>/{train,val} shards whose
+json has x_mm, y_mm (and u_px, v_px, radius_px), so it sits beside tacsim datasets in one t3 config.
+"""
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+SETS = {"r15": ("taxim:gelsight", "gelsight_r15"), "mini": ("taxim:gelsight_mini", "mini_nomarkers")}
+BALL_MM = 2.0
+
+
+def labels_mm(sensor, centres):
+    pts, _ = sensor.pixel_to_sensor(centres[:, 0], centres[:, 1])
+    return pts[:, :2]
+
+
+def import_presses(presses, sensor, out_root, name, train_idx, val_idx, image_size=None):
+    """Real press frames -> a FoTa-layout dataset OUT/<name>/{train,val} (labels x_mm, y_mm in the sensor frame)."""
+    import cv2
+
+    from tacsim.io import encode_jpeg
+    from tacsim.dataset.shards import DatasetWriter
+
+    xy = labels_mm(sensor, presses.centres)
+    writer = DatasetWriter(out_root, name, {"tool": "bench_sim2real.import_presses", "source": presses.source},
+                           overwrite=True)
+    samples = []
+    for split, idx in (("train", train_idx), ("val", val_idx)):
+        for k in idx:
+            img = np.clip(np.round(presses.images[k]), 0, 255).astype(np.uint8)
+            if image_size is not None:
+                img = cv2.resize(img, (image_size[1], image_size[0]), interpolation=cv2.INTER_AREA)
+            lab = {"x_mm": float(xy[k, 0]), "y_mm": float(xy[k, 1]), "u_px": float(presses.centres[k, 0]),
+                   "v_px": float(presses.centres[k, 1]), "radius_px": float(presses.radii[k]),
+                   "sensor": sensor.name, "press": k, "real": True}
+            samples.append((f"real_{k:04d}", split, encode_jpeg(img, 95), lab))
+    writer.write_chunk(0, samples)
+    writer.finalize(extra_meta={"sensor": sensor.name, "label_schema": {
+        "family": "real_presses", "required": ["x_mm", "y_mm"],
+        "keys": {"x_mm": {"type": "number"}, "y_mm": {"type": "number"}}}}, progress=False)
+    return xy
+
+
+def centroid_baseline(presses, sensor, idx):
+    """Centroid of the blurred |real - no-contact| image (its top 2%), mapped to mm."""
+    import cv2
+
+    out = []
+    for k in idx:
+        diff = cv2.GaussianBlur(np.abs(presses.images[k] - presses.frame).sum(axis=2), (0, 0), 4)
+        w = np.clip(diff - np.percentile(diff, 98), 0, None)
+        v, u = np.mgrid[0:diff.shape[0], 0:diff.shape[1]]
+        out.append(((w * u).sum() / w.sum(), (w * v).sum() / w.sum()))
+    return labels_mm(sensor, np.array(out))
+
+
+def rmse(pred, true):
+    return float(np.sqrt(np.mean(np.sum((pred - true) ** 2, axis=1))))
+
+
+def run(cmd, log):
+    t = time.time()
+    with open(log, "w") as f:
+        r = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    if r.returncode:
+        sys.exit(f"failed ({r.returncode}): {' '.join(map(str, cmd))}; see {log}")
+    return time.time() - t
+
+
+def t3_config(name, out, datasets, steps, img_size, batch):
+    return {"run": {"name": name, "out_dir": str(out / "runs" / name), "seed": 0},
+            "model": {"size": "tiny", "img_size": img_size},
+            "data": {"root": str(out), "batch_size": batch, "workers": 0, "datasets": datasets},
+            "augment": {"random_crop": False, "flips": False},  # x, y labels: no geometric augmentation
+            "train": {"phase": "finetune", "steps": steps, "lr": 5e-4, "weight_decay": 0.05,
+                      "warmup_steps": max(1, steps // 20), "precision": "fp32", "threads": 2,
+                      "checkpoint_every": steps, "eval_every": 0, "eval_batches": None, "log_every": 20}}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sensor", choices=sorted(SETS), default="r15")
+    ap.add_argument("--quick", action="store_true", help="small setting: 240 frames, 150 steps")
+    ap.add_argument("--frames", type=int, default=1200, help="tacsim frames per synthetic dataset")
+    ap.add_argument("--steps", type=int, default=600, help="training steps per arm")
+    ap.add_argument("--img-size", type=int, default=64)
+    ap.add_argument("--batch", type=int, default=32)
+    ap.add_argument("--workers", type=int, default=2, help="tacsim generate workers")
+    ap.add_argument("--arms", nargs="+", default=["tacsim", "tacsim+randomize", "real", "mixed"])
+    ap.add_argument("--out", default="out/sim2real")
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.frames, args.steps = 240, 150
+    from tacsim.sensors import calibrate as cal
+
+    source, base = SETS[args.sensor]
+    out = Path(args.out).resolve() / args.sensor
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.time()
+    presses = cal.load_presses(source)
+    n = len(presses.images)
+    train, test = list(range(0, n, 2)), list(range(1, n, 2))
+
+    # 1. calibrate on the real training half; a smaller copy of the spec renders the training frames faster
+    sensor, report = cal.calibrate(presses, base, BALL_MM, train)
+    spec_path, _, _ = cal.write_spec(sensor, presses, cal.base_spec_path(base), out / "spec" / "calibrated.yaml",
+                                     report, name=f"{args.sensor}cal")
+    spec = yaml.safe_load(spec_path.read_text())
+    spec["camera"]["resolution"] = [120, 160]
+    spec["mechanics"]["dx_mm"] = 0.118
+    small = spec_path.with_name("calibrated_small.yaml")
+    small.write_text(yaml.safe_dump(spec, sort_keys=False))
+    depths = report["press_depths_mm"]
+    lo, hi = float(np.percentile(depths, 5)), float(np.percentile(depths, 95))
+    print(f"calibrated on {len(train)} real presses: depth scale {report['depth_scale']}, rms "
+          f"{report['rms_residual']} grey levels, training depths {lo:.2f}-{hi:.2f} mm ({time.time() - t0:.0f} s)",
+          file=sys.stderr)
+
+    # 2. the real data in FoTa layout: train = the training half, val = the held-out test half
+    xy = import_presses(presses, sensor, out / "real", f"real_{args.sensor}", train, test, (240, 320))
+    real_ds = {"folder": f"real/real_{args.sensor}", "sensor": sensor.encoder, "task": "contact_xy",
+               "label": {"keys": ["x_mm", "y_mm"], "kind": "reg"}}
+
+    # 3. tacsim datasets (the calibrated spec; with and without --randomize)
+    sim = {}
+    for arm, extra in (("tacsim", []), ("tacsim+randomize", ["--randomize"])):
+        if arm not in args.arms and not ("mixed" in args.arms and arm == "tacsim"):
+            continue
+        root = out / ("sim_rand" if extra else "sim")
+        secs = run([sys.executable, "-m", "tacsim.cli", "generate", "--sensor", str(small), "--probe",
+                    f"sphere:r={BALL_MM:g}", "--depth-range", f"{lo:.3f}", f"{hi:.3f}", "--no-rotate", "-n",
+                    str(args.frames), "--seed", "0", "--workers", str(args.workers), "--overwrite",
+                    "--out", str(root), *extra], out / f"generate_{root.name}.log")
+        sim[arm] = {"folder": f"{root.name}/cnc_{spec['name']}", "sensor": sensor.encoder, "task": "contact_xy",
+                    "label": {"keys": ["x_mm", "y_mm"], "kind": "reg"}, "name": f"{arm}"}
+        print(f"generated {args.frames} frames for {arm} in {secs:.0f} s", file=sys.stderr)
+
+    # 4. train each arm, evaluate on the real test half (named like the training dataset whose normalisation
+    #    the model learnt)
+    arms = {"tacsim": [sim.get("tacsim")], "tacsim+randomize": [sim.get("tacsim+randomize")],
+            "real": [dict(real_ds, name="real")], "mixed": [sim.get("tacsim"), dict(real_ds, name="real")]}
+    results = {}
+    for arm in args.arms:
+        cfg = t3_config(arm.replace("+", "_"), out, arms[arm], args.steps, args.img_size, args.batch)
+        path = out / f"{arm.replace('+', '_')}.yaml"
+        path.write_text(yaml.safe_dump(cfg, sort_keys=False))
+        secs = run([sys.executable, "-m", "tacsim.t3.cli", "finetune", "--config", str(path)], out / f"{arm}.log")
+        name_for_eval = arms[arm][-1]["name"]
+        ev = dict(cfg, data=dict(cfg["data"], datasets=[dict(real_ds, name=name_for_eval)]))
+        ev_path = out / f"{arm.replace('+', '_')}_eval.yaml"
+        ev_path.write_text(yaml.safe_dump(ev, sort_keys=False))
+        r = subprocess.run([sys.executable, "-m", "tacsim.t3.cli", "eval", "--config", str(ev_path), "--checkpoint",
+                            cfg["run"]["out_dir"] + "/final", "--json"], capture_output=True, text=True,
+                           env={**os.environ, "OMP_NUM_THREADS": "1"})
+        if r.returncode:
+            sys.exit(f"t3 eval failed: {r.stderr[-2000:]}")
+        rows = json.loads(r.stdout)["results"]
+        row = [x for x in rows if x.get("task") == "contact_xy"][0]
+        results[arm] = (row["rmse"], row["n"], secs)
+        print(f"{arm}: real test RMSE {row['rmse']:.3f} mm (n={row['n']}), trained in {secs:.0f} s", file=sys.stderr)
+
+    mean_rmse = rmse(np.broadcast_to(xy[train].mean(axis=0), xy[test].shape), xy[test])
+    cent_rmse = rmse(centroid_baseline(presses, sensor, test), xy[test])
+    print(f"\nreal {args.sensor} test half: {len(test)} presses; {args.frames} tacsim frames per synthetic set, "
+          f"{args.steps} steps, T3-tiny {args.img_size}x{args.img_size}; total {time.time() - t0:.0f} s")
+    print("| trained on | contact-location RMSE on real test (mm) | training time (s) |")
+    print("|---|---|---|")
+    for arm, (v, _, secs) in results.items():
+        print(f"| {arm} | {v:.3f} | {secs:.0f} |")
+    print(f"| baseline: mean of the real training labels | {mean_rmse:.3f} | – |")
+    print(f"| baseline: difference-image centroid | {cent_rmse:.3f} | – |")
+
+
+if __name__ == "__main__":
+    main()
