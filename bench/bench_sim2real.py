@@ -116,6 +116,7 @@ def main(argv=None):
     ap.add_argument("--workers", type=int, default=2, help="tacsim generate workers")
     ap.add_argument("--arms", nargs="+", default=["tacsim", "tacsim+randomize", "real", "mixed"])
     ap.add_argument("--out", default="out/sim2real")
+    ap.add_argument("--reuse", action="store_true", help="keep tacsim datasets a previous run finished in --out")
     args = ap.parse_args(argv)
     if args.quick:
         args.frames, args.steps = 240, 150
@@ -155,7 +156,8 @@ def main(argv=None):
         if arm not in args.arms and not ("mixed" in args.arms and arm == "tacsim"):
             continue
         root = out / ("sim_rand" if extra else "sim")
-        secs = run([sys.executable, "-m", "tacsim.cli", "generate", "--sensor", str(small), "--probe",
+        done = (root / f"cnc_{spec['name']}" / "metadata.json").is_file()
+        secs = 0.0 if args.reuse and done else run([sys.executable, "-m", "tacsim.cli", "generate", "--sensor", str(small), "--probe",
                     f"sphere:r={BALL_MM:g}", "--depth-range", f"{lo:.3f}", f"{hi:.3f}", "--no-rotate", "-n",
                     str(args.frames), "--seed", "0", "--workers", str(args.workers), "--overwrite",
                     "--out", str(root), *extra], out / f"generate_{root.name}.log")
@@ -169,7 +171,8 @@ def main(argv=None):
             "real": [dict(real_ds, name="real")], "mixed": [sim.get("tacsim"), dict(real_ds, name="real")]}
     results = {}
     for arm in args.arms:
-        cfg = t3_config(arm.replace("+", "_"), out, arms[arm], args.steps, args.img_size, args.batch)
+        cfg = t3_config(f"{arm.replace('+', '_')}_{args.steps}steps", out, arms[arm], args.steps, args.img_size,
+                        args.batch)
         path = out / f"{arm.replace('+', '_')}.yaml"
         path.write_text(yaml.safe_dump(cfg, sort_keys=False))
         secs = run([sys.executable, "-m", "tacsim.t3.cli", "finetune", "--config", str(path)], out / f"{arm}.log")
