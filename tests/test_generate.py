@@ -9,23 +9,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import yaml
 
 from tacsim.cli import main as tacsim
 
 REPO = Path(__file__).resolve().parents[1]
-
-
-@pytest.fixture(scope="module")
-def small_spec(tmp_path_factory):
-    """The built-in mini at a quarter of its resolution (fast), as a user spec file."""
-    spec = yaml.safe_load((REPO / "sensors/specs/mini.yaml").read_text())
-    spec["name"] = "mini_small"
-    spec["mechanics"]["dx_mm"] = 0.24
-    spec["camera"]["resolution"] = [60, 80]
-    path = tmp_path_factory.mktemp("spec") / "mini_small.yaml"
-    path.write_text(yaml.safe_dump(spec))
-    return path
 
 
 def gen(spec, out, *extra):

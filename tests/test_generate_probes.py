@@ -12,17 +12,6 @@ from tacsim.cli import main as tacsim
 REPO = Path(__file__).resolve().parents[1]
 
 
-@pytest.fixture(scope="module")
-def small_spec(tmp_path_factory):
-    spec = yaml.safe_load((REPO / "sensors/specs/mini.yaml").read_text())
-    spec["name"] = "mini_small"
-    spec["mechanics"]["dx_mm"] = 0.24
-    spec["camera"]["resolution"] = [60, 80]
-    path = tmp_path_factory.mktemp("spec") / "mini_small.yaml"
-    path.write_text(yaml.safe_dump(spec))
-    return path
-
-
 def samples(root):
     ds = root / "cnc_mini_small"
     out = []

@@ -13,11 +13,6 @@ from tacsim.t3.labels import LABELS, MissingLabel, d6_to_matrix, geodesic_deg, g
 from tacsim.t3.sampler import MixtureSampler, eval_specs, mixture_weights
 
 
-@pytest.fixture(autouse=True)
-def _cache(tmp_path, monkeypatch):
-    monkeypatch.setenv("TACSIM_CACHE", str(tmp_path / "cache"))
-
-
 # ---------------------------------------------------------------------------------------------- index
 @pytest.mark.parametrize("sep", ["-", "_"])
 def test_index_reads_every_sample_of_both_shard_namings(tmp_path, sep):

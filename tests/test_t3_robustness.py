@@ -3,7 +3,6 @@ non-finite weights and results are caught (18), bad configs and checkpoints are 
 import csv
 import json
 
-import numpy as np
 import pytest
 import torch
 import yaml
@@ -14,11 +13,6 @@ from tacsim.t3 import checkpoint as ckpt
 from tacsim.t3.cli import main as t3
 from tacsim.t3.config import load_config, validate
 from tacsim.t3.train import Trainer, train
-
-
-@pytest.fixture(autouse=True)
-def _cache(tmp_path, monkeypatch):
-    monkeypatch.setenv("TACSIM_CACHE", str(tmp_path / "cache"))
 
 
 @pytest.fixture(scope="module")

@@ -16,11 +16,6 @@ from tacsim.t3.config import validate
 from tacsim.t3.train import Trainer, train
 
 
-@pytest.fixture(autouse=True)
-def _cache(tmp_path, monkeypatch):
-    monkeypatch.setenv("TACSIM_CACHE", str(tmp_path / "cache"))
-
-
 @pytest.fixture(scope="module")
 def root(tmp_path_factory):
     r = tmp_path_factory.mktemp("t3data")
