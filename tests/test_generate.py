@@ -12,7 +12,6 @@ import pytest
 
 from tacsim.cli import main as tacsim
 
-REPO = Path(__file__).resolve().parents[1]
 
 
 def gen(spec, out, *extra):

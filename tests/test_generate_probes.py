@@ -9,7 +9,6 @@ import yaml
 
 from tacsim.cli import main as tacsim
 
-REPO = Path(__file__).resolve().parents[1]
 
 
 def samples(root):
