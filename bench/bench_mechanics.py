@@ -1,9 +1,14 @@
-"""Contact mechanics: validation against closed forms, and force-controlled press speed at 240x320.
+"""Contact mechanics: validation against closed forms and a finite-element reference, and press speed at 240x320.
 
-    .venv/bin/python bench/bench_mechanics.py [--quick]
+    .venv/bin/python bench/bench_mechanics.py [--quick] [--fem-only]
 
 Table 1: Hertz (sphere on a thick layer), Boussinesq flat punch, layer-thickness monotonicity, grid halving.
-Table 2: frames/s of force-controlled presses on a 240x320 sensor (the built-in `mini`), split into
+Table 2 (needs scikit-fem, the test extra): the layer kernels against plane-strain finite elements (strip loads,
+normal and tangential, by nu and b/h), sphere force-depth frictionless and no-slip against axisymmetric finite
+elements (by nu and a/h), Cattaneo-Mindlin partial slip on a half-space.
+Table 3: force-controlled press time on `mini` by interface (frictionless / no-slip / Coulomb, with and without a
+shear), interleaved so that machine load hits all alike.
+Table 4: frames/s of force-controlled presses on a 240x320 sensor (the built-in `mini`), split into
 mechanics (rasterise/analytic probe + contact solve + displacement fields), optics (render) and JPEG encoding.
 """
 import argparse
@@ -62,6 +67,96 @@ def validation():
         prev = f
 
 
+def fem_tables():
+    from tacsim.mechanics import layer_kernel
+    from tacsim.mechanics.fem import LayerFEM
+
+    E = 1.0
+    print("\n## Layer kernels vs plane-strain finite elements (Taylor-Hood P2/P1, strip load |x| < b, grid 0.05 mm)")
+    print("max profile error / max displacement; tangential: u_x under a shear traction, normal: u_z under pressure")
+    row("nu, h (mm), b/h", "tangential", "normal", "min u_x / max", widths=(20, 12, 12, 14))
+    for nu in (0.45, 0.49):
+        for h, b in ((2.0, 1.0), (1.0, 1.0), (1.0, 2.0)):
+            fem = LayerFEM(E, nu, h, L=12 * h + b, fine_to=b + 2 * h, h_fine=0.05)
+            sh = fem.traction(shear=lambda x: np.where(abs(x) < b, 1.0, 0.0))
+            no = fem.traction(pressure=lambda x: np.where(abs(x) < b, 1.0, 0.0))
+            dx = 0.05
+            ny, nx = int(round(16 * h / dx)) | 1, (int(round((2 * b + 10 * h) / dx)) // 2) * 2
+            x = (np.arange(nx) - (nx - 1) / 2) * dx
+            q = torch.zeros((ny, nx))
+            q[:, torch.from_numpy(np.abs(x) < b)] = 1.0
+            shape, spec = layer_kernel.spectra((ny, nx), (ny, nx), dx, E, nu, h, "cpu", ("xx", "n"))
+            Q = torch.fft.rfft2(q, s=shape)
+            ut = torch.fft.irfft2(Q * spec["xx"], s=shape)[ny // 2, :nx].double().numpy()
+            un = torch.fft.irfft2(Q * spec["n"], s=shape)[ny // 2, :nx].double().numpy()
+            ft, fn = np.interp(x, sh.x, sh.ux), np.interp(x, no.x, -no.uy)
+            row(f"{nu}, {h}, {b / h:g}", f"{np.abs(ut - ft).max() / ft.max():.2%}",
+                f"{np.abs(un - fn).max() / fn.max():.2%}", f"{ut.min() / ut.max():+.3f}", widths=(20, 12, 12, 14))
+    print("\n## Sphere r=4 force at equal depth vs axisymmetric finite elements (E=1 MPa; engine grid 0.05 mm)")
+    row("nu, h, depth (a/h)", "FEM free N", "engine", "FEM no-slip N", "engine", "no-slip/free",
+        widths=(22, 11, 9, 14, 9, 12))
+    R = 4.0
+
+    def gap(r):
+        return R - np.sqrt(np.maximum(R * R - r * r, 0.0))
+    for nu in (0.45, 0.49):
+        for h, d in ((4.0, 0.8), (2.0, 0.5), (1.0, 0.3), (1.0, 0.6)):
+            fem = LayerFEM(E, nu, h, L=10 * h + 4, fine_to=3.0, h_fine=0.05, axisymmetric=True)
+            ff, a, _ = fem.probe(gap, d)
+            fb, _, _ = fem.probe(gap, d, no_slip=True)
+            g = flat_gel(128, 128, 0.05, E=E, nu=nu, h=h)
+            probe = shapes.heightfield(g.grid, f"sphere:r={R}")
+            ef = press(g, probe, depth=d, stride=1).force_N
+            eb = press(g, probe, depth=d, stride=1, interface="no_slip").force_N
+            row(f"{nu}, {h}, {d} ({a / h:.2f})", f"{ff:.4f}", f"{ef / ff - 1:+.2%}", f"{fb:.4f}", f"{eb / fb - 1:+.2%}",
+                f"x{fb / ff:.3f}", widths=(22, 11, 9, 14, 9, 12))
+    print("\n## Cattaneo-Mindlin: paraboloid r=10 on a half-space (nu=0.4999), P=0.5 N, mu=0.5, grid 0.05 mm")
+    row("Q/(mu P) target", "Q/(mu P)", "c/a", "(1-Q/muP)^(1/3)", "error", widths=(16, 10, 8, 16, 8))
+    nu, mu, P = 0.4999, 0.5, 0.5
+    g = flat_gel(128, 128, 0.05, E=E, nu=nu, h=1e9)
+    probe = shapes.heightfield(g.grid, "paraboloid:r=10")
+    a = math.sqrt(press(g, probe, force=P).contact_area_mm2 / math.pi)
+    G = E / (2 * (1 + nu))
+    for ratio in (0.3, 0.6, 0.8, 0.95):
+        shift = 3 * mu * P * (2 - nu) / (16 * G * a) * (1 - (1 - ratio) ** (2 / 3))
+        res = press(g, probe, force=P, shear=(shift, 0.0), interface="coulomb", mu=mu)
+        Qr = res.shear_force_N[0] / (mu * P)
+        c = math.sqrt(float(res.stick.sum()) * 0.05 ** 2 / math.pi) / a
+        th = (1 - Qr) ** (1 / 3)
+        row(ratio, f"{Qr:.4f}", f"{c:.4f}", f"{th:.4f}", f"{c / th - 1:+.2%}", widths=(16, 10, 8, 16, 8))
+
+
+def interface_speed(n_frames):
+    from tacsim.sensors import load_sensor
+
+    sensor = load_sensor("mini")
+    lo, hi = sensor.force_range_N
+    cases = [("frictionless", {}), ("no_slip", dict(interface="no_slip")),
+             ("coulomb mu=1", dict(interface="coulomb", mu=1.0)),
+             ("coulomb mu=1, shear 0.1 mm", dict(interface="coulomb", mu=1.0, shear=(0.1, 0.0))),
+             ("frictionless, shear 0.1 mm", dict(shear=(0.1, 0.0)))]
+    times = {name: [] for name, _ in cases}
+    its = {name: [] for name, _ in cases}
+    rng = np.random.default_rng(0)
+    draws = [(rng.uniform(-3, 3), rng.uniform(-3, 3), rng.uniform(lo, hi)) for _ in range(n_frames)]
+    for name, kw in cases:  # warm-up: kernels compiled, spectra cached
+        press(sensor, shapes.heightfield(sensor.grid, "sphere:r=5"), force=lo, **kw)
+    for x, y, f in draws:
+        probe = shapes.heightfield(sensor.grid, "sphere:r=5", x=x, y=y)
+        for name, kw in cases:  # interleaved: a load spike hits every case
+            t0 = time.perf_counter()
+            res = press(sensor, probe, force=f, **kw)
+            times[name].append(time.perf_counter() - t0)
+            its[name].append(res.iterations)
+    print(f"\n## Force-controlled press on `mini` by interface (sphere r=5, {n_frames} presses, forces "
+          f"{lo}-{hi} N, stride 2), torch threads {torch.get_num_threads()}")
+    row("interface", "median ms", "vs frictionless", "iterations", widths=(30, 10, 16, 10))
+    base = float(np.median(times["frictionless"]))
+    for name, _ in cases:
+        m = float(np.median(times[name]))
+        row(name, f"{1e3 * m:.1f}", f"x{m / base:.2f}", f"{np.mean(its[name]):.0f}", widths=(30, 10, 16, 10))
+
+
 def speed(n_frames):
     import cv2
 
@@ -113,7 +208,12 @@ if __name__ == "__main__":
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="fewer frames, no validation table")
     ap.add_argument("--frames", type=int, default=30)
+    ap.add_argument("--fem-only", action="store_true", help="only the finite-element and interface tables")
     a = ap.parse_args()
-    if not a.quick:
+    if not a.quick and not a.fem_only:
         validation()
-    speed(5 if a.quick else a.frames)
+    if not a.quick:
+        fem_tables()
+    interface_speed(5 if a.quick else a.frames)
+    if not a.fem_only:
+        speed(5 if a.quick else a.frames)

@@ -90,3 +90,30 @@ def test_half_space_shear_kernel_is_cerruti_far_from_the_cell():
         assert Kxx[c + i, c + j] == pytest.approx(Q * ((1 - nu) / r + nu * X * X / r ** 3), rel=2e-3)
         assert Kyy[c + i, c + j] == pytest.approx(Q * ((1 - nu) / r + nu * Y * Y / r ** 3), rel=2e-3)
         assert Kxy[c + i, c + j] == pytest.approx(Q * nu * X * Y / r ** 3, rel=2e-3, abs=1e-9)
+
+
+def test_curved_layer_fem_reduces_to_the_flat_layer_and_bounds_the_flat_model_on_a_finger():
+    """The curved-layer FEM with a huge radius is the flat layer; on a finger (R = 14 mm, h = 2.5 mm, the
+    finray_baby cross-section) the engine's flat-layer model is too stiff at the apex and more so on the slope
+    (bench/bench_curved.py has every built-in curved sensor)."""
+    from tacsim.mechanics.fem import CurvedLayerFEM
+
+    nu, h, Rp, d = 0.48, 2.5, 4.0, 0.2
+
+    def flat_model(R, x0):
+        fl = LayerFEM(E, nu, h, L=x0 + 10, fine_to=x0 + 2.5, h_fine=0.05)
+        xs = fl.surface_x()
+        under = np.where(np.abs(xs - x0) < Rp, -np.sqrt(np.maximum(Rp ** 2 - (xs - x0) ** 2, 0)), 1e3)
+        g = under + (R - np.sqrt(np.maximum(R * R - xs * xs, 0)))
+        return fl.probe(lambda x: np.interp(x, xs, g - g.min()), d)[0]
+
+    def curved(R, x0):
+        th0 = math.asin(x0 / R)
+        fem = CurvedLayerFEM(E, nu, R, h, theta_max_deg=math.degrees(th0 + 10 / R), h_fine=0.05,
+                             fine_from=th0 - 2.5 / R, fine_to=th0 + 2.5 / R)
+        return fem.probe(Rp, x0, d, vertical=True)[0]
+
+    assert abs(curved(1e4, 0.0) / flat_model(1e4, 0.0) - 1) < 0.005
+    apex = flat_model(14.0, 0.0) / curved(14.0, 0.0) - 1
+    slope = flat_model(14.0, 5.0) / curved(14.0, 5.0) - 1   # 21 degrees
+    assert 0.03 < apex < 0.2 and apex + 0.05 < slope < 0.4, (apex, slope)

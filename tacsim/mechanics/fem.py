@@ -36,19 +36,49 @@ class Surface:
     uy: np.ndarray      # vertical displacement, up positive (a pressed gel has uy < 0)
 
 
+def _assemble(mesh, E, nu, axisymmetric):
+    """Mixed P2/P1 stiffness [[A, B^T], [B, -C]] of a mesh, with its displacement and pressure bases."""
+    from skfem import Basis, BilinearForm, ElementTriP1, ElementTriP2, ElementVector, asm
+    from skfem.helpers import ddot, div, sym_grad
+    import scipy.sparse as sp
+
+    mu = E / (2 * (1 + nu))
+    lam = E * nu / ((1 + nu) * (1 - 2 * nu))
+    bu = Basis(mesh, ElementVector(ElementTriP2()), intorder=4)
+    bp = Basis(mesh, ElementTriP1(), intorder=4)
+    axi = axisymmetric
+
+    @BilinearForm
+    def a(u, v, w):
+        if axi:
+            r = w.x[0]
+            return 2 * mu * (ddot(sym_grad(u), sym_grad(v)) + u[0] * v[0] / r ** 2) * r
+        return 2 * mu * ddot(sym_grad(u), sym_grad(v))
+
+    @BilinearForm
+    def b(u, q, w):
+        if axi:
+            r = w.x[0]
+            return (div(u) + u[0] / r) * q * r
+        return div(u) * q
+
+    @BilinearForm
+    def c(p, q, w):
+        return p * q / lam * (w.x[0] if axi else 1.0)
+
+    K = sp.bmat([[asm(a, bu), asm(b, bu, bp).T], [asm(b, bu, bp), -asm(c, bp)]], format="csr")
+    return K, bu, bp
+
+
 class LayerFEM:
     """One mesh + assembled mixed stiffness for a layer; solve for tractions or a rigid probe."""
 
     def __init__(self, E, nu, h, L, fine_to, h_fine, axisymmetric=False, growth=1.15):
-        from skfem import Basis, ElementTriP1, ElementTriP2, ElementVector, MeshTri, BilinearForm, asm
-        from skfem.helpers import ddot, div, sym_grad
-        import scipy.sparse as sp
+        from skfem import MeshTri
 
         self.E, self.nu, self.h, self.L = E, nu, h, L
         self.axi = axisymmetric
-        mu = E / (2 * (1 + nu))
-        lam = E * nu / ((1 + nu) * (1 - 2 * nu))
-        self.mu = mu
+        self.mu = E / (2 * (1 + nu))
         if axisymmetric:
             xs = _graded(0.0, L, fine_to, h_fine, growth)
         else:
@@ -58,33 +88,7 @@ class LayerFEM:
         ys = -_graded(0.0, h, min(h, 4 * h_fine), h_fine, growth, h_max=max(h_fine, h / 6))[::-1]
         m = MeshTri.init_tensor(xs, ys)
         self.mesh = m
-        eu, ep = ElementVector(ElementTriP2()), ElementTriP1()
-        self.bu = Basis(m, eu, intorder=4)
-        self.bp = Basis(m, ep, intorder=4)
-        axi = axisymmetric
-
-        @BilinearForm
-        def a(u, v, w):
-            if axi:
-                r = w.x[0]
-                return 2 * mu * (ddot(sym_grad(u), sym_grad(v)) + u[0] * v[0] / r ** 2) * r
-            return 2 * mu * ddot(sym_grad(u), sym_grad(v))
-
-        @BilinearForm
-        def b(u, q, w):
-            if axi:
-                r = w.x[0]
-                return (div(u) + u[0] / r) * q * r
-            return div(u) * q
-
-        @BilinearForm
-        def c(p, q, w):
-            return p * q / lam * (w.x[0] if axi else 1.0)
-
-        A = asm(a, self.bu)
-        B = asm(b, self.bu, self.bp)
-        C = asm(c, self.bp)
-        self.K = sp.bmat([[A, B.T], [B, -C]], format="csr")
+        self.K, self.bu, self.bp = _assemble(m, E, nu, axisymmetric)
         self.nu_dofs = self.bu.N
         # DOFs: P2 displacement components at their locations
         locs = self.bu.doflocs
@@ -177,3 +181,104 @@ class LayerFEM:
         force = float(ry[active].sum()) * (2 * math.pi if self.axi else 1.0)
         edge = float(xs[active].max()) if active.any() else 0.0
         return force, edge, self._surface(x)
+
+
+class CurvedLayerFEM:
+    """A curved gel: the layer R - h < rho < R of a cylinder (plane strain, the cross-section of a finger) or of a
+    sphere (axisymmetric about the apex: a dome), bonded at rho = R - h, apex at (0, 0), the far ends (polar angle
+    +-theta_max) clamped. A rigid cylinder/sphere probe of radius Rp moves vertically; frictionless contact along
+    the probe's normal (penalty on the normal gap, active set)."""
+
+    def __init__(self, E, nu, R, h, theta_max_deg, h_fine, axisymmetric=False, fine_from=None, fine_to=None):
+        from skfem import MeshTri
+
+        self.E, self.nu, self.R, self.h, self.axi = E, nu, R, h, axisymmetric
+        tmax = math.radians(theta_max_deg)
+        # surface spacing h_fine over [fine_from, fine_to] (polar angle, rad), graded elsewhere
+        lo, hi = (fine_from if fine_from is not None else -tmax), (fine_to if fine_to is not None else tmax)
+        if axisymmetric:
+            lo = 0.0
+        d = h_fine / R
+        mid = np.arange(lo, hi, d)
+        right = list(hi + np.cumsum(d * 1.15 ** np.arange(1, 200)))
+        right = [t for t in right if t < tmax - 0.5 * d] + [tmax]
+        ts = list(mid) + [hi] + right[:-1] + [tmax] if hi < tmax else list(mid) + [tmax]
+        if not axisymmetric:
+            left = list(lo - np.cumsum(d * 1.15 ** np.arange(1, 200)))
+            left = [t for t in left if t > -tmax + 0.5 * d]
+            ts = [-tmax] + left[::-1] + ts
+        ts = np.unique(np.round(ts, 12))
+        rs = R - _graded(0.0, h, min(h, 4 * h_fine), h_fine, 1.15, h_max=max(h_fine, h / 6))[::-1]
+        m = MeshTri.init_tensor(ts, rs)
+        t, r = m.p
+        m = MeshTri(np.vstack([r * np.sin(t), r * np.cos(t) - R]), m.t)  # (x or r_axi, z), apex at the origin
+        self.mesh = m
+        self.K, self.bu, self.bp = _assemble(m, E, nu, axisymmetric)
+        locs = self.bu.doflocs
+        comp = np.arange(self.bu.N) % 2
+        rho = np.hypot(locs[0], locs[1] + R)
+        theta = np.arctan2(locs[0], locs[1] + R)
+        top = np.isclose(rho, R)
+        self.top_x = np.nonzero(top & (comp == 0))[0]
+        self.top_y = np.nonzero(top & (comp == 1))[0]
+        order_x, order_y = np.argsort(locs[0, self.top_x]), np.argsort(locs[0, self.top_y])
+        self.top_x, self.top_y = self.top_x[order_x], self.top_y[order_y]
+        self.surf = locs[:, self.top_x]  # surface node positions (x, z)
+        clamp = np.isclose(rho, R - h) | np.isclose(np.abs(theta), tmax)
+        if axisymmetric:
+            clamp |= np.isclose(locs[0], 0.0) & (comp == 0)
+        self.clamped = np.nonzero(clamp)[0]
+
+    def probe(self, Rp, x0, depth, vertical=False, max_iter=40):
+        """Rigid cylinder (plane strain; force per unit length, N/mm) or sphere (axisymmetric, x0 = 0; N) of radius
+        Rp, its lowest point above x = x0, lowered vertically by `depth` from first touch. Returns the force
+        along -z (the probe pushing down) and the contact's x-extent. vertical: gaps and constraints along z (as the
+        engine does) instead of along the probe's normal."""
+        import scipy.sparse as sp
+        import scipy.sparse.linalg as spla
+
+        X, Z = self.surf
+        # the probe centre above x0 at the height where it first touches the surface (min over nodes of clearance)
+        zc0 = np.max(Z + np.sqrt(np.maximum(Rp * Rp - (X - x0) ** 2, 0.0)) * (np.abs(X - x0) < Rp)
+                     - 1e9 * (np.abs(X - x0) >= Rp))
+        zc = zc0 - depth
+        dxc, dzc = X - x0, Z - zc
+        dist = np.hypot(dxc, dzc)
+        nx_, nz_ = dxc / dist, dzc / dist      # probe normal at each node (outward from the probe)
+        gn = dist - Rp                          # normal gap before deformation (< 0: inside the probe)
+        if vertical:  # the engine's linearisation: vertical gap to the probe's underside, vertical displacement
+            under = np.where(np.abs(dxc) < Rp, zc - np.sqrt(np.maximum(Rp * Rp - dxc ** 2, 0.0)), np.inf)
+            gn = np.minimum(under - Z, 1e3)
+            nx_, nz_ = np.zeros_like(X), -np.ones_like(X)
+        k_pen = 1e4 * self.E * (max(np.abs(X).max(), 1.0))
+        n = self.K.shape[0]
+        free = np.setdiff1d(np.arange(n), self.clamped)
+        active = gn < 0
+        force = 0.0
+        seen = {active.tobytes()}
+        for _ in range(max_iter):
+            # penalty k (n.u + gn)^2 / 2 on the active nodes: stiffness k n n^T, load -k gn n
+            ii = np.concatenate([self.top_x, self.top_x, self.top_y, self.top_y])
+            jj = np.concatenate([self.top_x, self.top_y, self.top_x, self.top_y])
+            w = active.astype(float) * k_pen
+            vv = np.concatenate([w * nx_ * nx_, w * nx_ * nz_, w * nz_ * nx_, w * nz_ * nz_])
+            Kp = self.K + sp.csr_matrix((vv, (ii, jj)), shape=(n, n))
+            f = np.zeros(n)
+            f[self.top_x] = -w * gn * nx_
+            f[self.top_y] = -w * gn * nz_
+            u = np.zeros(n)
+            u[free] = spla.spsolve(Kp[free][:, free].tocsc(), f[free])
+            un = u[self.top_x] * nx_ + u[self.top_y] * nz_
+            lam = -k_pen * (un + gn)            # contact pressure force at each node (> 0: compressive)
+            lam[~active] = 0.0
+            force = float((lam * -nz_ * active).sum()) * (2 * math.pi if self.axi else 1.0)
+            new = active.copy()
+            new[active & (lam < 0)] = False
+            new[~active & (un + gn < -1e-7 * depth)] = True
+            key = new.tobytes()
+            if np.array_equal(new, active) or key in seen:
+                break
+            seen.add(key)
+            active = new
+        xs = X[active]
+        return force, (float(xs.min()), float(xs.max())) if xs.size else (x0, x0)
