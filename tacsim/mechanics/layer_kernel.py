@@ -15,6 +15,12 @@ Real-space kernels (displacement at a cell centre per unit pressure on a square 
 cell integrals (Love's rectangle solution for the normal part; the integral of x/r^2 for the in-plane part) plus a
 smooth layer correction from the Hankel transform of (psi(s) - psi_halfspace). The correction decays
 exponentially in s, so a plain quadrature is accurate; the total layer kernel decays within a few h.
+
+Tangential tractions (`transfer_shear`, `shear_influence`): the same 4x4 system with a shear traction on the free
+surface gives the longitudinal response psi_L (half-space 1 - nu), the transverse (antiplane) one is tanh(kh)
+(half-space 1); in real space Cerruti's (1 - nu)/r + nu x^2/r^3 integrated over the cells plus J0/J2 Hankel
+corrections. The normal displacement per tangential traction is minus the in-plane one per pressure (Betti).
+Both are checked against a finite-element reference (tests/test_fem_reference.py).
 """
 import functools
 import math
