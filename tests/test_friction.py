@@ -162,3 +162,17 @@ def test_generate_shear_sequences_reach_gross_slip(tmp_path):
         assert all(a < b + 1e-9 for a, b in zip(shear, shear[1:]))
         assert seq[1]["slip_state"] in ("stick", "partial") and seq[-1]["slip_state"] == "gross"
         assert abs(shear[-1] / (0.8 * seq[-1]["force_N"]) - 1) < 0.01
+
+
+def test_gel_surface_stays_continuous_from_stick_to_gross_slip():
+    """Markers ride on (ux, uy): from stick to gross slip the in-plane field stays smooth (strain below 1; a
+    torn field would jump by the slip, ~shift/dx = 5 here) and the contact keeps moving forward."""
+    s = flat_gel(96, 96, 0.1, E=0.3, nu=0.48, h=2.0)
+    probe = shapes.heightfield(s.grid, "sphere:r=4")
+    for shift in (0.05, 0.2, 0.5):
+        res = press(s, probe, force=0.5, shear=(shift, 0.0), interface="coulomb", mu=0.6)
+        strain = max(float((res.ux[:, 1:] - res.ux[:, :-1]).abs().max()),
+                     float((res.ux[1:] - res.ux[:-1]).abs().max())) / s.grid.dx_mm
+        assert strain < 1.0, (shift, strain)  # measured 0.16, 0.35, 0.43
+        assert float(res.ux[res.contact].mean()) > 0
+    assert res.slip_state == "gross"

@@ -242,13 +242,15 @@ def _fields(solver, sol, shape, tang, iface):
         f[i0:i1, j0:j1] = a
         return f
 
-    f = solver.conv.expand(full(sol.pressure), shape)
-    if tang is not None:
-        zq = ("zx", "zy") if iface.kind != "frictionless" else ()
-        gx = solver.conv.expand(full(tang.qx), shape, which=("xx", "xy") + zq[:1])
-        gy = solver.conv.expand(full(tang.qy), shape, which=("xy", "yy") + zq[1:])
-        f["x"] = f["x"] + gx["xx"] + gy["xy"]
-        f["y"] = f["y"] + gx["xy"] + gy["yy"]
-        if zq:
-            f["n"] = f["n"] + gx["zx"] + gy["zy"]
-    return [f[k].contiguous() for k in ("n", "x", "y")]
+    if tang is None:
+        f = solver.conv.expand(full(sol.pressure), shape)
+        return [f[k].contiguous() for k in ("n", "x", "y")]
+    # sum the three sources' contributions in Fourier space: three forward and three inverse FFTs in all
+    coupled = iface.kind != "frictionless"
+    names = ("n", "x", "y", "xx", "xy", "yy") + (("zx", "zy") if coupled else ())
+    fshape, spec = solver.conv._spec(tuple(shape), tuple(shape), names)
+    P, QX, QY = (torch.fft.rfft2(full(a), s=fshape) for a in (sol.pressure, tang.qx, tang.qy))
+    UZ = P * spec["n"] + (QX * spec["zx"] + QY * spec["zy"] if coupled else 0)
+    UX = P * spec["x"] + QX * spec["xx"] + QY * spec["xy"]
+    UY = P * spec["y"] + QX * spec["xy"] + QY * spec["yy"]
+    return [torch.fft.irfft2(U, s=fshape)[: shape[0], : shape[1]].contiguous() for U in (UZ, UX, UY)]
