@@ -117,7 +117,7 @@ def _project(qx, qy, bound, contact):
     return qx * s, qy * s
 
 
-def solve_tangential(op, p, bx, by, mu, tol=3e-4, max_cg=200, max_iter=2000, q0=None):
+def solve_tangential(op, p, bx, by, mu, tol=3e-4, cg_tol=1e-3, max_cg=200, max_iter=2000, q0=None):
     """Tangential traction for pressure p (window), target displacements b = (bx, by) (shift minus the in-plane
     displacement from p) and friction bound mu (math.inf: no slip).
 
@@ -133,7 +133,7 @@ def solve_tangential(op, p, bx, by, mu, tol=3e-4, max_cg=200, max_iter=2000, q0=
     x0 = q0[0] * contact if q0 is not None else torch.zeros_like(p)
     y0 = q0[1] * contact if q0 is not None else torch.zeros_like(p)
     if not math.isfinite(mu):
-        qx, qy, it = _cg(op, bx, by, contact, x0, y0, tol, max_cg)
+        qx, qy, it = _cg(op, bx, by, contact, x0, y0, cg_tol, max_cg)
         return Tangential(qx * contact, qy * contact, contact.clone(), it, True)
     bound = mu * p
     L = op.norm(tuple(p.shape))
