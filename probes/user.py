@@ -25,7 +25,11 @@ def load_mesh(path, units="mm"):
     try:
         mesh = trimesh.load(str(path), force="mesh", process=True)
     except Exception as e:  # trimesh raises many kinds of errors for bad files
-        raise UserError(f"{path}: unreadable mesh ({type(e).__name__}: {e}); "
+        # trimesh reaches for an optional text-encoding detector (charset_normalizer) on bytes that are neither a
+        # valid binary file nor UTF-8 text: that is a garbage file, not a missing dependency of ours
+        why = "neither a valid binary file nor UTF-8 text" if isinstance(e, ImportError) else \
+            f"{type(e).__name__}: {str(e).splitlines()[0][:120] if str(e) else ''}"
+        raise UserError(f"{path}: unreadable {path.suffix.lower() or 'mesh'} mesh ({why}); "
                         f"formats: {', '.join(sorted(MESH_SUFFIXES))}") from None
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
         raise UserError(f"{path}: the file holds no triangles (empty mesh)")

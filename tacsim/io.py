@@ -93,13 +93,15 @@ def short_repr(value, limit=80):
 SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]{0,127}$")
 
 
-def safe_name(name, what):
+def safe_name(name, what, dots=True):
     """`name` if it is safe as one path component (letters, digits, _ . + -; no '/', no '..', no leading dot);
-    UserError naming `what` otherwise. For names from specs/configs that become file or folder names."""
+    UserError naming `what` otherwise. For names from specs/configs that become file or folder names.
+    dots=False: no '.' or '+' either (names that also go into sample keys, which webdataset splits at dots)."""
     text = str(name)
-    if not SAFE_NAME.match(text) or ".." in text:
+    if not SAFE_NAME.match(text) or ".." in text or (not dots and ("." in text or "+" in text)):
+        chars = "'_', '.', '+', '-'" if dots else "'_', '-'"
         raise UserError(f"{what} {short_repr(name)}: not usable as a file name; allowed: letters, digits, "
-                        f"'_', '.', '+', '-' (no '/', no '..', not starting with a dot), at most 128 characters")
+                        f"{chars} (no '/', no '..', not starting with a dot), at most 128 characters")
     return text
 
 

@@ -62,6 +62,15 @@ def build_parser(prog, description, commands, pass_name=False):
     return parser
 
 
+MAX_ERROR_CHARS = 800
+
+
+def bounded(text, limit=MAX_ERROR_CHARS):
+    """One line of at most `limit` characters: an error message never carries an unbounded value."""
+    text = " ".join(text.split("\n"))
+    return text if len(text) <= limit else f"{text[:limit // 2 - 3]} ... {text[-(limit // 2 - 3):]}"
+
+
 def run_command(parser, argv=None):
     """Parse and run; bad input (UserError) becomes one `error: ...` line and exit status 2."""
     from tacsim.progress import set_quiet
@@ -73,10 +82,10 @@ def run_command(parser, argv=None):
     try:
         return int(args._run(args) or 0)
     except UserError as e:
-        print(f"error: {e}", file=sys.stderr)
+        print(f"error: {bounded(str(e))}", file=sys.stderr)
         return 2
     except OSError as e:  # a read-only or full --out, a file where a folder belongs...: the system's one line
-        where = f"{e.filename}: " if e.filename else ""
+        where = f"{bounded(str(e.filename), 200)}: " if e.filename else ""
         print(f"error: {where}{e.strerror or e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

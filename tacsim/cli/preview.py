@@ -128,7 +128,7 @@ def run(args):
         names += list_sensors() if name == "all" else [name]
     sensors = [load_sensor(n) for n in names]  # validate all before the long part
     for s in sensors:  # the name becomes a file name under --out
-        safe_name(s.name, f"sensor {s.path}: name")
+        safe_name(s.name, f"sensor {s.path}: name", dots=False)
     rng = np.random.default_rng(args.seed)
     overview = []
     with tqdm(total=len(sensors) * len(PROBES) * 3, desc="preview presses", unit="press") as bar:

@@ -127,14 +127,21 @@ def iter_dataset(ds):
     """(split, shard name, key, jpg bytes, labels dict) for every sample of a dataset."""
     from tacsim.dataset.shards import SPLITS, iter_samples, list_shards
 
+    import tarfile
+    import zlib
+
     for split in SPLITS:
         for shard in list_shards(ds / split):
-            for key, members in iter_samples(shard):
-                try:
-                    labels = json.loads(members.get("json", b"{}"))
-                except ValueError:
-                    labels = {}
-                yield split, shard.name, key, members.get("jpg"), labels if isinstance(labels, dict) else {}
+            try:
+                for key, members in iter_samples(shard):
+                    try:
+                        labels = json.loads(members.get("json", b"{}"))
+                    except (ValueError, UnicodeDecodeError):
+                        labels = {}
+                    yield split, shard.name, key, members.get("jpg"), labels if isinstance(labels, dict) else {}
+            except (tarfile.TarError, EOFError, OSError, zlib.error) as e:
+                raise UserError(f"{shard}: cannot read the shard ({type(e).__name__}: {str(e)[:120]}); "
+                                f"run tacsim check on {ds}") from None
 
 
 def find_flat(ds, flat_given, flat_path):

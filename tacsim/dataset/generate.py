@@ -393,8 +393,13 @@ def run(args):
         raise UserError(f"--out {args.out}: exists and is not a folder")
     from tacsim.sensors import spec_path
 
-    for s in args.sensor:
-        spec_path(s)  # unknown sensors fail before any work starts
+    from tacsim.io import safe_name
+    from tacsim.sensors import load_spec
+
+    for s in args.sensor:  # unknown or invalid sensors fail before any work starts
+        spec_path(s)
+        # the name goes into folder names and sample keys (no dots: webdataset splits keys there)
+        safe_name(load_spec(s)["name"], f"sensor {s}: name", dots=False)
     made = {}
     for s in args.sensor:
         made.update(generate_one(args, s))

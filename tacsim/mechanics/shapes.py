@@ -9,6 +9,7 @@ import math
 import torch
 
 from tacsim.errors import UserError
+from tacsim.io import short_repr
 
 # shape -> (required params, optional params with defaults), all in mm / degrees
 SHAPES = {
@@ -35,6 +36,8 @@ def parse(spec):
             key, eq, val = item.partition("=")
             if not eq:
                 raise UserError(f"probe {spec!r}: parameter {item!r} must look like key=value")
+            if key.strip() in params:
+                raise UserError(f"probe {short_repr(spec)}: parameter {key.strip()!r} given twice")
             try:
                 params[key.strip()] = float(val)
             except ValueError:
