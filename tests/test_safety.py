@@ -147,3 +147,13 @@ def test_ctrl_c_with_workers_is_one_line_and_exit_130(tmp_path):
     assert proc.returncode == 130, err
     assert "Traceback" not in err and "KeyboardInterrupt" not in err
     assert err.strip().splitlines()[-1].startswith("interrupted")
+
+
+def test_unwritable_out_is_one_line(capsys):
+    """(Tests run as root here, so chmod cannot make a folder read-only: /proc refuses any new file.)"""
+    for argv in (["generate", "--sensor", "mini", "-n", "2", "--out", "/proc/tacsim_x"],
+                 ["press", "--sensor", "mini", "--force", "1", "--out", "/proc/tacsim_x/p.png"],
+                 ["preview", "--sensor", "mini", "--out", "/proc/tacsim_x"]):
+        assert tacsim(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("error: ") and "/proc/tacsim_x" in err[0], err

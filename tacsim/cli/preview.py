@@ -120,6 +120,7 @@ def write_png(path, rgb):
 def run(args):
     from tacsim.progress import tqdm
 
+    from tacsim.errors import UserError
     from tacsim.io import safe_name
     from tacsim.sensors import list_sensors, load_sensor
 
@@ -129,6 +130,10 @@ def run(args):
     sensors = [load_sensor(n) for n in names]  # validate all before the long part
     for s in sensors:  # the name becomes a file name under --out
         safe_name(s.name, f"sensor {s.path}: name", dots=False)
+    try:  # an unwritable --out fails now, not after the renders
+        Path(args.out).mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise UserError(f"--out {args.out}: cannot create the folder ({e.strerror or e})") from None
     rng = np.random.default_rng(args.seed)
     overview = []
     with tqdm(total=len(sensors) * len(PROBES) * 3, desc="preview presses", unit="press") as bar:
