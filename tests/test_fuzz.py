@@ -227,7 +227,7 @@ def test_fuzz_probe_strings(tmp_path, capsys, small_spec, monkeypatch):
 def good_dataset(tmp_path_factory):
     from tacsim.dataset.shards import DatasetWriter
     from tacsim.io import encode_jpeg
-    from tacsim.dataset.generate import with_range
+    from tacsim.dataset.jobs import with_range
     from tacsim.protocols.gantry import LABEL_SCHEMA
 
     root = tmp_path_factory.mktemp("good")

@@ -23,19 +23,26 @@ def test_every_data_file_of_a_package_is_package_data():
     """What a non-editable install needs (specs, probe libraries, glyphs, configs) is matched by package-data:
     the wheel lacked probes/*.yaml and configs/ (item 1). .ci/wheel_check builds and uses the real wheel."""
     cfg = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]
+    dirs = cfg["package-dir"]
+
+    def folder(package):  # a package's folder: its own package-dir entry, else its parent's + its last name
+        if package in dirs:
+            return dirs[package]
+        parent, _, last = package.rpartition(".")
+        return f"{folder(parent)}/{last}"
+
+    folders = {folder(p): p for p in cfg["packages"]}
+    assert set(dirs) <= set(cfg["packages"]), "a mapped package is not listed in packages"
     tracked = subprocess.run(["git", "ls-files"], cwd=REPO, capture_output=True, text=True).stdout.split()
     missing = []
-    for package, folder in cfg["package-dir"].items():
-        assert package in cfg["packages"], f"{package} is mapped but not listed in packages"
-        globs = cfg.get("package-data", {}).get(package, [])
-        for f in tracked:
-            rel = os.path.relpath(f, folder)
-            if rel.startswith("..") or f.endswith(".py") or "/" in rel and not any(
-                    fnmatch.fnmatch(rel, g) for g in globs) and (Path(folder) / rel.split("/")[0] / "__init__.py"
-                                                                 ).exists():
-                continue  # outside the package, code, or inside a sub-package (its own entry)
-            if not any(fnmatch.fnmatch(rel, g) for g in globs):
-                missing.append(f)
+    for f in tracked:
+        owners = [d for d in folders if f.startswith(d + "/")]
+        if f.endswith(".py") or not owners:
+            continue  # code, or outside every package (tests/, bench/, docs)
+        d = max(owners, key=len)  # the deepest package holding the file
+        globs = cfg.get("package-data", {}).get(folders[d], [])
+        if not any(fnmatch.fnmatch(f[len(d) + 1:], g) for g in globs):
+            missing.append(f)
     assert not missing, f"data files a wheel would not ship: {missing}"
     assert (REPO / ".ci/wheel_check").exists() and ".ci/wheel_check" in (REPO / ".ci/run").read_text()
 
