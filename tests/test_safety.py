@@ -138,10 +138,11 @@ def test_ctrl_c_with_workers_is_one_line_and_exit_130(tmp_path):
     env = dict(os.environ, OMP_NUM_THREADS="1")
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
                             start_new_session=True)
-    parts = tmp_path / "out" / "cnc_mini_small" / ".parts"
-    deadline = time.time() + 240
-    while time.time() < deadline and not list(parts.glob("chunk-*.tar")) and proc.poll() is None:
+    children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children")
+    deadline = time.time() + 240  # until both workers exist (they may still be importing: the hardest moment)
+    while time.time() < deadline and proc.poll() is None and len(children.read_text().split()) < 2:
         time.sleep(0.1)
+    time.sleep(1.0)
     os.killpg(proc.pid, signal.SIGINT)  # what a terminal's Ctrl-C does: the whole process group
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err

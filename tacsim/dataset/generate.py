@@ -83,8 +83,17 @@ def run_local(job, todo, workers):
         for c in todo:
             yield c, job.run_chunk(c)
         return
+    import signal
+
     ctx = mp.get_context("spawn")  # Taichi and pybullet state must not be forked
-    with ctx.Pool(workers, initializer=_pool_init, initargs=(job.params,)) as pool:
+    # Workers start with SIGINT ignored (kept across exec, so Python installs no KeyboardInterrupt handler in
+    # them): a Ctrl-C while they are still importing would otherwise print one traceback per worker.
+    parent_handler = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        pool = ctx.Pool(workers, initializer=_pool_init, initargs=(job.params,))
+    finally:
+        signal.signal(signal.SIGINT, parent_handler)
+    with pool:
         yield from pool.imap_unordered(_pool_run, [(job.params, c) for c in todo])
 
 
