@@ -39,6 +39,7 @@ class GenerateParams:
     depth_range: tuple | None = None  # depth-controlled presses (mm) instead of forces
     shear: int = 0                   # frames of rising tangential shift after each threshold (to gross slip)
     friction: float | None = None    # Coulomb mu of those frames (None: the spec's mechanics.friction)
+    randomize: bool = False          # domain randomisation per press sequence (the spec's randomize: ranges)
     # franka
     tools: tuple = ("screwdriver",)
     init_poses: tuple = (0,)
@@ -54,7 +55,7 @@ class GenerateParams:
                    rotate=not args.no_rotate, force_range=tuple(args.force_range) if args.force_range else None,
                    probe=tuple(args.probe) if args.probe else None, units=args.units,
                    depth_range=tuple(args.depth_range) if args.depth_range else None,
-                   shear=args.shear, friction=args.friction,
+                   shear=args.shear, friction=args.friction, randomize=args.randomize,
                    tools=tuple(args.tools), init_poses=tuple(args.init_poses), steps=args.steps,
                    grip_force=args.grip_force)
 
@@ -141,7 +142,12 @@ class GantryJob(Job):
                                           depth_range_mm=p.depth_range, approach_frames=p.approach_frames,
                                           no_contact_fraction=p.no_contact, rotate=p.rotate, seed=p.seed,
                                           shear_frames=p.shear, friction=p.friction)
-        self.gantry = g = Gantry(self.sensor, probes or gantry_probes(), self.gantry_params)
+        randomizer = None
+        if p.randomize:
+            from tacsim.sensors.randomize import Randomizer
+
+            randomizer = Randomizer(self.sensor, p.seed)
+        self.gantry = g = Gantry(self.sensor, probes or gantry_probes(), self.gantry_params, randomizer)
         n_seq, total = 0, 0  # sequences until the frame count is reached (placements draw, nothing simulated)
         while total < p.frames:
             total += g.frames_per_sequence if g.placement(n_seq).contact else 1
@@ -160,7 +166,7 @@ class GantryJob(Job):
                 "params": self.gantry_params.to_dict(), "force_range_N": list(g.force_range),
                 "probes": [{"obj_idx": int(pr.obj_idx), "name": pr.name,
                             **({"spec": pr.shape} if hasattr(pr, "shape") else {})} for pr in g.probes],
-                "split": "by press sequence"}
+                "split": "by press sequence", **({"randomize": g.sensor.spec["randomize"]} if p.randomize else {})}
 
     def extra_meta(self, dataset):
         from tacsim.protocols.gantry import LABEL_SCHEMA
@@ -193,6 +199,8 @@ class FrankaJob(Job):
 
         p = self.params
         self._rigs = {}
+        if p.randomize:
+            raise UserError("--randomize: only the gantry protocol randomises so far (use --protocol gantry)")
         if p.steps <= 0:
             raise UserError(f"--steps {p.steps}: must be > 0")
         names = {t.name for t in tool_objects()}
