@@ -86,8 +86,17 @@ def run_local(job, todo, workers):
         for c in todo:
             yield c, job.run_chunk(c)
         return
+    import signal
+
     ctx = mp.get_context("spawn")  # Taichi and pybullet state must not be forked
-    with ctx.Pool(workers, initializer=_pool_init, initargs=(job.params,)) as pool:
+    # Workers start with SIGINT ignored (kept across exec, so Python installs no KeyboardInterrupt handler in
+    # them): a Ctrl-C while they are still importing would otherwise print one traceback per worker.
+    parent_handler = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        pool = ctx.Pool(workers, initializer=_pool_init, initargs=(job.params,))
+    finally:
+        signal.signal(signal.SIGINT, parent_handler)
+    with pool:
         yield from pool.imap_unordered(_pool_run, [(job.params, c) for c in todo])
 
 
@@ -254,8 +263,13 @@ def run(args):
         raise UserError(f"--out {args.out}: exists and is not a folder")
     from tacsim.sensors import spec_path
 
-    for s in args.sensor:
-        spec_path(s)  # unknown sensors fail before any work starts
+    from tacsim.io import safe_name
+    from tacsim.sensors import load_spec
+
+    for s in args.sensor:  # unknown or invalid sensors fail before any work starts
+        spec_path(s)
+        # the name goes into folder names and sample keys (no dots: webdataset splits keys there)
+        safe_name(load_spec(s)["name"], f"sensor {s}: name", dots=False)
     made = {}
     for p in all_params:
         made.update(generate(p, args.out, workers=args.workers, overwrite=args.overwrite, part=part, ray=args.ray))
