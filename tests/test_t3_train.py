@@ -258,3 +258,12 @@ def test_train_limit_trains_on_a_seeded_subset(root, tmp_path):
     assert set(tr.split.index.img_off) < set(full.index.img_off)
     assert [tr.split.label_of(i) for i in range(10)] == [
         full.label_of(int(np.flatnonzero(full.index.img_off == o)[0])) for o in tr.split.index.img_off]
+
+
+def test_checkpoint_targets_of_either_layout_are_read_per_dataset_and_task():
+    from tacsim.t3.setup import target_table
+
+    new = {"d": {"pose_estimation_3d": {"mean": [0, 0, 0], "std": [1, 1, 1]}, "force_reg": {"mean": [2], "std": [3]}}}
+    old = {"d": {"task": "force_reg", "mean": [2], "std": [3]}}          # one task per dataset (before the fix)
+    assert set(target_table(new)) == {("d", "pose_estimation_3d"), ("d", "force_reg")}
+    assert target_table(old) == {("d", "force_reg"): old["d"]}
