@@ -267,3 +267,17 @@ def test_checkpoint_targets_of_either_layout_are_read_per_dataset_and_task():
     old = {"d": {"task": "force_reg", "mean": [2], "std": [3]}}          # one task per dataset (before the fix)
     assert set(target_table(new)) == {("d", "pose_estimation_3d"), ("d", "force_reg")}
     assert target_table(old) == {("d", "force_reg"): old["d"]}
+
+
+def test_demo_ends_with_scratch_vs_pretrained(capsys):
+    from tacsim.t3.demo import scratch_vs_pretrained
+
+    def runs(scratch, pre):
+        row = lambda v: {"eval": [{"rmse_mm": v, "baseline_rmse_mm": 16.3}]}  # noqa: E731
+        return {"finetune_from_scratch": row(scratch), "finetune_from_mae": row(pre)}
+
+    target = {"folder": "cnc_svelte"}
+    assert scratch_vs_pretrained(runs(10.0, 8.0), target, 150).startswith("pre-training helped: 8.00 mm")
+    out = capsys.readouterr().out
+    assert "from scratch" in out and "16.30" in out
+    assert "does not help yet" in scratch_vs_pretrained(runs(8.0, 9.0), target, 150)
