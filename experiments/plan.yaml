@@ -37,13 +37,15 @@ scales:
     lr: 1.0e-3
     mae_steps: 50
     multitask_steps: 50
-    finetune_steps: 30
+    finetune_steps: 20
     seeds: [0, 1, 2]              # the main comparison
     side_seeds: 1                 # seeds of the label curve, masking sweep and few-shot runs
     label_counts: [50, 150]       # label-count curve on the first held-out pair
     mask_sweep: [0.25, 0.5, 0.8, 0.9]
+    sweep_mae_steps: 20           # MAE steps of each sweep arm
     few_shot: 50                  # labels for the zero-shot sensor's few-shot fine-tune
     small: true                   # tiny vs small on the first held-out pair
+    size_pretrained: false        # ... from scratch only (an MAE of the other size too when true)
     resolution_probe: [64, 96]    # cls_cnc from scratch at these input sizes (is it learnable?)
     workers: 1
   default:
@@ -60,8 +62,10 @@ scales:
     side_seeds: 2
     label_counts: [100, 500, 1200]
     mask_sweep: [0.25, 0.5, 0.8, 0.9]
+    sweep_mae_steps: 500
     few_shot: 100
     small: true
+    size_pretrained: true
     resolution_probe: [64, 96, 128]
     workers: 1
   gpu:
@@ -78,7 +82,9 @@ scales:
     side_seeds: 3
     label_counts: [100, 500, 2000]
     mask_sweep: [0.25, 0.5, 0.8, 0.9]
+    sweep_mae_steps: 20000
     few_shot: 200
     small: true
+    size_pretrained: true
     resolution_probe: [112, 224]
     workers: 6

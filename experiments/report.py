@@ -102,10 +102,13 @@ def write_report(ex, parts: dict):
     s, plan = ex.s, ex.plan
     ex.figures.mkdir(parents=True, exist_ok=True)
     rel = lambda p: Path(p).relative_to(ex.report_path.parent).as_posix()  # noqa: E731
-    main, pairs = parts["main"], [p["name"] for p in plan["held_out"]]
+    main, pairs = parts.get("main", {}), [p["name"] for p in plan["held_out"]]
     arms = ["scratch", "mae", "mae_mt"]
     L = []
     L.append(f"# T3 on tacsim data: the paper's experiments — scale `{ex.scale}`\n")
+    missing = [k for k in ("main", "resolution", "labels", "mask", "zero_shot", "sizes", "attention") if k not in parts]
+    if missing:
+        L.append(f"**Partial report**: not run yet: {', '.join(missing)} (the run was interrupted or is in progress).\n")
     if ex.scale == "quick":
         L.append("**This is the QUICK scale** (`QUICK=1 make experiments`): the pipeline end to end with tiny data "
                  "and a few dozen steps per run. Its numbers show that every arm runs, not what T3 learns; the "
@@ -128,109 +131,118 @@ def write_report(ex, parts: dict):
     L.append(f"- every run's config: `{ex.out}/configs/<run>.yaml` (rerun one with `t3 finetune --config ...`)\n")
 
     # main table
-    L.append("## Pre-training on held-out sensor–task pairs\n")
-    L.append("Held-out pairs are never in pre-training II. Arms: *scratch* (random init), *mae* (encoder + trunk "
-             "from pre-training I), *mae_mt* (from pre-training II, which starts from I). Mean ± std over seeds.\n")
-    L.append("| pair | metric | scratch | MAE | MAE + multi-task | baseline | gain MAE | gain MAE+MT |")
-    L.append("|---|---|---|---|---|---|---|---|")
-    gains = {"mae": [], "mae_mt": []}
-    for pair in pairs:
-        rows = [main[(pair, a)] for a in arms]
-        g = {a: gain(main[(pair, a)], main[(pair, "scratch")]) for a in ("mae", "mae_mt")}
-        for a in g:
-            gains[a].append(g[a])
-        name, _, higher = metric_of(rows[0][0])
-        L.append(f"| {pair} | {name} {'↑' if higher else '↓'} | " + " | ".join(mean_std(r) for r in rows)
-                 + f" | {baseline(rows[0])} | {100 * g['mae']:+.1f}% | {100 * g['mae_mt']:+.1f}% |")
-    med = {a: statistics.median(v) for a, v in gains.items()}
-    L.append(f"\nMedian gain over scratch: MAE {100 * med['mae']:+.1f}%, MAE + multi-task {100 * med['mae_mt']:+.1f}% "
-             f"(paper: +24% median on FoTa).\n")
-    plot_main(main, pairs, arms, ex.figures / "held_out.png")
-    L.append(f"![held-out pairs]({rel(ex.figures / 'held_out.png')})\n")
+    if "main" in parts:
+        L.append("## Pre-training on held-out sensor–task pairs\n")
+        L.append("Held-out pairs are never in pre-training II. Arms: *scratch* (random init), *mae* (encoder + trunk "
+                 "from pre-training I), *mae_mt* (from pre-training II, which starts from I). Mean ± std over seeds.\n")
+        L.append("| pair | metric | scratch | MAE | MAE + multi-task | baseline | gain MAE | gain MAE+MT |")
+        L.append("|---|---|---|---|---|---|---|---|")
+        gains = {"mae": [], "mae_mt": []}
+        for pair in pairs:
+            rows = [main[(pair, a)] for a in arms]
+            g = {a: gain(main[(pair, a)], main[(pair, "scratch")]) for a in ("mae", "mae_mt")}
+            for a in g:
+                gains[a].append(g[a])
+            name, _, higher = metric_of(rows[0][0])
+            L.append(f"| {pair} | {name} {'↑' if higher else '↓'} | " + " | ".join(mean_std(r) for r in rows)
+                     + f" | {baseline(rows[0])} | {100 * g['mae']:+.1f}% | {100 * g['mae_mt']:+.1f}% |")
+        med = {a: statistics.median(v) for a, v in gains.items()}
+        L.append(f"\nMedian gain over scratch: MAE {100 * med['mae']:+.1f}%, MAE + multi-task {100 * med['mae_mt']:+.1f}% "
+                 f"(paper: +24% median on FoTa).\n")
+        plot_main(main, pairs, arms, ex.figures / "held_out.png")
+        L.append(f"![held-out pairs]({rel(ex.figures / 'held_out.png')})\n")
 
     # resolution
-    res = parts["resolution"]
-    L.append("## Is the probe classifier learnable at this input size?\n")
-    L.append(f"`cls_cnc` on {pairs[0]} from scratch, seed 0, {s['finetune_steps']} steps, at each input size:\n")
-    L.append("| input px | top-1 | train loss (last 5 logged) | wall s |")
-    L.append("|---|---|---|---|")
-    for img, rows in sorted(res.items()):
-        L.append(f"| {img} | {100 * rows[0]['top1']:.1f}% | {_last_loss(ex, img, pairs[0])} | {_wall(ex, img, pairs[0])} |")
-    L.append("")
-
-    # label counts
-    lc = parts["labels"]
-    L.append(f"## Fine-tuning against the number of labelled samples ({pairs[0]})\n")
-    L.append("| labelled train samples | scratch | MAE + multi-task |")
-    L.append("|---|---|---|")
-    counts = sorted({n for _, n in lc})
-    for n in counts:
-        L.append(f"| {n} | {mean_std(lc[('scratch', n)])} | {mean_std(lc[('mae_mt', n)])} |")
-    L.append(f"| all (the whole train split) | {mean_std(main[(pairs[0], 'scratch')])} | "
-             f"{mean_std(main[(pairs[0], 'mae_mt')])} |\n")
-    name = metric_of(main[(pairs[0], "scratch")][0])[0]
-    plot_lines({arm: {n: _pt(lc[(arm, n)]) for n in counts} for arm in ("scratch", "mae_mt")},
-               "labelled train samples", name, f"{pairs[0]}: label-count curve", ex.figures / "label_curve.png", logx=True)
-    L.append(f"![label-count curve]({rel(ex.figures / 'label_curve.png')})\n")
-
-    # masking sweep
-    ms = parts["mask"]
-    L.append(f"## Masking ratio of pre-training I ({pairs[0]}, fine-tuned from MAE only)\n")
-    L.append("| mask ratio | " + " | ".join(f"{r:g}" for r in sorted(ms)) + " |")
-    L.append("|---|" + "---|" * len(ms))
-    L.append("| " + name + " | " + " | ".join(mean_std(ms[r]) for r in sorted(ms)) + " |\n")
-    plot_lines({"MAE → fine-tune": {r: _pt(ms[r]) for r in ms}}, "mask ratio", name, "masking sweep",
-               ex.figures / "mask_sweep.png")
-    L.append(f"![masking sweep]({rel(ex.figures / 'mask_sweep.png')})\n")
-
-    # zero-shot
-    zs = parts["zero_shot"]
-    z = d["zero_shot"]
-    L.append(f"## Zero-shot transfer to {z} (left out of pre-training; through the {d['zero_shot_encoder']} encoder)\n")
-    L.append(f"The multi-task checkpoint evaluated as it is (`t3 eval` with `model.sensor_map: {{{z}: "
-             f"{d['zero_shot_encoder']}}}`), against the dataset mean (pose; the normalisation mean the checkpoint "
-             f"holds for the task) or chance (classes), and against fine-tuning on {s['few_shot']} labelled samples "
-             f"from that checkpoint (few-shot) or from scratch.\n")
-    L.append("| pair | metric | zero-shot | baseline | few-shot | scratch (same labels) |")
-    L.append("|---|---|---|---|---|---|")
-    for pname in (f"pose3_{z}", f"cls_{z}"):
-        zrow = zs[(pname, "zero-shot")]
-        m, v, higher = metric_of(zrow[0])
-        shown = f"{100 * v:.1f}%" if higher else f"{v:.2f}"
-        L.append(f"| {pname} | {m} {'↑' if higher else '↓'} | {shown} | {baseline(zrow)} | "
-                 f"{mean_std(zs[(pname, 'few-shot')])} | {mean_std(zs[(pname, 'scratch')])} |")
-    L.append("")
-
-    # sizes
-    if parts["sizes"]:
-        sz = parts["sizes"]
-        L.append(f"## Model size ({pairs[0]}, seed {s['seeds'][0]})\n")
-        L.append("| size | scratch | MAE |")
-        L.append("|---|---|---|")
-        for size in dict.fromkeys(k[0] for k in sz):
-            L.append(f"| {size} | {mean_std(sz[(size, 'scratch')])} | {mean_std(sz[(size, 'mae')])} |")
+    if "resolution" in parts:
+        res = parts["resolution"]
+        L.append("## Is the probe classifier learnable at this input size?\n")
+        L.append(f"`cls_cnc` on {pairs[0]} from scratch, seed 0, {s['finetune_steps']} steps, at each input size:\n")
+        L.append("| input px | top-1 | train loss (last 5 logged) | wall s |")
+        L.append("|---|---|---|---|")
+        for img, rows in sorted(res.items()):
+            L.append(f"| {img} | {100 * rows[0]['top1']:.1f}% | {_last_loss(ex, img, pairs[0])} | {_wall(ex, img, pairs[0])} |")
         L.append("")
 
+    # label counts
+    if "labels" in parts:
+        lc = parts["labels"]
+        L.append(f"## Fine-tuning against the number of labelled samples ({pairs[0]})\n")
+        L.append("| labelled train samples | scratch | MAE + multi-task |")
+        L.append("|---|---|---|")
+        counts = sorted({n for _, n in lc})
+        for n in counts:
+            L.append(f"| {n} | {mean_std(lc[('scratch', n)])} | {mean_std(lc[('mae_mt', n)])} |")
+        L.append(f"| all (the whole train split) | {mean_std(main[(pairs[0], 'scratch')])} | "
+                 f"{mean_std(main[(pairs[0], 'mae_mt')])} |\n")
+        name = metric_of(main[(pairs[0], "scratch")][0])[0]
+        plot_lines({arm: {n: _pt(lc[(arm, n)]) for n in counts} for arm in ("scratch", "mae_mt")},
+                   "labelled train samples", name, f"{pairs[0]}: label-count curve", ex.figures / "label_curve.png", logx=True)
+        L.append(f"![label-count curve]({rel(ex.figures / 'label_curve.png')})\n")
+
+    # masking sweep
+    if "mask" in parts:
+        ms = parts["mask"]
+        L.append(f"## Masking ratio of pre-training I ({pairs[0]}, fine-tuned from MAE only)\n")
+        L.append(f"MAE at each ratio for {s['sweep_mae_steps']} steps, then the same fine-tuning.\n")
+        L.append("| mask ratio | " + " | ".join(f"{r:g}" for r in sorted(ms)) + " |")
+        L.append("|---|" + "---|" * len(ms))
+        L.append("| " + name + " | " + " | ".join(mean_std(ms[r]) for r in sorted(ms)) + " |\n")
+        plot_lines({"MAE → fine-tune": {r: _pt(ms[r]) for r in ms}}, "mask ratio", name, "masking sweep",
+                   ex.figures / "mask_sweep.png")
+        L.append(f"![masking sweep]({rel(ex.figures / 'mask_sweep.png')})\n")
+
+    # zero-shot
+    if "zero_shot" in parts:
+        zs = parts["zero_shot"]
+        z = d["zero_shot"]
+        L.append(f"## Zero-shot transfer to {z} (left out of pre-training; through the {d['zero_shot_encoder']} encoder)\n")
+        L.append(f"The multi-task checkpoint evaluated as it is (`t3 eval` with `model.sensor_map: {{{z}: "
+                 f"{d['zero_shot_encoder']}}}`), against the dataset mean (pose; the normalisation mean the checkpoint "
+                 f"holds for the task) or chance (classes), and against fine-tuning on {s['few_shot']} labelled samples "
+                 f"from that checkpoint (few-shot) or from scratch.\n")
+        L.append("| pair | metric | zero-shot | baseline | few-shot | scratch (same labels) |")
+        L.append("|---|---|---|---|---|---|")
+        for pname in (f"pose3_{z}", f"cls_{z}"):
+            zrow = zs[(pname, "zero-shot")]
+            m, v, higher = metric_of(zrow[0])
+            shown = f"{100 * v:.1f}%" if higher else f"{v:.2f}"
+            L.append(f"| {pname} | {m} {'↑' if higher else '↓'} | {shown} | {baseline(zrow)} | "
+                     f"{mean_std(zs[(pname, 'few-shot')])} | {mean_std(zs[(pname, 'scratch')])} |")
+        L.append("")
+
+    # sizes
+    if "sizes" in parts and parts["sizes"]:
+        if True:
+            sz = parts["sizes"]
+            L.append(f"## Model size ({pairs[0]}, seed {s['seeds'][0]})\n")
+            L.append("| size | scratch | MAE |")
+            L.append("|---|---|---|")
+            for size in dict.fromkeys(k[0] for k in sz):
+                L.append(f"| {size} | {mean_std(sz[(size, 'scratch')])} | {mean_std(sz.get((size, 'mae'), []))} |")
+            L.append("")
+
     # attention
-    L.append("## Attention maps (`t3 attention`, multi-task checkpoint)\n")
-    L.append("Each panel: the val image | attention rollout through the sensor's encoder | through encoder + "
-             "trunk (red = most attended; normalised per image).\n")
-    for png in parts["attention"]:
-        L.append(f"![{png.stem}]({rel(png)})")
-    L.append("")
+    if "attention" in parts:
+        L.append("## Attention maps (`t3 attention`, multi-task checkpoint)\n")
+        L.append("Each panel: the val image | attention rollout through the sensor's encoder | through encoder + "
+                 "trunk (red = most attended; normalised per image).\n")
+        for png in parts["attention"]:
+            L.append(f"![{png.stem}]({rel(png)})")
+        L.append("")
 
     # floors
-    cls_pre = max(statistics.mean(values(main[(pairs[0], a)])) for a in ("mae", "mae_mt"))
-    zrow = zs[(f"pose3_{z}", "zero-shot")][0]
-    L.append("## The issue's floors (meant for the default scale)\n")
-    L.append("| floor | measured | met |")
-    L.append("|---|---|---|")
-    L.append(f"| cls_cnc val top-1 ≥ 90% (pre-trained arm) | {100 * cls_pre:.1f}% | {'yes' if cls_pre >= 0.9 else 'no'} |")
-    best = max(med.values())
-    L.append(f"| median held-out gain ≥ 10% over scratch | {100 * best:+.1f}% | {'yes' if best >= 0.10 else 'no'} |")
-    zs_ok = zrow["rmse_mm"] < zrow["baseline_rmse_mm"]
-    L.append(f"| zero-shot pose beats the dataset mean | {zrow['rmse_mm']:.2f} vs {zrow['baseline_rmse_mm']:.2f} mm | "
-             f"{'yes' if zs_ok else 'no'} |\n")
+    if "main" in parts and "zero_shot" in parts:
+        cls_pre = max(statistics.mean(values(main[(pairs[0], a)])) for a in ("mae", "mae_mt"))
+        zrow = zs[(f"pose3_{z}", "zero-shot")][0]
+        L.append("## The issue's floors (meant for the default scale)\n")
+        L.append("| floor | measured | met |")
+        L.append("|---|---|---|")
+        L.append(f"| cls_cnc val top-1 ≥ 90% (pre-trained arm) | {100 * cls_pre:.1f}% | {'yes' if cls_pre >= 0.9 else 'no'} |")
+        best = max(med.values())
+        L.append(f"| median held-out gain ≥ 10% over scratch | {100 * best:+.1f}% | {'yes' if best >= 0.10 else 'no'} |")
+        zs_ok = zrow["rmse_mm"] < zrow["baseline_rmse_mm"]
+        L.append(f"| zero-shot pose beats the dataset mean | {zrow['rmse_mm']:.2f} vs {zrow['baseline_rmse_mm']:.2f} mm | "
+                 f"{'yes' if zs_ok else 'no'} |\n")
 
     L.append("## Runs\n")
     L.append("| run | wall s |")

@@ -29,6 +29,8 @@ from pathlib import Path
 import yaml
 
 HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+from report import write_report  # noqa: E402
 CLS, POSE = "top1", "rmse_mm"
 
 
@@ -133,18 +135,21 @@ class Experiments:
         return {**d, **extra}
 
     # -- the experiments -------------------------------------------------------------------------------------
-    def pretraining(self, size: str | None = None, mask_ratio: float = 0.8) -> tuple[str, str | None]:
+    def pretraining(self, size: str | None = None, mask_ratio: float = 0.8, steps: int | None = None
+                    ) -> tuple[str, str | None]:
         """Phase I (MAE) over every pre-training dataset, and phase II (multi-task) from it (only for the main
-        size and ratio). -> (names of the two runs; None when II is not run)."""
+        size, ratio and steps). -> (names of the two runs; None when II is not run)."""
         d, s = self.plan["data"], self.s
         size = size or s["size"]
-        tag = f"{size}_m{int(round(mask_ratio * 100))}"
+        main = steps is None or steps == s["mae_steps"]
+        steps = steps or s["mae_steps"]
+        tag = f"{size}_m{int(round(mask_ratio * 100))}" + ("" if main else f"_{steps}steps")
         mae = [{"folder": f"cnc_{g}", "sensor": g} for g in d["gantry"]]
         mae.append({"folder": f"*_{d['franka']['sensor'].capitalize()}_{d['franka']['sensor'].capitalize()}_*",
                     "sensor": d["franka"]["sensor"]})
         p1 = f"mae_{tag}"
-        self.run("pretrain", p1, self.config(p1, mae, "mae", s["mae_steps"], size=size, mask_ratio=mask_ratio))
-        if size != s["size"] or mask_ratio != 0.8:
+        self.run("pretrain", p1, self.config(p1, mae, "mae", steps, size=size, mask_ratio=mask_ratio))
+        if size != s["size"] or mask_ratio != 0.8 or not main:
             return p1, None
         p2 = f"multitask_{tag}"
         mt = [self.dataset(p) for p in self.plan["multitask"]]
@@ -180,10 +185,12 @@ class Experiments:
     def mask_sweep(self):
         pair = self.plan["held_out"][0]
         sweep = {}
+        steps = self.s["sweep_mae_steps"]
         for r in self.s["mask_sweep"]:
-            p1, _ = self.pretraining(mask_ratio=r)
-            # at the default ratio these are the main arms' runs
-            names = [f"ft_{pair['name']}_mae_s{seed}" if r == 0.8 else f"ms_{pair['name']}_m{int(round(r * 100))}_s{seed}"
+            p1, _ = self.pretraining(mask_ratio=r, steps=steps)
+            # at the main ratio and steps these are the main arms' runs
+            same = r == 0.8 and steps == self.s["mae_steps"]
+            names = [f"ft_{pair['name']}_mae_s{seed}" if same else f"ms_{pair['name']}_{p1}_s{seed}"
                      for seed in self.s["seeds"][:self.s["side_seeds"]]]
             sweep[r] = [self.finetune(n, pair, seed, self.final(p1)) for n, seed in zip(names, self.s["seeds"][:self.s["side_seeds"]])]
         return sweep
@@ -191,10 +198,12 @@ class Experiments:
     def sizes(self, p1: str):
         pair = self.plan["held_out"][0]
         other = "small" if self.s["size"] == "tiny" else "tiny"
-        q1, _ = self.pretraining(size=other)
+        q1 = self.pretraining(size=other)[0] if self.s["size_pretrained"] else None
         out = {}
         for size, mae in ((self.s["size"], p1), (other, q1)):
-            for arm, init in (("scratch", None), ("mae", self.final(mae))):
+            for arm, init in (("scratch", None), ("mae", mae and self.final(mae))):
+                if init is None and arm == "mae":
+                    continue
                 seeds = self.s["seeds"][:1]
                 names = [f"ft_{pair['name']}_{arm}_s{seed}" if size == self.s["size"] else
                          f"sz_{pair['name']}_{size}_{arm}_s{seed}" for seed in seeds]
@@ -260,6 +269,7 @@ class Experiments:
         t = time.time()
         p1, p2 = self.pretraining()
         self.timings["pre-training I + II"] = time.time() - t
+        self.timings["total"] = time.time() - t0
         for key, fn in (("main", lambda: self.main_arms(p1, p2)), ("resolution", self.resolution), ("labels", lambda: self.label_curve(p2)),
                         ("mask", self.mask_sweep), ("zero_shot", lambda: self.zero_shot(p2)),
                         ("sizes", lambda: self.sizes(p1) if self.s["small"] else {}),
@@ -267,10 +277,8 @@ class Experiments:
             t = time.time()
             parts[key] = fn()
             self.timings[key] = time.time() - t
-        self.timings["total"] = time.time() - t0
-        from report import write_report
-
-        write_report(self, parts)
+            self.timings["total"] = time.time() - t0
+            write_report(self, parts)         # after every part: an interrupted run still leaves its tables
         say(f"wrote {self.report_path} ({self.timings['total'] / 60:.1f} min)")
 
 
@@ -295,7 +303,6 @@ def main(argv=None):
     out = Path(args.out or f"out/experiments/{args.scale}")
     out.mkdir(parents=True, exist_ok=True)
     os.environ.setdefault("TACSIM_CACHE", str(out / "cache"))
-    sys.path.insert(0, str(HERE))
     Experiments(plan, args.scale, out, Path(args.report)).all()
     return 0
 
