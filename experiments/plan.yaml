@@ -49,6 +49,9 @@ scales:
     resolution_probe: [64, 96]    # cls_cnc from scratch at these input sizes (is it learnable?)
     workers: 1
   default:
+    # sized from the README's idle-machine step rates (T3-tiny, bf16, scaled from 224 to 96 px): about 10 min of
+    # data, 10 min of pre-training, 28 min for the 27 main fine-tunes, ~40 min for the rest; an estimate, not
+    # yet measured end to end (the shared dev machine was 5x loaded)
     gantry_frames: 1500
     franka_frames: 300
     img_size: 96
@@ -60,12 +63,12 @@ scales:
     finetune_steps: 150
     seeds: [0, 1, 2]
     side_seeds: 2
-    label_counts: [100, 500, 1200]
+    label_counts: [100, 500]
     mask_sweep: [0.25, 0.5, 0.8, 0.9]
-    sweep_mae_steps: 500
+    sweep_mae_steps: 150
     few_shot: 100
     small: true
-    size_pretrained: true
+    size_pretrained: false
     resolution_probe: [64, 96, 128]
     workers: 1
   gpu:
