@@ -146,6 +146,12 @@ def write_report(ex, parts: dict):
             name, _, higher = metric_of(rows[0][0])
             L.append(f"| {pair} | {name} {'↑' if higher else '↓'} | " + " | ".join(mean_std(r) for r in rows)
                      + f" | {baseline(rows[0])} | {100 * g['mae']:+.1f}% | {100 * g['mae_mt']:+.1f}% |")
+        for pair in pairs:
+            if "rmse_deg" in main[(pair, "scratch")][0]:
+                deg = [statistics.mean(r["rmse_deg"] for r in main[(pair, a)]) for a in arms]
+                base = statistics.mean(r["baseline_rmse_deg"] for r in main[(pair, "scratch")])
+                L.append(f"\n{pair} rotation error (RMS geodesic, degrees): scratch {deg[0]:.2f}, MAE {deg[1]:.2f}, "
+                         f"MAE + multi-task {deg[2]:.2f}; dataset mean {base:.2f}.")
         med = {a: statistics.median(v) for a, v in gains.items()}
         L.append(f"\nMedian gain over scratch: MAE {100 * med['mae']:+.1f}%, MAE + multi-task {100 * med['mae_mt']:+.1f}% "
                  f"(paper: +24% median on FoTa).\n")
