@@ -15,6 +15,7 @@ COMMANDS = {
     "preview": ("tacsim.cli.preview", "render a gallery of presses for a person to look at"),
     "generate": ("tacsim.dataset.generate", "generate a FoTa-format dataset (gantry or franka protocol)"),
     "merge": ("tacsim.dataset.merge", "assemble datasets generated part-wise (generate --part I/N)"),
+    "design": ("tacsim.design.cli", "compare sensor designs: metrics, report and plots per variant"),
     "check": ("tacsim.dataset.check", "validate a FoTa-format dataset"),
     "flat-filter": ("tacsim.dataset.flatfilter", "score frames for contact / no contact"),
     "calibrate": ("tacsim.sensors.calibrate_cli", "fit a sensor's appearance to real ball presses (writes a spec)"),
