@@ -260,3 +260,32 @@ def test_ray_local_run_is_byte_identical_and_survives_a_dead_worker(small_spec, 
     assert shard_bytes(tmp_path) == shard_bytes(dataset)
     keys = list(read_samples(tmp_path / "cnc_mini_small"))
     assert len(keys) == len(set(keys)) == 30
+
+
+def test_plan_makes_a_collection_and_its_index(small_spec, dataset, tmp_path, capsys):
+    plan = tmp_path / "plan.yaml"
+    plan.write_text(yaml.safe_dump({"seed": 3, "entries": [
+        {"sensors": [str(small_spec)], "probe_sets": [3], "frames": [30]},
+        {"sensors": [str(small_spec)], "probe_sets": [["sphere:r=2"]], "frames": [6], "folder": "spheres"}]}))
+    out = tmp_path / "out"
+    assert tacsim(["generate", "--plan", str(plan), "--out", str(out)]) == 0
+    index = json.loads((out / "index.json").read_text())
+    assert [(d["dataset"], d["path"], d["frames"]) for d in index["datasets"]] == [
+        ("cnc_mini_small", "cnc_mini_small", 30), ("cnc_mini_small", "spheres/cnc_mini_small", 6)]
+    assert index["total_frames"] == 36
+    # an entry is the same job as the one-line command: the same bytes
+    assert shard_bytes(out / "cnc_mini_small") == shard_bytes(dataset / "cnc_mini_small")
+    meta = json.loads((out / "spheres/cnc_mini_small/metadata.json").read_text())
+    assert [p["name"] for p in meta["generation"]["probes"]] == ["sphere_r2"]
+    assert tacsim(["check", str(out)]) == 0
+    # two entries writing one folder, an unknown key: one line each, nothing written
+    clash = tmp_path / "clash.yaml"
+    clash.write_text(yaml.safe_dump({"entries": [{"sensors": [str(small_spec)], "probe_sets": [1, 2]}]}))
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(yaml.safe_dump({"entries": [{"sensors": [str(small_spec)], "frame": [5]}]}))
+    for p, expected in ((clash, "both make"), (bad, "unknown key 'entries[0].frame'")):
+        capsys.readouterr()
+        assert tacsim(["generate", "--plan", str(p), "--out", str(tmp_path / "none")]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("error: ") and expected in err, err
+        assert not (tmp_path / "none").exists()

@@ -21,7 +21,9 @@ PART_OPEN_WAIT_S = 120  # parts starting together take turns opening the dataset
 
 
 def add_arguments(p):
-    p.add_argument("--sensor", nargs="+", required=True, help="sensor name(s) or spec file(s); one dataset each")
+    p.add_argument("--sensor", nargs="+", help="sensor name(s) or spec file(s); one dataset each")
+    p.add_argument("--plan", help="a YAML plan of many datasets (sensors x protocols x probe sets x frames; "
+                   "tacsim.dataset.plan) instead of --sensor; writes OUT/index.json")
     p.add_argument("--protocol", choices=("gantry", "franka"), default="gantry")
     p.add_argument("--probes", type=int, default=6, help="gantry: use the first N probes (obj_idx 0..N-1)")
     p.add_argument("-n", "--frames", type=int, default=1000,
@@ -237,9 +239,16 @@ def worker_cap(requested, mem_per_worker_gb=WORKER_MEMORY_GB):
 
 
 def run(args):
+    from tacsim.dataset import plan as plans
+
     part = validate_run_args(args)
-    all_params = [GenerateParams.from_args(args, s) for s in args.sensor]
-    for p in all_params:
+    if (args.sensor is None) == (args.plan is None):
+        raise UserError("give --sensor S [S ...] or --plan PLAN.yaml (one of them)")
+    if args.plan:
+        jobs = plans.expand(plans.load_plan(args.plan), args.plan, args.out)
+    else:
+        jobs = [(GenerateParams.from_args(args, s), Path(args.out), 0) for s in args.sensor]
+    for p, _, _ in jobs:
         p.validate()
     args.workers = worker_cap(args.workers)
     out = Path(args.out)
@@ -247,11 +256,16 @@ def run(args):
         raise UserError(f"--out {args.out}: exists and is not a folder")
     from tacsim.sensors import spec_path
 
-    for s in args.sensor:
-        spec_path(s)  # unknown sensors fail before any work starts
-    made = {}
-    for p in all_params:
-        made.update(generate(p, args.out, workers=args.workers, overwrite=args.overwrite, part=part, ray=args.ray))
-    for name, path in made.items():
+    for p, _, _ in jobs:
+        spec_path(p.sensor)  # unknown sensors fail before any work starts
+    if args.plan:
+        plans.check_names(jobs)
+    made = []
+    for p, folder, _ in jobs:
+        made += generate(p, folder, workers=args.workers, overwrite=args.overwrite, part=part, ray=args.ray).items()
+    for name, path in made:
         print(f"{name}: {path}")
+    if args.plan and not part:
+        index = plans.write_index(out, args.plan, jobs)
+        note(f"{len(index['datasets'])} datasets, {index['total_frames']} frames: {out / plans.INDEX_FILE}")
     return 0
