@@ -289,3 +289,33 @@ def test_plan_makes_a_collection_and_its_index(small_spec, dataset, tmp_path, ca
         err = capsys.readouterr().err
         assert err.startswith("error: ") and expected in err, err
         assert not (tmp_path / "none").exists()
+
+
+@pytest.mark.parametrize("fmt", ["npy", "png16"])
+def test_dense_fields_beside_the_images(small_spec, tmp_path, fmt):
+    import webdataset as wds
+
+    from tacsim.dataset.fields import decode
+    from tacsim.dataset.shards import iter_samples
+    from tacsim.sensors import load_sensor
+
+    assert gen(small_spec, tmp_path, "-n", "6", "--fields", "uz,pressure,ux", "--fields-format", fmt) == 0
+    assert tacsim(["check", str(tmp_path)]) == 0  # the declared field entries are part of the format
+    grid = load_sensor(small_spec).grid
+    ds = tmp_path / "cnc_mini_small"
+    n = 0
+    for shard in sorted(ds.glob("*/data-*.tar")):
+        for key, members in iter_samples(shard):
+            labels = json.loads(members["json"])
+            f = decode(members, labels)
+            assert set(f) == {"uz", "pressure", "ux"} and f["uz"].shape == (grid.ny, grid.nx)
+            # the fields are the press's: peak indentation ~ the depth label (the gel is flat), and the
+            # pressure integrates to the normal force
+            assert f["uz"].max() == pytest.approx(labels["depth_mm"], rel=0.05, abs=2e-3)
+            assert float(f["pressure"].sum()) * grid.dx_mm ** 2 == pytest.approx(labels["force_N"], rel=0.02)
+            n += 1
+    assert n == 6
+    if fmt == "npy":  # a plain webdataset pipeline decodes them too
+        shard = sorted(ds.glob("train/data-*.tar"))[0]
+        sample = next(iter(wds.WebDataset(str(shard), shardshuffle=False).decode("rgb8")))
+        assert sample["uz.npy"].dtype == np.float32 and sample["jpg"].shape == (60, 80, 3)

@@ -178,6 +178,15 @@ def check_dataset(ds, root, progress=True):
             "problems": problems, "n_problems": n_problems[0], "warnings": warnings, "strain_warnings": flagged[0]}
 
 
+def declared_fields(members):
+    """The entry names ('uz.npy', 'pressure.png', ...) a sample's json declares under 'fields'."""
+    try:
+        fields = json.loads(members.get("json", b"{}")).get("fields") or {}
+        return {f"{n}.{'npy' if m.get('format') == 'npy' else 'png'}" for n, m in fields.items()}
+    except (ValueError, AttributeError, TypeError):
+        return set()
+
+
 def check_sample(where, key, members, required, types, keys_seen, sizes, problem, ranges, flagged):
     from tacsim.dataset.shards import is_finite_number
 
@@ -185,7 +194,10 @@ def check_sample(where, key, members, required, types, keys_seen, sizes, problem
     if key in keys_seen:
         problem(f"{name}: duplicate key")
     keys_seen.add(key)
-    extra = sorted(set(members) - {"jpg", "json"})
+    declared = declared_fields(members)  # dense fields (generate --fields) the sample's json lists
+    for ext in sorted(declared - set(members)):
+        problem(f"{name}: its json lists field entry .{ext} but the shard has none")
+    extra = sorted(set(members) - {"jpg", "json"} - declared)
     if extra:
         problem(f"{name}: unexpected members {extra} (a key with a dot, or extra files)")
     if "jpg" not in members:

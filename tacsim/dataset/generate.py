@@ -38,6 +38,10 @@ def add_arguments(p):
                         "workers get one each, at most FoTa's 10,000)")
     p.add_argument("--jpeg-quality", type=int, default=90)
     p.add_argument("--overwrite", action="store_true", help="replace a finished dataset with the same name")
+    p.add_argument("--fields", metavar="F1,F2", help="dense ground truth per sample beside the .jpg: any of uz, "
+                   "pressure, ux, uy (mechanics grid; tacsim.dataset.fields)")
+    p.add_argument("--fields-format", choices=("npy", "png16"), default="npy",
+                   help="npy: float32 .npy entries; png16: 16-bit PNG, offset and scale in the json")
     p.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS",
                    help="run the chunks as Ray tasks (pip install 'tacsim[ray]'): alone, a local Ray with --workers "
                         "CPUs; 'auto' or HOST:PORT joins a running cluster")
@@ -198,7 +202,7 @@ def _generate_locked(job, writers, out, workers, part, ray, log):
         results = run_local(job, todo, workers)
     for cid, samples in results:
         for name, w in writers.items():
-            w.write_chunk(cid, [(s.key, s.split, s.jpg, s.labels) for s in samples if s.dataset == name])
+            w.write_chunk(cid, [(s.key, s.split, s.jpg, s.labels, s.extras) for s in samples if s.dataset == name])
         n_frames += len(samples)
         bar.update(1)
         bar.set_postfix(frames_per_s=f"{n_frames / (time.perf_counter() - t0):.1f}")

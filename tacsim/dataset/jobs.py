@@ -11,6 +11,8 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 from tacsim import __version__
+from tacsim.dataset.fields import FORMATS, parse_fields
+from tacsim.dataset.fields import encode as encode_fields
 from tacsim.errors import UserError
 from tacsim.io import encode_jpeg
 
@@ -42,6 +44,9 @@ class GenerateParams:
     init_poses: tuple = (0,)
     steps: int = 20
     grip_force: float | None = None
+    # dense ground truth beside each image (tacsim.dataset.fields)
+    fields: tuple = ()
+    fields_format: str = "npy"
 
     @classmethod
     def from_args(cls, args, sensor):
@@ -53,7 +58,8 @@ class GenerateParams:
                    probe=tuple(args.probe) if args.probe else None, units=args.units,
                    depth_range=tuple(args.depth_range) if args.depth_range else None,
                    tools=tuple(args.tools), init_poses=tuple(args.init_poses), steps=args.steps,
-                   grip_force=args.grip_force)
+                   grip_force=args.grip_force, fields=parse_fields(args.fields) if args.fields else (),
+                   fields_format=args.fields_format)
 
     def replace(self, **changes):
         return dataclasses.replace(self, **changes)
@@ -76,6 +82,8 @@ class GenerateParams:
             raise UserError(f"--val-fraction {self.val_fraction}: must be in [0, 1)")
         if not 1 <= self.jpeg_quality <= 100:
             raise UserError(f"--jpeg-quality {self.jpeg_quality}: must be 1..100")
+        if self.fields_format not in FORMATS:
+            raise UserError(f"--fields-format {self.fields_format!r}: allowed {', '.join(FORMATS)}")
         if self.shard_size is not None and not 1 <= self.shard_size <= 10000:
             raise UserError(f"--shard-size {self.shard_size}: must be 1..10000 (FoTa shards hold at most 10,000)")
 
@@ -86,6 +94,20 @@ class Sample(NamedTuple):
     split: str        # train | val
     jpg: bytes
     labels: dict
+    extras: dict = {}  # {'uz.npy': bytes, ...}: dense fields
+
+
+def with_fields(params, sensor, res, labels):
+    """(labels, extras) with the press's dense fields when params.fields asks for them."""
+    if not params.fields:
+        return labels, {}
+    extras, info = encode_fields(res, params.fields, params.fields_format, (sensor.grid.ny, sensor.grid.nx))
+    return dict(labels, fields=info), extras
+
+
+def fields_meta(params):
+    """The generation meta's record of the fields (absent without --fields, so older runs keep their bytes)."""
+    return {"fields": list(params.fields), "fields_format": params.fields_format} if params.fields else {}
 
 
 class Job(abc.ABC):
@@ -155,7 +177,7 @@ class GantryJob(Job):
                 "params": self.gantry_params.to_dict(), "force_range_N": list(g.force_range),
                 "probes": [{"obj_idx": int(pr.obj_idx), "name": pr.name,
                             **({"spec": pr.shape} if hasattr(pr, "shape") else {})} for pr in g.probes],
-                "split": "by press sequence"}
+                "split": "by press sequence", **fields_meta(p)}
 
     def extra_meta(self, dataset):
         from tacsim.protocols.gantry import LABEL_SCHEMA
@@ -170,12 +192,13 @@ class GantryJob(Job):
         out = []
         for seq in range(chunk_id * k, min((chunk_id + 1) * k, self.n_sequences)):
             split = assign_split(seq, p.seed, p.val_fraction)
-            frames = list(g.frames(seq))
+            frames = list(g.frames(seq, with_result=True))
             if seq == self.n_sequences - 1 and self.excess:
                 frames = frames[self.excess:]  # keep the threshold frame, drop early approach frames
-            for image, labels in frames:
+            for image, labels, res in frames:
                 key = f"{g.sensor.name}_s{seq:07d}_f{labels['frame']:02d}"
-                out.append(Sample(self.name, key, split, encode_jpeg(image, p.jpeg_quality), labels))
+                labels, extras = with_fields(p, g.sensor, res, labels)
+                out.append(Sample(self.name, key, split, encode_jpeg(image, p.jpeg_quality), labels, extras))
         return out
 
 
@@ -212,7 +235,7 @@ class FrankaJob(Job):
                 "encoder": s.encoder, "sensor_spec": s.spec, "object": tool, "init_pose": init_pose, "side": side,
                 "trajectories": n_traj, "steps": p.steps, "seed": p.seed,
                 "grip_force_N": p.grip_force, "val_fraction": p.val_fraction,
-                "jpeg_quality": p.jpeg_quality, "split": "by trajectory"}
+                "jpeg_quality": p.jpeg_quality, "split": "by trajectory", **fields_meta(p)}
 
     def extra_meta(self, dataset):
         """The label schema and the rig's set-up (object and grasp poses, mounting), enough to recompute labels."""
@@ -246,9 +269,9 @@ class FrankaJob(Job):
                                          0 if step.side == "left" else 1])
             sample = press_step(s, step, rng)
             key = f"t{traj:05d}_s{step.step:04d}_{step.side}"
-            labels = dict(sample.labels, sensor=s.name)
+            labels, extras = with_fields(p, s, sample.result, dict(sample.labels, sensor=s.name))
             out.append(Sample(dataset_name(tool, s, init_pose, step.side), key, split,
-                              encode_jpeg(sample.image, p.jpeg_quality), labels))
+                              encode_jpeg(sample.image, p.jpeg_quality), labels, extras))
         return out
 
 

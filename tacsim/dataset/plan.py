@@ -54,6 +54,8 @@ class PlanEntry(Schema):
     init_poses: Optional[list[int]] = Field(default=None, min_length=1)
     steps: Optional[PosInt] = None
     grip_force: Optional[Number] = None
+    fields: Optional[list[Literal["uz", "pressure", "ux", "uy"]]] = Field(default=None, min_length=1)
+    fields_format: Optional[Literal["npy", "png16"]] = None
     folder: Optional[str] = Field(default=None, description="subfolder of OUT for this entry's datasets")
 
 
@@ -76,9 +78,9 @@ def expand(plan, plan_path, out):
     for i, e in enumerate(plan.entries):
         folder = Path(out) / safe_name(e.folder, f"entries[{i}].folder") if e.folder else Path(out)
         common = {k: getattr(e, k) for k in ("val_fraction", "jpeg_quality", "shard_size", "approach_frames",
-                                            "no_contact", "rotate", "steps", "grip_force")
+                                            "no_contact", "rotate", "steps", "grip_force", "fields_format")
                   if getattr(e, k) is not None}
-        for k in ("force_range", "depth_range", "tools", "init_poses"):
+        for k in ("force_range", "depth_range", "tools", "init_poses", "fields"):
             if getattr(e, k) is not None:
                 common[k] = tuple(getattr(e, k))
         for sensor, protocol, probes, frames in itertools.product(e.sensors, e.protocols, e.probe_sets, e.frames):

@@ -32,6 +32,7 @@ RUN_FILE = "run.json"
 MIN_SHARDS = 8  # auto shard size: every split in >= this many shards (>= the loader worker counts people use)
 STATS_IMAGES = 2000  # train images sampled (evenly over the split) for the per-channel mean/std
 KEY_RE = re.compile(r"^[A-Za-z0-9_\-]+$")
+EXTRA_RE = re.compile(r"^[a-z0-9_]+\.(npy|png)$")  # extra per-sample entries (dense fields)
 SHARD_RE = re.compile(r"^data[-_](\d{6})\.tar$")  # the hub card once spelled data_000000.tar: read both
 RESERVED_META = {"format", "tacsim_version", "dataset", "splits", "shard_size", "img_norm", "image_size",
                  "background_image", "generation"}
@@ -89,9 +90,11 @@ class ShardSink:
         self.tar = tarfile.open(fileobj=self.file, mode="w", format=tarfile.PAX_FORMAT)
         self.count = 0
 
-    def add(self, key, jpg, js):
+    def add(self, key, jpg, js, extras=None):
         tar_add(self.tar, f"{key}.jpg", jpg)
         tar_add(self.tar, f"{key}.json", js)
+        for ext, data in sorted((extras or {}).items()):  # dense fields (tacsim.dataset.fields)
+            tar_add(self.tar, f"{key}.{ext}", data)
         self.count += 1
 
     def commit(self):
@@ -258,11 +261,16 @@ class DatasetWriter:
         return {int(p.name[6:14]) for p in self.parts.glob("chunk-*.tar") if re.fullmatch(r"chunk-\d{8}\.tar", p.name)}
 
     def write_chunk(self, chunk_id, samples):
-        """Commit one chunk atomically. samples: iterable of (key, split, jpg_bytes, labels_dict)."""
+        """Commit one chunk atomically. samples: iterable of (key, split, jpg_bytes, labels_dict[, extras]);
+        extras: {ext: bytes} entries stored beside the jpg and json (ext like 'uz.npy', see EXTRA_RE)."""
         if isinstance(chunk_id, bool) or not isinstance(chunk_id, (int, np.integer)) or chunk_id < 0:
             raise ValueError(f"chunk_id must be an int >= 0, got {chunk_id!r}")
         encoded = []
-        for key, split, jpg, labels in samples:
+        for key, split, jpg, labels, *more in samples:
+            extras = more[0] if more else {}
+            for ext in extras:
+                if not isinstance(ext, str) or not EXTRA_RE.match(ext):
+                    raise ValueError(f"sample {key}: extra entry {ext!r}: expected NAME.npy or NAME.png")
             if not isinstance(key, str) or not KEY_RE.match(key):
                 raise ValueError(f"sample key {key!r}: use letters, digits, '_' and '-' only (no dots)")
             if split not in SPLITS:
@@ -275,26 +283,32 @@ class DatasetWriter:
                 text = json.dumps(labels, allow_nan=False, default=json_default)
             except (TypeError, ValueError) as e:
                 raise ValueError(f"sample {key}: labels not JSON with finite numbers ({e})") from None
-            encoded.append((key, split, bytes(jpg), text.encode()))
+            encoded.append((key, split, bytes(jpg), text.encode(), extras))
 
         def write(f):
             with tarfile.open(fileobj=f, mode="w", format=tarfile.PAX_FORMAT) as tar:
-                for key, split, jpg, js in encoded:
+                for key, split, jpg, js, extras in encoded:
                     tar_add(tar, f"{split}/{key}.jpg", jpg)
                     tar_add(tar, f"{split}/{key}.json", js)
+                    for ext, data in sorted(extras.items()):
+                        tar_add(tar, f"{split}/{key}.{ext}", bytes(data))
 
         atomic_write(self.chunk_path(chunk_id), write)
 
     def _iter_chunk(self, chunk_id):
+        """(key, split, jpg, json, extras) per sample, in the order written (members grouped by key)."""
         with tarfile.open(self.chunk_path(chunk_id), "r") as tar:
-            pending = {}
+            current, pending = None, {}
             for info in tar:
                 split, _, base = info.name.partition("/")
                 key, _, ext = base.partition(".")
-                pending[ext] = tar.extractfile(info).read()
-                if "jpg" in pending and "json" in pending:
-                    yield key, split, pending["jpg"], pending["json"]
+                if current is not None and (key, split) != current:
+                    yield current[0], current[1], pending.pop("jpg"), pending.pop("json"), pending
                     pending = {}
+                current = (key, split)
+                pending[ext] = tar.extractfile(info).read()
+            if current is not None:
+                yield current[0], current[1], pending.pop("jpg"), pending.pop("json"), pending
 
     # ---- finishing
     def finalize(self, extra_meta=None, background=None, expected_chunks=None, stats_images=STATS_IMAGES,
@@ -332,7 +346,7 @@ class DatasetWriter:
             sink = None
             per_shard = self.shard_size or auto_shard_size(counts[split])
             for chunk_id in chunks:
-                for key, s, jpg, js in self._iter_chunk(chunk_id):
+                for key, s, jpg, js, extras in self._iter_chunk(chunk_id):
                     if s != split:
                         continue
                     if key in seen:
@@ -344,7 +358,7 @@ class DatasetWriter:
                     index += 1
                     if sink is None:
                         sink = ShardSink(split_dir / f"data-{written:06d}.tar")
-                    sink.add(key, jpg, js)
+                    sink.add(key, jpg, js, extras)
                     if sink.count == per_shard:
                         sink.commit()
                         written, sink = written + 1, None
@@ -367,7 +381,7 @@ class DatasetWriter:
     def _count_samples(self, chunks):
         counts = dict.fromkeys(SPLITS, 0)
         for chunk_id in chunks:
-            for _, split, _, _ in self._iter_chunk(chunk_id):
+            for _, split, *_ in self._iter_chunk(chunk_id):
                 counts[split] += 1
         return counts
 

@@ -173,8 +173,9 @@ class Gantry:
         # probes in turn, so every class is equally represented in any prefix of the dataset
         return Placement(sequence, sequence % len(self.probes), x, y, rot, force, contact)
 
-    def frames(self, sequence):
-        """Yield (image RGB uint8, labels dict) for each recorded frame of a sequence."""
+    def frames(self, sequence, with_result=False):
+        """Yield (image RGB uint8, labels dict) for each recorded frame of a sequence; with_result: also the
+        PressResult (None for a no-contact frame), for dense ground truth."""
         from tacsim.probes import raster
         from tacsim.mechanics.engine import press
 
@@ -188,7 +189,8 @@ class Gantry:
             gap = float((probe_z - self.sensor.grid.surface_z)[self.sensor.grid.gel_mask].min())
             labels = dict(base, z_mm=LIFT_MM - gap, force_N=0.0, depth_mm=0.0, contact_area_mm2=0.0,
                           max_pressure_kPa=0.0, has_contact=False, frame=0, **label_fields(self.sensor, 0.0))
-            yield self.sensor.render(None, rng=noise_rng), labels
+            image = self.sensor.render(None, rng=noise_rng)
+            yield (image, labels, None) if with_result else (image, labels)
             return
         by_depth = self.params.depth_range_mm is not None
         for frame, level in enumerate(pl.forces(self.params.approach_frames)):
@@ -196,7 +198,8 @@ class Gantry:
             labels = dict(base, z_mm=-res.probe_offset_mm, force_N=res.force_N, depth_mm=res.depth_mm,
                           contact_area_mm2=res.contact_area_mm2, max_pressure_kPa=res.max_pressure_kPa,
                           has_contact=res.force_N > 0, frame=frame, **label_fields(self.sensor, res.depth_mm))
-            yield self.sensor.render(res, rng=noise_rng), labels
+            image = self.sensor.render(res, rng=noise_rng)
+            yield (image, labels, res) if with_result else (image, labels)
 
     @property
     def frames_per_sequence(self):
