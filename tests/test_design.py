@@ -21,7 +21,7 @@ def test_quick_thickness_sweep_report_and_trends(tmp_path, capsys):
     assert thick["strain_top"] < 0.8 * thin["strain_top"]
     assert thin["strain_warning"]  # 1.5 mm of gel pressed 1 mm deep at 5 N
     for v in (thin, thick):
-        assert 0 < v["detectable_force_N"] < 1.5 and v["marker_shift_per_mm_shear"] is not None
+        assert 0 < v["detectable_force_N"] < 1.5 and v["marker_shift_mm_per_N"] > 0 and v["shear_force_N"] > 0
         assert v["learned"]["location_mm"] < 0.7 * v["learned"]["baseline"]["location_mm"]  # it learned where
     assert "gel.thickness_mm=1.5" in (out / "report.md").read_text()
 

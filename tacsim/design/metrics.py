@@ -140,14 +140,18 @@ def measure(variant, settings, force_range):
         out["edge_spread_mm"] = edge_fwhm(s, change(s.render_float(res), bg_float), r_punch)
         images["punch edge"] = s.render(res, rng=settings.seed)
 
-    # marker displacement per mm of probe shear (markers carried by the surface displacement)
-    out["marker_shift_per_mm_shear"] = out["shear_footprint_mm2"] = None
+    # marker displacement per newton of tangential force (markers carried by the surface displacement)
+    out["marker_shift_mm_per_N"] = out["shear_force_N"] = out["shear_footprint_mm2"] = None
     if s.markers:
         r0 = safe_press(sphere, float((lo + hi) / 2))
         r1 = safe_press(sphere, float((lo + hi) / 2), shear=(SHEAR_MM, 0.0))
         if r0 is not None and r1 is not None:
             a, b = s.render(r0, noise=False), s.render(r1, noise=False)
-            out["marker_shift_per_mm_shear"], out["shear_footprint_mm2"] = marker_shift(s, a, b, SHEAR_MM)
+            shift_mm, out["shear_footprint_mm2"] = marker_shift(s, a, b, SHEAR_MM)
+            fx = float(r1.shear_force_N[0])
+            out["shear_force_N"] = round(fx, 4)
+            if shift_mm is not None and fx > 0:
+                out["marker_shift_mm_per_N"] = round(shift_mm / fx, 4)
             images["shear, markers"] = b
 
     # strain at the top force, and the small-strain warning
@@ -200,8 +204,8 @@ def edge_fwhm(sensor, diff, r):
 
 
 def marker_shift(sensor, before, after, shear_mm):
-    """(p95 shift of marker pixels per mm of probe shear, area (mm^2) where the image moved by more than half
-    the shear) between two renders, from dense optical flow along x."""
+    """(p95 shift (mm) of the marker pixels, area (mm^2) where the image moved by more than half the probe's
+    shift `shear_mm`) between two renders, from dense optical flow along x."""
     import cv2
 
     g0 = cv2.cvtColor(before, cv2.COLOR_RGB2GRAY)
@@ -213,6 +217,6 @@ def marker_shift(sensor, before, after, shear_mm):
     dark = g0 < 0.6 * np.median(g0)  # marker dots
     if dark.sum() < 5:
         return None, None
-    per_mm = float(np.percentile(shift_mm[dark], 95)) / shear_mm
+    p95 = float(np.percentile(shift_mm[dark], 95))
     footprint = float((shift_mm > shear_mm / 2).sum()) * mm_per_px ** 2
-    return round(per_mm, 4), round(footprint, 3)
+    return round(p95, 4), round(footprint, 3)

@@ -14,7 +14,7 @@ COLUMNS = [
     ("min force", ("detectable_force_N",), "N", "lower"),
     ("min depth", ("detectable_depth_mm",), "mm", "lower"),
     ("edge spread", ("edge_spread_mm",), "mm", "lower"),
-    ("marker shift", ("marker_shift_per_mm_shear",), "mm/mm", "higher"),
+    ("marker shift", ("marker_shift_mm_per_N",), "mm/N", "higher"),
     ("strain@top", ("strain_top",), "", "lower"),
     ("loc err", ("learned", "location_mm"), "mm", "lower"),
     ("force err", ("learned", "force_N"), "N", "lower"),
@@ -146,7 +146,8 @@ def write_report(out_dir, base, results, images, settings, seconds):
              "- min force / depth: the smallest force whose noisy JPEG frame the flat-frame score "
              "(`tacsim flat-filter`, robust) tells from the no-contact frame;",
              "- edge spread: width (FWHM) of the image change across a flat punch's edge;",
-             "- marker shift: 95th percentile of the marker dots' image shift per mm of probe shear (full stick);",
+             "- marker shift: 95th percentile of the marker dots' image shift per newton of tangential force "
+             "(a 0.2 mm sideways shift of the sphere at the middle force, full stick);",
              "- strain@top: indentation / gel thickness at the top force (> 0.3: beyond small-strain elasticity);",
              "- loc err / force err: test errors of a small CNN trained on frames of that variant alone "
              "(the mean predictor's in metrics.json).", ""]
