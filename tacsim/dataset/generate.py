@@ -57,6 +57,9 @@ def add_arguments(p):
                         "(sphere:r=2, cylinder:r=3,l=10, ...), a library probe (name or obj_idx) or a mesh file; "
                         "default: the first --probes gantry probes")
     g.add_argument("--units", default="mm", help="units of mesh files given with --probe (mm, cm, m, in)")
+    p.add_argument("--randomize", action="store_true",
+                   help="gantry: domain randomisation per press sequence (optics, gel, camera, background, noise, "
+                        "markers) from the spec's randomize: ranges; what was drawn goes into each label json")
     g.add_argument("--depth-range", type=float, nargs=2, metavar=("LO", "HI"),
                    help="depth-controlled presses, depth from first touch uniform in [LO, HI] mm (instead of forces)")
     g.add_argument("--shear", type=int, default=0, metavar="N", help="N frames after each threshold: the probe "

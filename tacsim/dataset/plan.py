@@ -50,6 +50,9 @@ class PlanEntry(Schema):
     rotate: Optional[bool] = None
     force_range: Optional[Annotated[list[Number], Field(min_length=2, max_length=2)]] = None
     depth_range: Optional[Annotated[list[Number], Field(min_length=2, max_length=2)]] = None
+    shear: Optional[Annotated[int, Field(ge=0)]] = None
+    friction: Optional[Number] = None
+    randomize: Optional[bool] = None
     tools: Optional[list[str]] = Field(default=None, min_length=1)
     init_poses: Optional[list[int]] = Field(default=None, min_length=1)
     steps: Optional[PosInt] = None
@@ -78,7 +81,8 @@ def expand(plan, plan_path, out):
     for i, e in enumerate(plan.entries):
         folder = Path(out) / safe_name(e.folder, f"entries[{i}].folder") if e.folder else Path(out)
         common = {k: getattr(e, k) for k in ("val_fraction", "jpeg_quality", "shard_size", "approach_frames",
-                                            "no_contact", "rotate", "steps", "grip_force", "fields_format")
+                                            "no_contact", "rotate", "steps", "grip_force", "fields_format",
+                                            "shear", "friction", "randomize")
                   if getattr(e, k) is not None}
         for k in ("force_range", "depth_range", "tools", "init_poses", "fields"):
             if getattr(e, k) is not None:
