@@ -21,7 +21,9 @@ PART_OPEN_WAIT_S = 120  # parts starting together take turns opening the dataset
 
 
 def add_arguments(p):
-    p.add_argument("--sensor", nargs="+", required=True, help="sensor name(s) or spec file(s); one dataset each")
+    p.add_argument("--sensor", nargs="+", help="sensor name(s) or spec file(s); one dataset each")
+    p.add_argument("--plan", help="a YAML plan of many datasets (sensors x protocols x probe sets x frames; "
+                   "tacsim.dataset.plan) instead of --sensor; writes OUT/index.json")
     p.add_argument("--protocol", choices=("gantry", "franka"), default="gantry")
     p.add_argument("--probes", type=int, default=6, help="gantry: use the first N probes (obj_idx 0..N-1)")
     p.add_argument("-n", "--frames", type=int, default=1000,
@@ -36,6 +38,10 @@ def add_arguments(p):
                         "workers get one each, at most FoTa's 10,000)")
     p.add_argument("--jpeg-quality", type=int, default=90)
     p.add_argument("--overwrite", action="store_true", help="replace a finished dataset with the same name")
+    p.add_argument("--fields", metavar="F1,F2", help="dense ground truth per sample beside the .jpg: any of uz, "
+                   "pressure, ux, uy (mechanics grid; tacsim.dataset.fields)")
+    p.add_argument("--fields-format", choices=("npy", "png16"), default="npy",
+                   help="npy: float32 .npy entries; png16: 16-bit PNG, offset and scale in the json")
     p.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS",
                    help="run the chunks as Ray tasks (pip install 'tacsim[ray]'): alone, a local Ray with --workers "
                         "CPUs; 'auto' or HOST:PORT joins a running cluster")
@@ -212,7 +218,7 @@ def _generate_locked(job, writers, out, workers, part, ray, log):
         results = run_local(job, todo, workers)
     for cid, samples in results:
         for name, w in writers.items():
-            w.write_chunk(cid, [(s.key, s.split, s.jpg, s.labels) for s in samples if s.dataset == name])
+            w.write_chunk(cid, [(s.key, s.split, s.jpg, s.labels, s.extras) for s in samples if s.dataset == name])
         n_frames += len(samples)
         bar.update(1)
         bar.set_postfix(frames_per_s=f"{n_frames / (time.perf_counter() - t0):.1f}")
@@ -253,26 +259,36 @@ def worker_cap(requested, mem_per_worker_gb=WORKER_MEMORY_GB):
 
 
 def run(args):
+    from tacsim.dataset import plan as plans
+
     part = validate_run_args(args)
-    all_params = [GenerateParams.from_args(args, s) for s in args.sensor]
-    for p in all_params:
+    if (args.sensor is None) == (args.plan is None):
+        raise UserError("give --sensor S [S ...] or --plan PLAN.yaml (one of them)")
+    if args.plan:
+        jobs = plans.expand(plans.load_plan(args.plan), args.plan, args.out)
+    else:
+        jobs = [(GenerateParams.from_args(args, s), Path(args.out), 0) for s in args.sensor]
+    for p, _, _ in jobs:
         p.validate()
     args.workers = worker_cap(args.workers)
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise UserError(f"--out {args.out}: exists and is not a folder")
-    from tacsim.sensors import spec_path
-
     from tacsim.io import safe_name
-    from tacsim.sensors import load_spec
+    from tacsim.sensors import load_spec, spec_path
 
-    for s in args.sensor:  # unknown or invalid sensors fail before any work starts
-        spec_path(s)
+    for p, _, _ in jobs:  # unknown or invalid sensors fail before any work starts
+        spec_path(p.sensor)
         # the name goes into folder names and sample keys (no dots: webdataset splits keys there)
-        safe_name(load_spec(s)["name"], f"sensor {s}: name", dots=False)
-    made = {}
-    for p in all_params:
-        made.update(generate(p, args.out, workers=args.workers, overwrite=args.overwrite, part=part, ray=args.ray))
-    for name, path in made.items():
+        safe_name(load_spec(p.sensor)["name"], f"sensor {p.sensor}: name", dots=False)
+    if args.plan:
+        plans.check_names(jobs)
+    made = []
+    for p, folder, _ in jobs:
+        made += generate(p, folder, workers=args.workers, overwrite=args.overwrite, part=part, ray=args.ray).items()
+    for name, path in made:
         print(f"{name}: {path}")
+    if args.plan and not part:
+        index = plans.write_index(out, args.plan, jobs)
+        note(f"{len(index['datasets'])} datasets, {index['total_frames']} frames: {out / plans.INDEX_FILE}")
     return 0
