@@ -4,7 +4,6 @@ through the CLIs, in-process. Each must end with exit status 2 (1 for `tacsim ch
 limit, and nothing may be written outside the output folder."""
 import contextlib
 import json
-import os
 import shutil
 import signal
 import sys

@@ -44,7 +44,6 @@ def probe_heightfield(sensor, probe, x=0.0, y=0.0, rot=0.0, units="mm"):
 
 
 def run(args):
-    import cv2
     import numpy as np
 
     from tacsim.mechanics.engine import press

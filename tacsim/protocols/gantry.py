@@ -192,7 +192,6 @@ class Gantry:
     def frames(self, sequence, with_result=False):
         """Yield (image RGB uint8, labels dict) for each recorded frame of a sequence; with_result: also the
         PressResult (None for a no-contact frame), for dense ground truth."""
-        from tacsim.probes import raster
         from tacsim.mechanics.engine import press
 
         pl = self.placement(sequence)
