@@ -138,12 +138,23 @@ def test_ctrl_c_with_workers_is_one_line_and_exit_130(tmp_path):
     env = dict(os.environ, OMP_NUM_THREADS="1")
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
                             start_new_session=True)
-    parts = tmp_path / "out" / "cnc_mini_small" / ".parts"
-    deadline = time.time() + 240
-    while time.time() < deadline and not list(parts.glob("chunk-*.tar")) and proc.poll() is None:
+    children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children")
+    deadline = time.time() + 240  # until both workers exist (they may still be importing: the hardest moment)
+    while time.time() < deadline and proc.poll() is None and len(children.read_text().split()) < 2:
         time.sleep(0.1)
+    time.sleep(1.0)
     os.killpg(proc.pid, signal.SIGINT)  # what a terminal's Ctrl-C does: the whole process group
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err
     assert "Traceback" not in err and "KeyboardInterrupt" not in err
     assert err.strip().splitlines()[-1].startswith("interrupted")
+
+
+def test_unwritable_out_is_one_line(capsys):
+    """(Tests run as root here, so chmod cannot make a folder read-only: /proc refuses any new file.)"""
+    for argv in (["generate", "--sensor", "mini", "-n", "2", "--out", "/proc/tacsim_x"],
+                 ["press", "--sensor", "mini", "--force", "1", "--out", "/proc/tacsim_x/p.png"],
+                 ["preview", "--sensor", "mini", "--out", "/proc/tacsim_x"]):
+        assert tacsim(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("error: ") and "/proc/tacsim_x" in err[0], err
