@@ -18,7 +18,7 @@ Metrics (0..255 RGB): SSIM (Gaussian window sigma 1.5, Wang et al. constants), P
 contact-disk MAE inside 1.5 contact radii and corr(render - background, real - background) in that disk.
 
     python bench/bench_fidelity.py                  # both sensors (~5-10 min on 2 cores; taxim's render dominates)
-    python bench/bench_fidelity.py --no-taxim       # without taxim's renderer (needs jax otherwise)
+    python bench/bench_fidelity.py --no-taxim       # without taxim's renderer (pip install "tacsim[bench]" for it)
 """
 import argparse
 import sys
