@@ -166,7 +166,7 @@ def generate(params: GenerateParams, out, workers=1, overwrite=False, part=None,
             locks.append(take_lock(out, name, wait_s=PART_OPEN_WAIT_S if part else 0.0))
         writers = _open_writers(job, out, overwrite)
         if part:
-            for lock in locks[1::2]:
+            for lock in locks[1::2]:  # (part lock, dataset lock) per dataset: the folder is open, let others in
                 lock.release()
         return _generate_locked(job, writers, out, workers, part, ray, log)
     finally:

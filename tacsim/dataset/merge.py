@@ -7,6 +7,7 @@ arguments: it checks that no chunk is missing and writes the shards exactly as o
 """
 import io
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -51,8 +52,15 @@ def missing_chunks(dataset_dir):
 
     parts = Path(dataset_dir) / PARTS_DIR
     record = json.loads((parts / FINISH_FILE).read_text())
-    done = {int(p.name[6:14]) for p in parts.glob("chunk-*.tar") if len(p.name) == 18}
+    done = {int(p.name[6:14]) for p in parts.glob("chunk-*.tar") if re.fullmatch(r"chunk-\d{8}\.tar", p.name)}
     return sorted(set(range(record["expected_chunks"])) - done)
+
+
+def missing_message(dataset_dir, missing, expected=None):
+    shown = ", ".join(map(str, missing[:20])) + (" ..." if len(missing) > 20 else "")
+    of = f" of {expected}" if expected else ""
+    return (f"{dataset_dir}: {len(missing)}{of} chunks not written yet (chunk ids {shown}; chunk c belongs to "
+            f"part c % N + 1 of N): run those parts first")
 
 
 def merge_dataset(dataset_dir, progress=False):
@@ -71,9 +79,7 @@ def merge_dataset(dataset_dir, progress=False):
         raise UserError(f"{parts}: unreadable record of the run ({e}); rerun one part to rewrite it") from None
     missing = missing_chunks(dataset_dir)
     if missing:
-        shown = ", ".join(map(str, missing[:20])) + (" ..." if len(missing) > 20 else "")
-        raise UserError(f"{dataset_dir}: {len(missing)} of {record['expected_chunks']} chunks not written yet "
-                        f"(chunk ids {shown}; chunk c belongs to part c % N + 1 of N): run those parts first")
+        raise UserError(missing_message(dataset_dir, missing, record["expected_chunks"]))
     writer = DatasetWriter(dataset_dir.parent, dataset_dir.name, run["meta"], shard_size=run["shard_size"])
     background = np.asarray(Image.open(parts / BACKGROUND_PART).convert("RGB"))
     return writer.finalize({"chunks": record["expected_chunks"], **record["extra_meta"]}, background=background,
@@ -88,10 +94,8 @@ def run(args):
     incomplete = {d: m for d, m in missing.items() if m}
     if incomplete:  # check all before writing any, so a merge is all or nothing
         d, m = next(iter(incomplete.items()))
-        shown = ", ".join(map(str, m[:20])) + (" ..." if len(m) > 20 else "")
-        raise UserError(f"{d}: {len(m)} chunks not written yet (chunk ids {shown}; chunk c belongs to part "
-                        f"c % N + 1 of N): run those parts first"
-                        + (f" ({len(incomplete) - 1} more dataset(s) incomplete)" if len(incomplete) > 1 else ""))
+        more = f" ({len(incomplete) - 1} more dataset(s) incomplete)" if len(incomplete) > 1 else ""
+        raise UserError(missing_message(d, m) + more)
     from tacsim.dataset.generate import take_lock
 
     merged = []
