@@ -57,9 +57,9 @@ def add_arguments(p):
                         "(sphere:r=2, cylinder:r=3,l=10, ...), a library probe (name or obj_idx) or a mesh file; "
                         "default: the first --probes gantry probes")
     g.add_argument("--units", default="mm", help="units of mesh files given with --probe (mm, cm, m, in)")
-    p.add_argument("--randomize", action="store_true",
-                   help="gantry: domain randomisation per press sequence (optics, gel, camera, background, noise, "
-                        "markers) from the spec's randomize: ranges; what was drawn goes into each label json")
+    g.add_argument("--randomize", action="store_true",
+                   help="domain randomisation per press sequence (optics, gel, camera, background, noise, markers) "
+                        "from the spec's randomize: ranges; what was drawn goes into each label json")
     g.add_argument("--depth-range", type=float, nargs=2, metavar=("LO", "HI"),
                    help="depth-controlled presses, depth from first touch uniform in [LO, HI] mm (instead of forces)")
     g.add_argument("--shear", type=int, default=0, metavar="N", help="N frames after each threshold: the probe "
@@ -92,8 +92,17 @@ def run_local(job, todo, workers):
         for c in todo:
             yield c, job.run_chunk(c)
         return
+    import signal
+
     ctx = mp.get_context("spawn")  # Taichi and pybullet state must not be forked
-    with ctx.Pool(workers, initializer=_pool_init, initargs=(job.params,)) as pool:
+    # Workers start with SIGINT ignored (kept across exec, so Python installs no KeyboardInterrupt handler in
+    # them): a Ctrl-C while they are still importing would otherwise print one traceback per worker.
+    parent_handler = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        pool = ctx.Pool(workers, initializer=_pool_init, initargs=(job.params,))
+    finally:
+        signal.signal(signal.SIGINT, parent_handler)
+    with pool:
         yield from pool.imap_unordered(_pool_run, [(job.params, c) for c in todo])
 
 
@@ -265,10 +274,13 @@ def run(args):
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise UserError(f"--out {args.out}: exists and is not a folder")
-    from tacsim.sensors import spec_path
+    from tacsim.io import safe_name
+    from tacsim.sensors import load_spec, spec_path
 
-    for p, _, _ in jobs:
-        spec_path(p.sensor)  # unknown sensors fail before any work starts
+    for p, _, _ in jobs:  # unknown or invalid sensors fail before any work starts
+        spec_path(p.sensor)
+        # the name goes into folder names and sample keys (no dots: webdataset splits keys there)
+        safe_name(load_spec(p.sensor)["name"], f"sensor {p.sensor}: name", dots=False)
     if args.plan:
         plans.check_names(jobs)
     made = []

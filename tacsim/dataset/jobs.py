@@ -79,6 +79,8 @@ class GenerateParams:
                 check_finite(opt, value)
         if self.grip_force is not None and self.grip_force <= 0:
             raise UserError(f"--grip-force {self.grip_force}: must be > 0 (N)")
+        if self.randomize and self.protocol != "gantry":
+            raise UserError("--randomize: only the gantry protocol randomises so far (use --protocol gantry)")
         if self.protocol not in PROTOCOLS:
             raise UserError(f"--protocol {self.protocol!r}: allowed values are {', '.join(PROTOCOLS)}")
         if self.frames <= 0:
