@@ -17,7 +17,7 @@ from pydantic import model_validator
 
 
 from tacsim.errors import UserError
-from tacsim.io import load_yaml, parse_yaml
+from tacsim.io import load_yaml, parse_assignments
 from tacsim.schema import Field, Schema, check
 from tacsim.t3.model import MASK_RATIO_RANGE, PATCH, SIZES, check_decoder_spec
 from tacsim.t3.labels import LabelFn, get_label_fn
@@ -164,17 +164,14 @@ def _expand(value):
 def apply_overrides(raw: dict, overrides: list[str]) -> dict:
     """`key.sub=value` overrides from the command line (value parsed as YAML)."""
     raw = copy.deepcopy(raw)
-    for item in overrides or []:
-        if "=" not in item:
-            raise UserError(f"--set {item!r}: expected KEY=VALUE, e.g. train.steps=100")
-        key, value = item.split("=", 1)
-        parts = key.strip().split(".")
+    for key, value in parse_assignments(overrides).items():
+        parts = key.split(".")
         node = raw
         for p in parts[:-1]:
             node = node.setdefault(p, {})
             if not isinstance(node, dict):
                 raise UserError(f"--set {key}: {p} is not a section")
-        node[parts[-1]] = parse_yaml(value, f"--set {key}")
+        node[parts[-1]] = value
     return raw
 
 

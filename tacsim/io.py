@@ -84,6 +84,17 @@ def load_yaml(path, what="file"):
     return parse_yaml(data, str(path))
 
 
+def parse_assignments(items, option="--set"):
+    """['a.b=1', 'name=x'] -> {'a.b': 1, 'name': 'x'} (values read as YAML); UserError naming the bad item."""
+    out = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise UserError(f"{option} {short_repr(item)}: expected KEY=VALUE, e.g. gel.thickness_mm=2")
+        out[key.strip()] = parse_yaml(value, f"{option} {key.strip()}")
+    return out
+
+
 def short_repr(value, limit=80):
     """repr for error messages, never unbounded."""
     text = repr(value)

@@ -166,6 +166,23 @@ def test_press_cli_json(small_spec, tmp_path, capsys):
     assert Path(res["image"]).stat().st_size > 0
 
 
+def test_set_overrides_a_spec_field_for_press_and_generate(small_spec, tmp_path, capsys):
+    """--set gives the same dotted spec overrides to both commands: a thinner gel is stiffer at equal force."""
+    def depth(*extra):
+        assert tacsim(["press", "--sensor", str(small_spec), "--probe", "sphere:r=3", "--force", "1", "--json",
+                       *extra]) == 0
+        return json.loads(capsys.readouterr().out)["depth_mm"]
+
+    assert depth("--set", "gel.thickness_mm=1.5") < 0.9 * depth()
+    assert tacsim(["generate", "--sensor", str(small_spec), "-n", "3", "--out", str(tmp_path), "--quiet",
+                   "--set", "gel.thickness_mm=1.5", "--set", "name=mini_thin"]) == 0
+    meta = json.loads((tmp_path / "cnc_mini_thin" / "metadata.json").read_text())
+    assert meta["generation"]["sensor_spec"]["gel"]["thickness_mm"] == 1.5
+    assert tacsim(["press", "--sensor", str(small_spec), "--probe", "sphere:r=3", "--force", "1",
+                   "--set", "gel.nu=0.7"]) == 2
+    assert "field 'gel.nu'" in capsys.readouterr().err
+
+
 def test_franka_dataset_labels_round_trip(small_spec, tmp_path):
     from tacsim.protocols.franka import FrankaRig, labels_to_pose, press_step
 

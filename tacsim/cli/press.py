@@ -8,6 +8,8 @@ import time
 
 def add_arguments(p):
     p.add_argument("--sensor", required=True, help="built-in sensor name or path to a sensor spec .yaml")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a spec field for this run, e.g. --set gel.thickness_mm=2 (repeatable)")
     from tacsim.probes.library import PROBE_FORMS
 
     p.add_argument("--probe", default="sphere:r=2", help=PROBE_FORMS.replace("%", "%%") + " (default: sphere:r=2)")
@@ -62,7 +64,9 @@ def run(args):
     ext = os.path.splitext(args.out)[1].lower()
     if ext not in (".png", ".jpg", ".jpeg"):
         raise UserError(f"--out {args.out!r}: the image must be a .png or .jpg file")
-    sensor = load_sensor(args.sensor)
+    from tacsim.io import parse_assignments
+
+    sensor = load_sensor(args.sensor, parse_assignments(args.set) or None)
     t0 = time.perf_counter()
     probe_z = probe_heightfield(sensor, args.probe, args.x, args.y, args.rot, args.units)
     res = press(sensor, probe_z, force=args.force, depth=args.depth, shear=tuple(args.shear),

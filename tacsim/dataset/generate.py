@@ -22,6 +22,9 @@ PART_OPEN_WAIT_S = 120  # parts starting together take turns opening the dataset
 
 def add_arguments(p):
     p.add_argument("--sensor", nargs="+", help="sensor name(s) or spec file(s); one dataset each")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a spec field of every --sensor, e.g. --set gel.E_MPa=0.2 (repeatable; the "
+                        "dataset keeps the sensor's name unless you also --set name=...)")
     p.add_argument("--plan", help="a YAML plan of many datasets (sensors x protocols x probe sets x frames; "
                    "tacsim.dataset.plan) instead of --sensor; writes OUT/index.json")
     p.add_argument("--protocol", choices=("gantry", "franka"), default="gantry")
@@ -280,7 +283,7 @@ def run(args):
     for p, _, _ in jobs:  # unknown or invalid sensors fail before any work starts
         spec_path(p.sensor)
         # the name goes into folder names and sample keys (no dots: webdataset splits keys there)
-        safe_name(load_spec(p.sensor)["name"], f"sensor {p.sensor}: name", dots=False)
+        safe_name(load_spec(p.sensor, dict(p.overrides) or None)["name"], f"sensor {p.sensor}: name", dots=False)
     if args.plan:
         plans.check_names(jobs)
     made = []

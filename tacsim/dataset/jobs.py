@@ -24,6 +24,7 @@ PROTOCOLS = ("gantry", "franka")
 class GenerateParams:
     """The arguments of one sensor's generation that decide its bytes (picklable: sent to every worker)."""
     sensor: str                      # sensor name or spec file
+    overrides: tuple = ()            # ((dotted spec field, value), ...) from --set, applied to the spec
     protocol: str = "gantry"         # gantry | franka
     frames: int = 1000
     seed: int = 0
@@ -54,7 +55,10 @@ class GenerateParams:
     @classmethod
     def from_args(cls, args, sensor):
         """The parameters of `sensor` from `tacsim generate`'s parsed arguments."""
-        return cls(sensor=str(sensor), protocol=args.protocol, frames=args.frames, seed=args.seed,
+        from tacsim.io import parse_assignments
+
+        overrides = tuple(parse_assignments(getattr(args, "set", None)).items())
+        return cls(sensor=str(sensor), overrides=overrides, protocol=args.protocol, frames=args.frames, seed=args.seed,
                    val_fraction=args.val_fraction, shard_size=args.shard_size, jpeg_quality=args.jpeg_quality,
                    probes=args.probes, approach_frames=args.approach_frames, no_contact=args.no_contact,
                    rotate=not args.no_rotate, force_range=tuple(args.force_range) if args.force_range else None,
@@ -133,7 +137,7 @@ class Job(abc.ABC):
         from tacsim.sensors import load_sensor
 
         if self._sensor is None:
-            self._sensor = load_sensor(self.params.sensor)
+            self._sensor = load_sensor(self.params.sensor, dict(self.params.overrides) or None)
         return self._sensor
 
     @abc.abstractmethod
