@@ -1,6 +1,6 @@
 """The README's main job (`make demo`): generate small gantry datasets for two sensors, check them, render the
-preview gallery, then a short T3 run on the generated data (MAE pre-training, then fine-tuning a probe
-classifier on the held-out split).
+preview gallery, then a short T3 run on the generated data (`tacsim.t3.demo`: MAE pre-training, then fine-tuning
+a 3D pose head on one sensor from the MAE weights and from scratch, compared on the held-out split).
 
 Environment knobs (defaults in brackets): TACSIM_DEMO_OUT [out/demo], TACSIM_DEMO_FRAMES [600],
 TACSIM_DEMO_WORKERS [2], TACSIM_DEMO_SENSORS ["svelte mini"], TACSIM_DEMO_T3 [1: run the T3 part].
