@@ -80,17 +80,19 @@ class DataSetup:
                 f"mean/std from {src}")
 
     def _target_norm(self, ds, known: dict, tr, seed: int) -> dict:
-        """Target mean/std of (dataset, task): from the checkpoint, else (zero-shot) a checkpoint entry of the same
-        task, else fitted on the train split. Its length must be the decoder's output size."""
+        """Target mean/std of (dataset, task): from the checkpoint, else fitted on the train split; when only
+        evaluating a dataset the checkpoint never saw (zero-shot), a checkpoint entry of the same task (same
+        encoder first). Its length must be the decoder's output size."""
         out = ds.decoder["out"]
         t = known.get((ds.name, ds.task))
         if t is not None and len(t["mean"]) != out:
             raise UserError(f"checkpoint meta targets[{ds.name!r}][{ds.task!r}]: {len(t['mean'])} values, but "
                             f"decoder {ds.task!r} has {out} outputs")
-        if t is None:
+        if t is None and tr is None:
+            # evaluation only (no train split loaded): zero-shot on a dataset the checkpoint never saw
             same = [(n, e) for (n, task), e in known.items() if task == ds.task and len(e["mean"]) == out]
             enc = [(n, e) for n, e in same if e.get("encoder") == ds.encoder]
-            if same:    # zero-shot eval of a dataset the checkpoint never saw
+            if same:
                 name, e = (enc or same)[0]
                 t = {**e, "from": f"checkpoint ({name})"}
         if t is None:

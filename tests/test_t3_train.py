@@ -198,6 +198,16 @@ def test_target_norm_is_per_dataset_and_task(root, tmp_path):
     assert stored["force_reg"]["mean"] == pytest.approx([force_tr.mean()], abs=1e-9)
     assert stored["force_reg"]["std"] == pytest.approx([force_tr.std()], abs=1e-9)
     assert len(stored["pose_estimation_3d"]["mean"]) == 3
+    # a dataset the checkpoint never saw: fine-tuning fits its own train split; evaluation alone (zero-shot)
+    # borrows the checkpoint's entry of the same task
+    from tacsim.t3.setup import DataSetup
+
+    other = validate(config(root, tmp_path / "o", [{"folder": "gantry_svelte", "sensor": "svelte",
+                                                   "task": "pose_estimation_3d"}], phase="finetune"))
+    assert DataSetup(other, norms=meta, log=lambda m: None).targets[("gantry_svelte", "pose_estimation_3d")][
+        "from"] == "train split"
+    borrowed = DataSetup(other, norms=meta, splits=("val",), log=lambda m: None)
+    assert borrowed.targets[("gantry_svelte", "pose_estimation_3d")]["from"] == "checkpoint (gantry_mini)"
     again, _ = evaluate_checkpoint(validate(raw), tmp_path / "two" / "final", log=lambda m: None)
     again = {r["task"]: r for r in again}
     assert again["force_reg"]["baseline_rmse"] == pytest.approx(expect, rel=1e-5)
