@@ -250,6 +250,9 @@ def write_report(ex, parts: dict):
         L.append(f"| zero-shot pose beats the dataset mean | {zrow['rmse_mm']:.2f} vs {zrow['baseline_rmse_mm']:.2f} mm | "
                  f"{'yes' if zs_ok else 'no'} |\n")
 
+    notes = ex.report_path.parent / f"notes_{ex.scale}.md"     # hand-made measurements beside the pipeline
+    if notes.exists():
+        L.append(notes.read_text().rstrip() + "\n")
     L.append("## Runs\n")
     L.append("| run | wall s |")
     L.append("|---|---|")
