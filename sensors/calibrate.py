@@ -27,7 +27,9 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp")
 FIT_DISK = 1.6          # pixels within this many contact radii of a press centre feed the fit
 FIT_STRIDE = 2          # every FIT_STRIDE-th pixel in each direction (neighbours carry nearly the same data)
 RIDGE = 1e-4            # ridge weight relative to the mean diagonal of the normal equations
+MAX_DEPTH_FRACTION = 0.9  # candidate press depths stay below this fraction of the gel thickness
 REFINE_FACTORS = (0.9, 0.95, 1.05, 1.1)  # per-press depth multipliers tried around the current depth
+BACKGROUND_CLEAR = 3.0  # press frames count towards the background this many contact radii from the contact
 SATURATED = 253         # real values at or above this are clipped by the camera: left out of the fit
 
 
@@ -140,7 +142,8 @@ def press_matching_radius(sensor, probe_z, radius_mm, ball_radius_mm, iterations
     """Depth-controlled press whose contact radius matches `radius_mm` (a^2 grows about linearly with depth)."""
     from tacsim.mechanics.engine import press
 
-    depth = radius_mm ** 2 / ball_radius_mm
+    cap = MAX_DEPTH_FRACTION * sensor.gel.thickness_mm
+    depth = min(radius_mm ** 2 / ball_radius_mm, cap)
     best = None
     for _ in range(iterations):
         res = press(sensor, probe_z, depth=depth)
@@ -149,7 +152,7 @@ def press_matching_radius(sensor, probe_z, radius_mm, ball_radius_mm, iterations
             best = res
         if abs(a - radius_mm) < 0.25 * sensor.grid.dx_mm:
             break
-        depth *= (radius_mm / max(a, 1e-3)) ** 2
+        depth = min(depth * (radius_mm / max(a, 1e-3)) ** 2, cap)
     return best
 
 
@@ -173,8 +176,16 @@ def ball_presses(sensor, presses, ball_radius_mm, idx, depth_scales=(1.0,), prog
         radius_mm = presses.radii[k] * float(sensor.view.footprint_mm[int(round(v)), int(round(u))])
         probe_z = shapes.heightfield(sensor.grid, f"sphere:r={ball_radius_mm}", x=float(x), y=float(y))
         base = press_matching_radius(sensor, probe_z, radius_mm, ball_radius_mm)
-        for s in depth_scales:
-            out[s].append(base if s == 1.0 else press(sensor, probe_z, depth=base.depth_mm * s))
+        for s in list(out):
+            if s == 1.0:
+                out[s].append(base)
+            elif base.depth_mm * s < MAX_DEPTH_FRACTION * sensor.gel.thickness_mm:
+                out[s].append(press(sensor, probe_z, depth=base.depth_mm * s))
+            else:  # deeper than the layer model holds for: this scale is out for every press
+                del out[s]
+    if not out:
+        raise UserError(f"no depth scale keeps every press shallower than {MAX_DEPTH_FRACTION} x the gel thickness "
+                        f"({sensor.gel.thickness_mm:g} mm); try smaller --depth-scales")
     return out
 
 
@@ -233,6 +244,19 @@ def fit_shading(X, Y, weight, ridge=RIDGE):
     return coef, float(np.sqrt(sq / 3))
 
 
+def background_estimate(presses, idx, clear=BACKGROUND_CLEAR):
+    """The no-contact appearance as the per-pixel mean of the no-contact frame and the press frames `idx` away
+    from their contacts (beyond `clear` contact radii): many frames average the camera noise down, which a
+    single frame would bake into every rendered image."""
+    total = presses.frame.astype(np.float64).copy()
+    count = np.ones(presses.frame.shape[:2])
+    for k in idx:
+        far = ~disk(presses.frame.shape[:2], presses.centres[k], clear * presses.radii[k])
+        total[far] += presses.images[k][far]
+        count[far] += 1
+    return (total / count[..., None]).astype(np.float32)
+
+
 def sensor_for(base, presses):
     """The base sensor at the frames' resolution, showing the real no-contact frame as its background."""
     from tacsim.sensors import load_sensor
@@ -255,11 +279,12 @@ def _frame_file(frame):
 def calibrate(presses, base, ball_radius_mm, idx=None, depth_scales=(0.8, 1.0, 1.25, 1.5), refine_rounds=1,
               progress=False):
     """Fit the learned shading on the presses `idx` (default all): (sensor with the model set, report dict)."""
-    sensor = sensor_for(base, presses)
     idx = list(range(len(presses.images))) if idx is None else list(idx)
+    presses = dataclasses.replace(presses, frame=background_estimate(presses, idx))
+    sensor = sensor_for(base, presses)
     sims = ball_presses(sensor, presses, ball_radius_mm, idx, depth_scales, progress)
     best = None
-    for s in depth_scales:  # one global depth scale first (a bias of the radius -> depth relation) ...
+    for s in sims:  # one global depth scale first (a bias of the radius -> depth relation) ...
         rows = design(sensor, sims[s], presses, idx)
         coef, rms = fit_shading(*_stack(rows))
         if best is None or rms < best[2]:
@@ -274,6 +299,8 @@ def calibrate(presses, base, ball_radius_mm, idx=None, depth_scales=(0.8, 1.0, 1
         for n, k in enumerate(idx):
             res0 = chosen[n]
             for f in REFINE_FACTORS:
+                if res0.depth_mm * f >= MAX_DEPTH_FRACTION * sensor.gel.thickness_mm:
+                    continue
                 cand = press(sensor, res0.probe_z, depth=res0.depth_mm * f)
                 r = design(sensor, [cand], presses, [k])[0]
                 if _residual(r, coef) < _residual(rows[n], coef):
@@ -283,7 +310,7 @@ def calibrate(presses, base, ball_radius_mm, idx=None, depth_scales=(0.8, 1.0, 1
     depths = [round(r.depth_mm, 4) for r in chosen]
     report = {"source": presses.source, "base": str(base), "presses": len(idx), "ball_radius_mm": ball_radius_mm,
               "centres_detected": presses.detected, "depth_scale": scale, "rms_residual": round(rms, 3),
-              "depth_scales_tried": list(depth_scales), "press_depths_mm": depths,
+              "depth_scales_tried": list(sims), "press_depths_mm": depths,
               "image_size": list(presses.frame.shape[:2])}
     return sensor, report
 
@@ -310,7 +337,8 @@ def write_spec(sensor, presses, base_path, out_path, report, name=None):
     spec["optics"]["calibration"] = calib.name
     spec["optics"]["vignetting"] = 0.0  # the real frame and the learned model hold it
     optics_mod.save_learned(calib, sensor.optics.learned, report)
-    if not cv2.imwrite(str(bg), np.clip(np.round(presses.frame), 0, 255).astype(np.uint8)[..., ::-1]):
+    frame = sensor._frame.cpu().numpy()  # the background estimate the fit used
+    if not cv2.imwrite(str(bg), np.clip(np.round(frame), 0, 255).astype(np.uint8)[..., ::-1]):
         raise UserError(f"{bg}: could not write the background image")
     header = (f"# Written by `tacsim calibrate` from {presses.source}: the learned shading model in {calib.name}, "
               f"the real no-contact frame in {bg.name}.\n# Fit: {json.dumps(report)}\n")

@@ -6,6 +6,7 @@ normalisation, one LoaderEntry per dataset and split) and what of it a checkpoin
 """
 from __future__ import annotations
 
+from tacsim.dataset.shards import read_count
 from tacsim.errors import UserError
 from tacsim.t3.augment import Geometry
 from tacsim.t3.batches import LoaderEntry, SplitData, fit_target_norm, image_size_of
@@ -33,10 +34,10 @@ class DataSetup:
                             seed=cfg.run["seed"]) if "train" in splits else None)
             va = None
             if "val" in splits:
-                if (ds.path / ds.val_split).is_dir():
+                if (ds.path / ds.val_split).is_dir() and read_count(ds.path / ds.val_split) != 0:
                     va = SplitData(ds.name, ds.path / ds.val_split, ds.label, ds.pair_within)
-                else:
-                    log(f"note: dataset {ds.name}: no {ds.val_split}/ split; it is not evaluated")
+                else:  # missing, or empty as in a tiny run (tacsim check warns alike)
+                    log(f"note: dataset {ds.name}: no samples in a {ds.val_split}/ split; it is not evaluated")
             ref = tr if tr is not None else va
             if ref is None:
                 raise UserError(f"{ds.where}.folder: {ds.path} has no {ds.val_split}/ split to evaluate")
@@ -76,7 +77,7 @@ class DataSetup:
             n_tr = f"{tr.n} train" if tr else ""
             n_va = f"{va.n} val" if va else "no val"
             log(f"dataset {ds.name}: sensor {ds.sensor} -> encoder {ds.encoder}, task {ds.task}, "
-                f"{', '.join(x for x in (n_tr, n_va) if x)}, images {size_hint[1]}x{size_hint[0]}, "
+                f"{', '.join(x for x in (n_tr, n_va) if x)}, images {size_hint[0]}x{size_hint[1]} (HxW), "
                 f"mean/std from {src}")
 
     def _target_norm(self, ds, known: dict, tr, seed: int) -> dict:

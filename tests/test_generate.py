@@ -13,19 +13,6 @@ import yaml
 
 from tacsim.cli import main as tacsim
 
-REPO = Path(__file__).resolve().parents[1]
-
-
-@pytest.fixture(scope="module")
-def small_spec(tmp_path_factory):
-    """The built-in mini at a quarter of its resolution (fast), as a user spec file."""
-    spec = yaml.safe_load((REPO / "sensors/specs/mini.yaml").read_text())
-    spec["name"] = "mini_small"
-    spec["mechanics"]["dx_mm"] = 0.24
-    spec["camera"]["resolution"] = [60, 80]
-    path = tmp_path_factory.mktemp("spec") / "mini_small.yaml"
-    path.write_text(yaml.safe_dump(spec))
-    return path
 
 
 def gen(spec, out, *extra):
@@ -205,3 +192,117 @@ def test_franka_dataset_labels_round_trip(small_spec, tmp_path):
             # only moves it along the sensor's z)
             T_world = step.T_world_sensor @ T
             assert np.allclose(T_world[:3, :3], step.T_world_object[:3, :3], atol=1e-5)
+
+
+def test_parts_then_merge_are_byte_identical_to_one_run(small_spec, dataset, tmp_path, capsys):
+    ds = tmp_path / "cnc_mini_small"
+    assert gen(small_spec, tmp_path, "--part", "2/2") == 0
+    assert not (ds / "metadata.json").exists() and not (ds / "train").exists()  # a part never assembles
+    capsys.readouterr()
+    assert tacsim(["merge", str(tmp_path)]) == 2  # part 1's chunk is missing: named, nothing written
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "chunk ids 0" in err and not (ds / "train").exists()
+    assert gen(small_spec, tmp_path, "--part", "1/2") == 0
+    assert gen(small_spec, tmp_path, "--part", "1/2") == 0  # resumes per part: nothing left to do
+    capsys.readouterr()
+    assert tacsim(["merge", str(tmp_path), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert [m["dataset"] for m in report["merged"]] == ["cnc_mini_small"]
+    assert shard_bytes(tmp_path) == shard_bytes(dataset)
+    assert (ds / "metadata.json").read_bytes() == (dataset / "cnc_mini_small" / "metadata.json").read_bytes()
+    assert (ds / "background.png").read_bytes() == (dataset / "cnc_mini_small" / "background.png").read_bytes()
+    for bad in ("3/2", "0/2", "x"):
+        assert gen(small_spec, tmp_path / "bad", "--part", bad) == 2
+        assert "--part" in capsys.readouterr().err
+
+
+def _kill_first_ray_chunk_worker(stop, killed):
+    """Kill -9 the first Ray worker seen running a chunk (its process title is 'ray::_run_chunk')."""
+    while not stop.is_set() and not killed:
+        for cmdline in Path("/proc").glob("[0-9]*/cmdline"):
+            try:
+                if cmdline.read_bytes().startswith(b"ray::_run_chunk"):
+                    os.kill(int(cmdline.parent.name), signal.SIGKILL)
+                    killed.append(int(cmdline.parent.name))
+                    return
+            except OSError:
+                continue
+        time.sleep(0.05)
+
+
+@pytest.mark.slow  # starts a local Ray (2 CPUs) and its worker processes
+def test_ray_local_run_is_byte_identical_and_survives_a_dead_worker(small_spec, dataset, tmp_path):
+    import threading
+
+    pytest.importorskip("ray")
+    stop, killed = threading.Event(), []
+    killer = threading.Thread(target=_kill_first_ray_chunk_worker, args=(stop, killed), daemon=True)
+    killer.start()
+    try:
+        assert gen(small_spec, tmp_path, "--ray", "--workers", "2") == 0
+    finally:
+        stop.set()
+        killer.join()
+    assert killed, "no Ray worker was seen running a chunk"
+    assert shard_bytes(tmp_path) == shard_bytes(dataset)
+    keys = list(read_samples(tmp_path / "cnc_mini_small"))
+    assert len(keys) == len(set(keys)) == 30
+
+
+def test_plan_makes_a_collection_and_its_index(small_spec, dataset, tmp_path, capsys):
+    plan = tmp_path / "plan.yaml"
+    plan.write_text(yaml.safe_dump({"seed": 3, "entries": [
+        {"sensors": [str(small_spec)], "probe_sets": [3], "frames": [30]},
+        {"sensors": [str(small_spec)], "probe_sets": [["sphere:r=2"]], "frames": [6], "folder": "spheres"}]}))
+    out = tmp_path / "out"
+    assert tacsim(["generate", "--plan", str(plan), "--out", str(out)]) == 0
+    index = json.loads((out / "index.json").read_text())
+    assert [(d["dataset"], d["path"], d["frames"]) for d in index["datasets"]] == [
+        ("cnc_mini_small", "cnc_mini_small", 30), ("cnc_mini_small", "spheres/cnc_mini_small", 6)]
+    assert index["total_frames"] == 36
+    # an entry is the same job as the one-line command: the same bytes
+    assert shard_bytes(out / "cnc_mini_small") == shard_bytes(dataset / "cnc_mini_small")
+    meta = json.loads((out / "spheres/cnc_mini_small/metadata.json").read_text())
+    assert [p["name"] for p in meta["generation"]["probes"]] == ["sphere_r2"]
+    assert tacsim(["check", str(out)]) == 0
+    # two entries writing one folder, an unknown key: one line each, nothing written
+    clash = tmp_path / "clash.yaml"
+    clash.write_text(yaml.safe_dump({"entries": [{"sensors": [str(small_spec)], "probe_sets": [1, 2]}]}))
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(yaml.safe_dump({"entries": [{"sensors": [str(small_spec)], "frame": [5]}]}))
+    for p, expected in ((clash, "both make"), (bad, "unknown key 'entries[0].frame'")):
+        capsys.readouterr()
+        assert tacsim(["generate", "--plan", str(p), "--out", str(tmp_path / "none")]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("error: ") and expected in err, err
+        assert not (tmp_path / "none").exists()
+
+
+@pytest.mark.parametrize("fmt", ["npy", "png16"])
+def test_dense_fields_beside_the_images(small_spec, tmp_path, fmt):
+    import webdataset as wds
+
+    from tacsim.dataset.fields import decode
+    from tacsim.dataset.shards import iter_samples
+    from tacsim.sensors import load_sensor
+
+    assert gen(small_spec, tmp_path, "-n", "6", "--fields", "uz,pressure,ux", "--fields-format", fmt) == 0
+    assert tacsim(["check", str(tmp_path)]) == 0  # the declared field entries are part of the format
+    grid = load_sensor(small_spec).grid
+    ds = tmp_path / "cnc_mini_small"
+    n = 0
+    for shard in sorted(ds.glob("*/data-*.tar")):
+        for key, members in iter_samples(shard):
+            labels = json.loads(members["json"])
+            f = decode(members, labels)
+            assert set(f) == {"uz", "pressure", "ux"} and f["uz"].shape == (grid.ny, grid.nx)
+            # the fields are the press's: peak indentation ~ the depth label (the gel is flat), and the
+            # pressure integrates to the normal force
+            assert f["uz"].max() == pytest.approx(labels["depth_mm"], rel=0.05, abs=2e-3)
+            assert float(f["pressure"].sum()) * grid.dx_mm ** 2 == pytest.approx(labels["force_N"], rel=0.02)
+            n += 1
+    assert n == 6
+    if fmt == "npy":  # a plain webdataset pipeline decodes them too
+        shard = sorted(ds.glob("train/data-*.tar"))[0]
+        sample = next(iter(wds.WebDataset(str(shard), shardshuffle=False).decode("rgb8")))
+        assert sample["uz.npy"].dtype == np.float32 and sample["jpg"].shape == (60, 80, 3)

@@ -1,6 +1,7 @@
 """`tacsim` command line: one sub-command per module; each module has add_arguments(parser) and run(args) -> int."""
 import argparse
 import importlib
+import os
 import sys
 
 from tacsim.errors import UserError
@@ -14,10 +15,16 @@ COMMANDS = {
     "press": ("tacsim.cli.press", "simulate one press and render its image"),
     "preview": ("tacsim.cli.preview", "render a gallery of presses for a person to look at"),
     "generate": ("tacsim.dataset.generate", "generate a FoTa-format dataset (gantry or franka protocol)"),
+    "merge": ("tacsim.dataset.merge", "assemble datasets generated part-wise (generate --part I/N)"),
+    "design": ("tacsim.design.cli", "compare sensor designs: metrics, report and plots per variant"),
     "check": ("tacsim.dataset.check", "validate a FoTa-format dataset"),
     "flat-filter": ("tacsim.dataset.flatfilter", "score frames for contact / no contact"),
     "calibrate": ("tacsim.sensors.calibrate_cli", "fit a sensor's appearance to real ball presses (writes a spec)"),
 }
+
+
+# commands that compute (Taichi / torch): they take --device, the same as TACSIM_ARCH
+DEVICE_COMMANDS = {"press", "preview", "generate", "pretrain", "finetune", "eval", "encode"}
 
 
 class HelpFormatter(argparse.RawDescriptionHelpFormatter):
@@ -50,8 +57,20 @@ def build_parser(prog, description, commands, pass_name=False):
         module.add_arguments(p, name) if pass_name else module.add_arguments(p)
         if "--quiet" not in p._option_string_actions:
             p.add_argument("-q", "--quiet", action="store_true", help="no progress bars or notes on stderr")
+        if name in DEVICE_COMMANDS and "--device" not in p._option_string_actions:
+            p.add_argument("--device", choices=("auto", "cpu", "cuda"), default=None,
+                           help="where to compute (default: $TACSIM_ARCH, else auto: cuda when available)")
         p.set_defaults(_run=module.run)
     return parser
+
+
+MAX_ERROR_CHARS = 800
+
+
+def bounded(text, limit=MAX_ERROR_CHARS):
+    """One line of at most `limit` characters: an error message never carries an unbounded value."""
+    text = " ".join(text.split("\n"))
+    return text if len(text) <= limit else f"{text[:limit // 2 - 3]} ... {text[-(limit // 2 - 3):]}"
 
 
 def run_command(parser, argv=None):
@@ -60,13 +79,15 @@ def run_command(parser, argv=None):
 
     args = parser.parse_args(argv)
     set_quiet(getattr(args, "quiet", False))
+    if getattr(args, "device", None):
+        os.environ["TACSIM_ARCH"] = args.device  # one setting for Taichi and torch, read by tacsim.runtime
     try:
         return int(args._run(args) or 0)
     except UserError as e:
-        print(f"error: {e}", file=sys.stderr)
+        print(f"error: {bounded(str(e))}", file=sys.stderr)
         return 2
     except OSError as e:  # a read-only or full --out, a file where a folder belongs...: the system's one line
-        where = f"{e.filename}: " if e.filename else ""
+        where = f"{bounded(str(e.filename), 200)}: " if e.filename else ""
         print(f"error: {where}{e.strerror or e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -1,9 +1,10 @@
 """`tacsim generate`: simulate a data-collection protocol and write FoTa-format datasets.
 
 Work is cut into numbered chunks (gantry: a run of press sequences; Franka: one trajectory of one tool and
-init pose, giving both fingertips' datasets). A chunk depends only on (arguments, seed, chunk id), so
-workers may finish chunks in any order, a rerun with the same arguments skips the chunks already committed
-(resume after Ctrl-C or kill -9), and the same seed gives the same bytes whatever --workers is.
+init pose, giving both fingertips' datasets; see tacsim.dataset.jobs). A chunk depends only on (parameters,
+chunk id), so workers may finish chunks in any order, a rerun with the same arguments skips the chunks already
+committed (resume after Ctrl-C or kill -9), `--part I/N` runs every N-th chunk only (N array jobs together
+write what one run writes), and the same seed gives the same bytes whatever --workers is.
 """
 import multiprocessing as mp
 import os
@@ -11,17 +12,18 @@ import sys
 import time
 from pathlib import Path
 
-from tacsim import __version__
+from tacsim.dataset.jobs import GenerateParams, init_worker, make_job, run_chunk_in_worker
 from tacsim.errors import UserError
-from tacsim.io import encode_jpeg
 from tacsim.progress import note
 
-GANTRY_CHUNK_SEQUENCES = 25
 WORKER_MEMORY_GB = 0.8  # resident size of one worker (torch + Taichi + a sensor), measured ~0.8 GB
+PART_OPEN_WAIT_S = 120  # parts starting together take turns opening the dataset folder
 
 
 def add_arguments(p):
-    p.add_argument("--sensor", nargs="+", required=True, help="sensor name(s) or spec file(s); one dataset each")
+    p.add_argument("--sensor", nargs="+", help="sensor name(s) or spec file(s); one dataset each")
+    p.add_argument("--plan", help="a YAML plan of many datasets (sensors x protocols x probe sets x frames; "
+                   "tacsim.dataset.plan) instead of --sensor; writes OUT/index.json")
     p.add_argument("--protocol", choices=("gantry", "franka"), default="gantry")
     p.add_argument("--probes", type=int, default=6, help="gantry: use the first N probes (obj_idx 0..N-1)")
     p.add_argument("-n", "--frames", type=int, default=1000,
@@ -31,9 +33,20 @@ def add_arguments(p):
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=1, help="worker processes (each simulates whole chunks)")
     p.add_argument("--val-fraction", type=float, default=0.2, help="share of sequences/trajectories in val")
-    p.add_argument("--shard-size", type=int, default=10000, help="samples per shard (FoTa: 10,000)")
+    p.add_argument("--shard-size", type=int, default=None,
+                   help="samples per shard (default: auto, each split in >= 8 shards so loaders with up to 8 "
+                        "workers get one each, at most FoTa's 10,000)")
     p.add_argument("--jpeg-quality", type=int, default=90)
     p.add_argument("--overwrite", action="store_true", help="replace a finished dataset with the same name")
+    p.add_argument("--fields", metavar="F1,F2", help="dense ground truth per sample beside the .jpg: any of uz, "
+                   "pressure, ux, uy (mechanics grid; tacsim.dataset.fields)")
+    p.add_argument("--fields-format", choices=("npy", "png16"), default="npy",
+                   help="npy: float32 .npy entries; png16: 16-bit PNG, offset and scale in the json")
+    p.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS",
+                   help="run the chunks as Ray tasks (pip install 'tacsim[ray]'): alone, a local Ray with --workers "
+                        "CPUs; 'auto' or HOST:PORT joins a running cluster")
+    p.add_argument("--part", metavar="I/N", help="only the chunks of part I of N (array jobs on a shared --out; "
+                   "`tacsim merge OUT` or the same command without --part assembles them, byte-identical)")
     g = p.add_argument_group("gantry")
     g.add_argument("--approach-frames", type=int, default=0, help="frames at lower forces before each threshold")
     g.add_argument("--no-contact", type=float, default=0.0, help="share of no-contact frames (has_contact false)")
@@ -44,8 +57,15 @@ def add_arguments(p):
                         "(sphere:r=2, cylinder:r=3,l=10, ...), a library probe (name or obj_idx) or a mesh file; "
                         "default: the first --probes gantry probes")
     g.add_argument("--units", default="mm", help="units of mesh files given with --probe (mm, cm, m, in)")
+    g.add_argument("--randomize", action="store_true",
+                   help="domain randomisation per press sequence (optics, gel, camera, background, noise, markers) "
+                        "from the spec's randomize: ranges; what was drawn goes into each label json")
     g.add_argument("--depth-range", type=float, nargs=2, metavar=("LO", "HI"),
                    help="depth-controlled presses, depth from first touch uniform in [LO, HI] mm (instead of forces)")
+    g.add_argument("--shear", type=int, default=0, metavar="N", help="N frames after each threshold: the probe "
+                   "shifts sideways (Coulomb friction) from stick through partial slip to gross slip")
+    g.add_argument("--friction", type=float, default=None, metavar="MU",
+                   help="friction coefficient of --shear frames (default: the spec's mechanics.friction, else 1)")
     f = p.add_argument_group("franka")
     f.add_argument("--tools", nargs="+", default=["screwdriver"], help="tool object names (tacsim.probes)")
     f.add_argument("--init-poses", type=int, nargs="+", default=[0], help="initial grasp variants")
@@ -53,312 +73,167 @@ def add_arguments(p):
     f.add_argument("--grip-force", type=float, default=None, help="grip force (N); default: drawn per trajectory")
 
 
-# --------------------------------------------------------------------------------------------- jobs
-class GantryJob:
-    """One sensor's gantry dataset: chunk c = sequences [c*K, (c+1)*K)."""
-
-    def __init__(self, args, sensor_name):
-        from tacsim.protocols.gantry import GantryParams
-
-        self.args = args
-        self.sensor_name = sensor_name
-        from tacsim.protocols.gantry import probes_from_args
-
-        self.probe_list = probes_from_args(args.probe, args.units) if getattr(args, "probe", None) else None
-        self.params = GantryParams(n_probes=len(self.probe_list) if self.probe_list else args.probes,
-                                   force_range_N=tuple(args.force_range) if args.force_range else None,
-                                   depth_range_mm=tuple(args.depth_range) if getattr(args, "depth_range", None)
-                                   else None, approach_frames=args.approach_frames,
-                                   no_contact_fraction=args.no_contact, rotate=not args.no_rotate, seed=args.seed)
-        self._gantry = None
-
-    def setup(self):
-        from tacsim.protocols.gantry import Gantry
-        from tacsim.probes import gantry_probes
-        from tacsim.sensors import load_sensor
-
-        if self._gantry is None:
-            self._gantry = Gantry(load_sensor(self.sensor_name), self.probe_list or gantry_probes(), self.params)
-        return self._gantry
-
-    def plan(self):
-        """Sequences until the frame count is reached (placements are cheap: no simulation)."""
-        g = self.setup()
-        seqs, total = [], 0
-        while total < self.args.frames:
-            pl = g.placement(len(seqs))
-            total += g.frames_per_sequence if pl.contact else 1
-            seqs.append(len(seqs))
-        self.n_sequences = len(seqs)
-        self.excess = total - self.args.frames  # frames cut from the last sequence's approach
-        k = GANTRY_CHUNK_SEQUENCES
-        self.chunks = list(range((len(seqs) + k - 1) // k))
-        g = self.setup()
-        self.datasets = {f"cnc_{g.sensor.name}": self.meta()}
-        return self.chunks
-
-    def meta(self):
-        g = self.setup()
-        return {"tool": "tacsim", "tool_version": __version__, "protocol": "gantry", "sensor": g.sensor.name,
-                "encoder": g.sensor.encoder, "sensor_spec": g.sensor.spec, "frames": self.args.frames,
-                "seed": self.args.seed, "val_fraction": self.args.val_fraction, "jpeg_quality": self.args.jpeg_quality,
-                "params": self.params.to_dict(), "force_range_N": list(g.force_range),
-                "probes": [{"obj_idx": int(p.obj_idx), "name": p.name,
-                            **({"spec": p.shape} if hasattr(p, "shape") else {})} for p in g.probes],
-                "split": "by press sequence"}
-
-    def extra_meta(self, dataset):
-        from tacsim.protocols.gantry import LABEL_SCHEMA
-
-        return {"label_schema": with_range(LABEL_SCHEMA, "obj_idx", [p.obj_idx for p in self.setup().probes])}
-
-    def run_chunk(self, chunk):
-        from tacsim.dataset.shards import assign_split
-
-        g = self.setup()
-        k = GANTRY_CHUNK_SEQUENCES
-        name = f"cnc_{g.sensor.name}"
-        out = []
-        for seq in range(chunk * k, min((chunk + 1) * k, self.n_sequences)):
-            split = assign_split(seq, self.args.seed, self.args.val_fraction)
-            frames = list(g.frames(seq))
-            if seq == self.n_sequences - 1 and self.excess:
-                frames = frames[self.excess:]  # keep the threshold frame, drop early approach frames
-            for image, labels in frames:
-                key = f"{g.sensor.name}_s{seq:07d}_f{labels['frame']:02d}"
-                out.append((name, key, split, encode_jpeg(image, self.args.jpeg_quality), labels))
-        return out
+# --------------------------------------------------------------------------------------------- runners
+def validate_run_args(args):
+    """Check the options that say how the work is run (the job's own: GenerateParams.validate); returns part."""
+    if args.workers <= 0:
+        raise UserError(f"--workers {args.workers}: must be >= 1")
+    part = parse_part(args.part) if args.part else None
+    if part and args.overwrite:
+        raise UserError("--overwrite with --part: it would delete the other parts' chunks; remove the old "
+                        "dataset once before starting the parts")
+    return part
 
 
-class FrankaJob:
-    """One sensor x tools x init poses: chunk = (tool, init pose, trajectory) -> left and right datasets."""
-
-    def __init__(self, args, sensor_name):
-        self.args = args
-        self.sensor_name = sensor_name
-        self._rigs = {}
-        self._sensor = None
-
-    def sensor(self):
-        from tacsim.sensors import load_sensor
-
-        if self._sensor is None:
-            self._sensor = load_sensor(self.sensor_name)
-        return self._sensor
-
-    def plan(self):
-        from tacsim.protocols.franka import INIT_POSES, dataset_name
-        from tacsim.probes import tool_objects
-
-        if self.args.steps <= 0:
-            raise UserError(f"--steps {self.args.steps}: must be > 0")
-        names = {t.name: t for t in tool_objects()}
-        for t in self.args.tools:
-            if t not in names:
-                raise UserError(f"--tools {t!r}: unknown tool; available: {', '.join(sorted(names))}")
-        for k in self.args.init_poses:
-            if k not in INIT_POSES:
-                raise UserError(f"--init-poses {k}: allowed values are {sorted(INIT_POSES)}")
-        n_traj = max(1, -(-self.args.frames // self.args.steps))
-        self.chunks = [(t, k, j) for t in self.args.tools for k in self.args.init_poses for j in range(n_traj)]
-        s = self.sensor()
-        self.datasets = {}
-        for t in self.args.tools:
-            for k in self.args.init_poses:
-                for side in ("left", "right"):
-                    self.datasets[dataset_name(t, s, k, side)] = self.meta(t, k, side, n_traj)
-        return self.chunks
-
-    def meta(self, tool, init_pose, side, n_traj):
-        s = self.sensor()
-        return {"tool": "tacsim", "tool_version": __version__, "protocol": "franka", "sensor": s.name,
-                "encoder": s.encoder, "sensor_spec": s.spec, "object": tool, "init_pose": init_pose, "side": side,
-                "trajectories": n_traj, "steps": self.args.steps, "seed": self.args.seed,
-                "grip_force_N": self.args.grip_force, "val_fraction": self.args.val_fraction,
-                "jpeg_quality": self.args.jpeg_quality, "split": "by trajectory"}
-
-    def extra_meta(self, dataset):
-        """The label schema and the rig's set-up (object and grasp poses, mounting), enough to recompute labels."""
-        m = self.datasets[dataset]
-        rig = self.rig(m["object"], m["init_pose"])
-        return {"label_schema": with_range(FRANKA_LABEL_SCHEMA, "obj_idx", [rig.tool.obj_idx]), "rig": rig.metadata()}
-
-    def rig(self, tool, init_pose):
-        from tacsim.protocols.franka import FrankaRig
-
-        key = (tool, init_pose)
-        if key not in self._rigs:
-            self._rigs[key] = FrankaRig(self.sensor(), tool, init_pose=init_pose,
-                                        grip_force_N=self.args.grip_force, seed=self.args.seed)
-        return self._rigs[key]
-
-    def run_chunk(self, chunk):
-        import numpy as np
-
-        from tacsim.protocols.franka import dataset_name, press_step
-        from tacsim.dataset.shards import assign_split
-
-        tool, init_pose, traj = chunk
-        rig = self.rig(tool, init_pose)
-        s = self.sensor()
-        split = assign_split(traj, self.args.seed, self.args.val_fraction)
-        out = []
-        for step in rig.trajectory(traj, self.args.steps):
-            rng = np.random.default_rng([self.args.seed, rig.tool.obj_idx, init_pose, traj, step.step,
-                                         0 if step.side == "left" else 1])
-            sample = press_step(s, step, rng)
-            key = f"t{traj:05d}_s{step.step:04d}_{step.side}"
-            labels = dict(sample.labels, sensor=s.name)
-            out.append((dataset_name(tool, s, init_pose, step.side), key, split,
-                        encode_jpeg(sample.image, self.args.jpeg_quality), labels))
-        return out
-
-
-def with_range(schema, key, values):
-    """A copy of a label schema whose `key` entry has min/max (checked by `tacsim check`)."""
-    import copy
-
-    out = copy.deepcopy(schema)
-    out["keys"][key].update(min=int(min(values)), max=int(max(values)))
-    return out
-
-
-def _key(type_, doc):
-    return {"type": type_, "doc": doc}
-
-
-FRANKA_LABEL_SCHEMA = {
-    "family": "franka",
-    "required": ["x_mm", "y_mm", "z_mm", "quat_x", "quat_y", "quat_z", "quat_w", "obj_idx", "obj_name", "side",
-                 "step", "trajectory", "force_N"],
-    "keys": {
-        **{k: _key("number", "object position in the sensor frame (mm)") for k in ("x_mm", "y_mm", "z_mm")},
-        **{k: _key("number", "object orientation in the sensor frame (unit quaternion x, y, z, w; w >= 0)")
-           for k in ("quat_x", "quat_y", "quat_z", "quat_w")},
-        "obj_idx": _key("integer", "tool object id"), "obj_name": _key("string", "tool object name"),
-        "side": _key("string", "left | right fingertip"), "step": _key("integer", "step within the trajectory"),
-        "trajectory": _key("integer", "trajectory id (the train/val split is by trajectory)"),
-        "init_pose": _key("integer", "initial grasp variant"), "force_N": _key("number", "grip force (N)"),
-        "contact_area_mm2": _key("number", "contact area (mm^2)"), "depth_mm": _key("number", "indentation (mm)"),
-        "strain": _key("number", "nominal strain depth_mm / gel thickness (tacsim.limits)"),
-        "strain_warning": _key("bool", "strain above tacsim.limits.STRAIN_WARN: beyond small-strain elasticity"),
-        "sensor": _key("string", "sensor name"),
-    },
-}
-
-
-# --------------------------------------------------------------------------------------------- workers
-_worker_job = None
-
-
-def _worker_init(job_cls, args, sensor_name):
-    global _worker_job
+def run_local(job, todo, workers):
+    """Yield (chunk_id, samples) for the chunks in todo: in this process (with `job`), or in a pool of worker
+    processes (each builds its own job from job.params)."""
+    if workers == 1 or len(todo) <= 1:
+        for c in todo:
+            yield c, job.run_chunk(c)
+        return
     import signal
 
-    import torch
+    ctx = mp.get_context("spawn")  # Taichi and pybullet state must not be forked
+    # Workers start with SIGINT ignored (kept across exec, so Python installs no KeyboardInterrupt handler in
+    # them): a Ctrl-C while they are still importing would otherwise print one traceback per worker.
+    parent_handler = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        pool = ctx.Pool(workers, initializer=_pool_init, initargs=(job.params,))
+    finally:
+        signal.signal(signal.SIGINT, parent_handler)
+    with pool:
+        yield from pool.imap_unordered(_pool_run, [(job.params, c) for c in todo])
+
+
+def _pool_init(params):
+    import signal
 
     # Ctrl-C reaches the whole process group: the parent reports it in one line and stops the pool; a worker's
     # own KeyboardInterrupt traceback would only add noise
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-    # one process per core: K workers with 2 Taichi threads each oversubscribed the 2 cores (2 workers were no
-    # faster than 1, measured)
-    os.environ["TACSIM_TI_THREADS"] = "1"
-    torch.set_num_threads(1)
-    _worker_job = job_cls(args, sensor_name)
-    _worker_job.plan()
+    init_worker(params)
 
 
-def _worker_run(chunk):
-    return chunk, _worker_job.run_chunk(chunk)
+def _pool_run(item):
+    return run_chunk_in_worker(*item)
 
 
-def chunk_id(job, chunk):
-    return job.chunks.index(chunk) if isinstance(chunk, tuple) else chunk
+def parse_part(text):
+    """'I/N' -> (I, N) with 1 <= I <= N."""
+    try:
+        i, n = (int(v) for v in str(text).split("/"))
+    except ValueError:
+        raise UserError(f"--part {text!r}: expected I/N, e.g. 1/4 (part I of N, counted from 1)") from None
+    if not 1 <= i <= n:
+        raise UserError(f"--part {text}: need 1 <= I <= N")
+    return i, n
 
 
-def validate_args(args):
-    from tacsim.limits import check_finite
-
-    for opt, value in (("--val-fraction", args.val_fraction), ("--no-contact", args.no_contact),
-                       ("--grip-force", args.grip_force), *(("--force-range", v) for v in args.force_range or ())):
-        if value is not None:
-            check_finite(opt, value)
-    if args.grip_force is not None and args.grip_force <= 0:
-        raise UserError(f"--grip-force {args.grip_force}: must be > 0 (N)")
-    if args.frames <= 0:
-        raise UserError(f"-n {args.frames}: the number of frames must be > 0")
-    if args.workers <= 0:
-        raise UserError(f"--workers {args.workers}: must be >= 1")
-    if not 0.0 <= args.val_fraction < 1.0:
-        raise UserError(f"--val-fraction {args.val_fraction}: must be in [0, 1)")
-    if not 1 <= args.jpeg_quality <= 100:
-        raise UserError(f"--jpeg-quality {args.jpeg_quality}: must be 1..100")
-    if not 1 <= args.shard_size <= 10000:
-        raise UserError(f"--shard-size {args.shard_size}: must be 1..10000 (FoTa shards hold at most 10,000)")
+def part_chunks(n_chunks, part=None):
+    """The chunk ids of part (I, N): every N-th chunk from I-1, so parts get similar work; None: all."""
+    if part is None:
+        return list(range(n_chunks))
+    i, n = part
+    return list(range(i - 1, n_chunks, n))
 
 
-def generate_one(args, sensor_name, log=note):
-    """Generate the dataset(s) of one sensor; returns {dataset name: folder}."""
+def how_run(workers, ray):
+    if ray and ray != "local":
+        return f"Ray cluster at {ray}"
+    return f"{workers} worker(s)" + (" on a local Ray" if ray else "")
+
+
+def take_lock(out, name, wait_s=0.0):
+    """shards.DatasetLock(out, name), retried for up to wait_s while another process holds it."""
     from tacsim.dataset.shards import DatasetLock
 
-    job_cls = GantryJob if args.protocol == "gantry" else FrankaJob
-    job = job_cls(args, sensor_name)
-    chunks = job.plan()
+    deadline = time.monotonic() + wait_s
+    while True:
+        try:
+            return DatasetLock(out, name)
+        except UserError as e:
+            if "in use by pid" not in str(e) or time.monotonic() > deadline:
+                raise
+            time.sleep(0.2)
+
+
+def generate(params: GenerateParams, out, workers=1, overwrite=False, part=None, ray=None, log=note):
+    """Generate the dataset(s) of one sensor under `out`; returns {dataset name: folder}. part=(I, N): only
+    the chunks of part I of N, left unassembled in .parts/ (`tacsim merge`, or a run without part, finishes).
+    ray: run the chunks as Ray tasks ('local' or a cluster address; tacsim.dataset.ray_launch).
+
+    Locks (OUT/.<name>.lock): a whole run holds its datasets' locks throughout; a part holds its own
+    (OUT/.<name>.part-I-of-N.lock) throughout and the dataset's only while opening the folder, so the N parts
+    of an array job run side by side but never beside a whole run or a second copy of themselves."""
+    job = make_job(params)
     locks = []
     try:
-        for name in job.datasets:  # one run per dataset folder at a time
-            locks.append(DatasetLock(args.out, name))
-        return _generate_locked(args, job, chunks, sensor_name, log)
+        for name in job.datasets:
+            if part:
+                locks.append(take_lock(out, f"{name}.part-{part[0]}-of-{part[1]}"))
+            locks.append(take_lock(out, name, wait_s=PART_OPEN_WAIT_S if part else 0.0))
+        writers = _open_writers(job, out, overwrite)
+        if part:
+            for lock in locks[1::2]:  # (part lock, dataset lock) per dataset: the folder is open, let others in
+                lock.release()
+        return _generate_locked(job, writers, out, workers, part, ray, log)
     finally:
         for lock in locks:
             lock.release()
 
 
-def _generate_locked(args, job, chunks, sensor_name, log):
+def _open_writers(job, out, overwrite):
+    from tacsim.dataset.merge import record_finish
     from tacsim.dataset.shards import DatasetWriter
+
+    writers = {name: DatasetWriter(out, name, meta, shard_size=job.params.shard_size, overwrite=overwrite)
+               for name, meta in job.datasets.items()}
+    background = job.background()
+    for name, w in writers.items():
+        record_finish(w, job.n_chunks, job.extra_meta(name), background)
+    return writers
+
+
+def _generate_locked(job, writers, out, workers, part, ray, log):
+    from tacsim.dataset.merge import merge_dataset
     from tacsim.progress import tqdm
 
-    writers = {name: DatasetWriter(args.out, name, meta, shard_size=args.shard_size, overwrite=args.overwrite)
-               for name, meta in job.datasets.items()}
+    params = job.params
     done = set.intersection(*(set(w.done_chunks()) for w in writers.values()))
-    todo = [c for c in chunks if chunk_id(job, c) not in done]
-    if done:
-        log(f"resuming: {len(done)} of {len(chunks)} chunks already written")
-    total = args.frames if args.protocol == "gantry" else None
-    bar = tqdm(total=len(chunks), initial=len(chunks) - len(todo), unit="chunk", desc=f"{sensor_name}",
+    mine = part_chunks(job.n_chunks, part)
+    todo = [c for c in mine if c not in done]
+    what = f"part {part[0]}/{part[1]}: " if part else ""
+    if len(todo) < len(mine):
+        log(f"{what}resuming: {len(mine) - len(todo)} of {len(mine)} chunks already written")
+    bar = tqdm(total=len(mine), initial=len(mine) - len(todo), unit="chunk", desc=params.sensor,
                dynamic_ncols=True, file=sys.stderr)
     n_frames = 0
     t0 = time.perf_counter()
+    if ray and todo:
+        from tacsim.dataset.ray_launch import run_ray
 
-    def commit(chunk, samples):
-        nonlocal n_frames
-        cid = chunk_id(job, chunk)
+        results = run_ray(job, todo, ray, workers)
+    else:
+        results = run_local(job, todo, workers)
+    for cid, samples in results:
         for name, w in writers.items():
-            w.write_chunk(cid, [(key, split, jpg, labels) for ds, key, split, jpg, labels in samples if ds == name])
+            w.write_chunk(cid, [(s.key, s.split, s.jpg, s.labels, s.extras) for s in samples if s.dataset == name])
         n_frames += len(samples)
         bar.update(1)
         bar.set_postfix(frames_per_s=f"{n_frames / (time.perf_counter() - t0):.1f}")
-
-    if args.workers == 1 or len(todo) <= 1:
-        for c in todo:
-            commit(c, job.run_chunk(c))
-    else:
-        ctx = mp.get_context("spawn")  # Taichi and pybullet state must not be forked
-        with ctx.Pool(args.workers, initializer=_worker_init, initargs=(type(job), args, sensor_name)) as pool:
-            for c, samples in pool.imap_unordered(_worker_run, todo):
-                commit(c, samples)
     bar.close()
     if todo:
-        log(f"{sensor_name}: {n_frames} frames in {time.perf_counter() - t0:.1f} s "
-            f"({n_frames / (time.perf_counter() - t0):.1f} frames/s, {args.workers} worker(s))")
-    background = job.sensor().background() if hasattr(job, "sensor") else job.setup().sensor.background()
-    out = {}
-    for name, w in writers.items():
-        w.finalize({"chunks": len(chunks), **job.extra_meta(name)}, background=background,
-                   expected_chunks=len(chunks))
-        out[name] = str(w.dir)
-    return out
+        log(f"{what}{params.sensor}: {n_frames} frames in {time.perf_counter() - t0:.1f} s "
+            f"({n_frames / (time.perf_counter() - t0):.1f} frames/s, {how_run(workers, ray)})")
+    if part:
+        left = job.n_chunks - len(set.intersection(*(set(w.done_chunks()) for w in writers.values())))
+        log(f"{what}done; {left} chunk(s) of other parts still missing" if left else
+            f"{what}done; every part is written: `tacsim merge {out}` assembles the shards")
+        return {name: str(w.dir) for name, w in writers.items()}
+    for w in writers.values():
+        merge_dataset(w.dir)  # the path `tacsim merge` takes: one way to finish, so the bytes agree
+    return {name: str(w.dir) for name, w in writers.items()}
 
 
 def worker_cap(requested, mem_per_worker_gb=WORKER_MEMORY_GB):
@@ -384,18 +259,36 @@ def worker_cap(requested, mem_per_worker_gb=WORKER_MEMORY_GB):
 
 
 def run(args):
-    validate_args(args)
+    from tacsim.dataset import plan as plans
+
+    part = validate_run_args(args)
+    if (args.sensor is None) == (args.plan is None):
+        raise UserError("give --sensor S [S ...] or --plan PLAN.yaml (one of them)")
+    if args.plan:
+        jobs = plans.expand(plans.load_plan(args.plan), args.plan, args.out)
+    else:
+        jobs = [(GenerateParams.from_args(args, s), Path(args.out), 0) for s in args.sensor]
+    for p, _, _ in jobs:
+        p.validate()
     args.workers = worker_cap(args.workers)
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise UserError(f"--out {args.out}: exists and is not a folder")
-    from tacsim.sensors import spec_path
+    from tacsim.io import safe_name
+    from tacsim.sensors import load_spec, spec_path
 
-    for s in args.sensor:
-        spec_path(s)  # unknown sensors fail before any work starts
-    made = {}
-    for s in args.sensor:
-        made.update(generate_one(args, s))
-    for name, path in made.items():
+    for p, _, _ in jobs:  # unknown or invalid sensors fail before any work starts
+        spec_path(p.sensor)
+        # the name goes into folder names and sample keys (no dots: webdataset splits keys there)
+        safe_name(load_spec(p.sensor)["name"], f"sensor {p.sensor}: name", dots=False)
+    if args.plan:
+        plans.check_names(jobs)
+    made = []
+    for p, folder, _ in jobs:
+        made += generate(p, folder, workers=args.workers, overwrite=args.overwrite, part=part, ray=args.ray).items()
+    for name, path in made:
         print(f"{name}: {path}")
+    if args.plan and not part:
+        index = plans.write_index(out, args.plan, jobs)
+        note(f"{len(index['datasets'])} datasets, {index['total_frames']} frames: {out / plans.INDEX_FILE}")
     return 0

@@ -29,8 +29,10 @@ META_FILE = "metadata.json"
 BACKGROUND_FILE = "background.png"
 PARTS_DIR = ".parts"
 RUN_FILE = "run.json"
+MIN_SHARDS = 8  # auto shard size: every split in >= this many shards (>= the loader worker counts people use)
 STATS_IMAGES = 2000  # train images sampled (evenly over the split) for the per-channel mean/std
 KEY_RE = re.compile(r"^[A-Za-z0-9_\-]+$")
+EXTRA_RE = re.compile(r"^[a-z0-9_]+\.(npy|png)$")  # extra per-sample entries (dense fields)
 SHARD_RE = re.compile(r"^data[-_](\d{6})\.tar$")  # the hub card once spelled data_000000.tar: read both
 RESERVED_META = {"format", "tacsim_version", "dataset", "splits", "shard_size", "img_norm", "image_size",
                  "background_image", "generation"}
@@ -88,9 +90,11 @@ class ShardSink:
         self.tar = tarfile.open(fileobj=self.file, mode="w", format=tarfile.PAX_FORMAT)
         self.count = 0
 
-    def add(self, key, jpg, js):
+    def add(self, key, jpg, js, extras=None):
         tar_add(self.tar, f"{key}.jpg", jpg)
         tar_add(self.tar, f"{key}.json", js)
+        for ext, data in sorted((extras or {}).items()):  # dense fields (tacsim.dataset.fields)
+            tar_add(self.tar, f"{key}.{ext}", data)
         self.count += 1
 
     def commit(self):
@@ -197,8 +201,9 @@ class DatasetWriter:
 
     def __init__(self, root, dataset_name, meta, shard_size=MAX_SHARD_SIZE, overwrite=False):
         name = safe_name(dataset_name, "dataset name")  # it becomes a folder under --out
-        if isinstance(shard_size, bool) or not isinstance(shard_size, int) or not 1 <= shard_size <= MAX_SHARD_SIZE:
-            raise UserError(f"shard_size {shard_size!r}: allowed 1..{MAX_SHARD_SIZE}")
+        if shard_size is not None and (isinstance(shard_size, bool) or not isinstance(shard_size, int)
+                                       or not 1 <= shard_size <= MAX_SHARD_SIZE):
+            raise UserError(f"shard_size {shard_size!r}: allowed 1..{MAX_SHARD_SIZE}, or None (auto)")
         self.name = name
         self.dir = Path(root) / name
         self.parts = self.dir / PARTS_DIR
@@ -256,11 +261,16 @@ class DatasetWriter:
         return {int(p.name[6:14]) for p in self.parts.glob("chunk-*.tar") if re.fullmatch(r"chunk-\d{8}\.tar", p.name)}
 
     def write_chunk(self, chunk_id, samples):
-        """Commit one chunk atomically. samples: iterable of (key, split, jpg_bytes, labels_dict)."""
+        """Commit one chunk atomically. samples: iterable of (key, split, jpg_bytes, labels_dict[, extras]);
+        extras: {ext: bytes} entries stored beside the jpg and json (ext like 'uz.npy', see EXTRA_RE)."""
         if isinstance(chunk_id, bool) or not isinstance(chunk_id, (int, np.integer)) or chunk_id < 0:
             raise ValueError(f"chunk_id must be an int >= 0, got {chunk_id!r}")
         encoded = []
-        for key, split, jpg, labels in samples:
+        for key, split, jpg, labels, *more in samples:
+            extras = more[0] if more else {}
+            for ext in extras:
+                if not isinstance(ext, str) or not EXTRA_RE.match(ext):
+                    raise ValueError(f"sample {key}: extra entry {ext!r}: expected NAME.npy or NAME.png")
             if not isinstance(key, str) or not KEY_RE.match(key):
                 raise ValueError(f"sample key {key!r}: use letters, digits, '_' and '-' only (no dots)")
             if split not in SPLITS:
@@ -273,26 +283,32 @@ class DatasetWriter:
                 text = json.dumps(labels, allow_nan=False, default=json_default)
             except (TypeError, ValueError) as e:
                 raise ValueError(f"sample {key}: labels not JSON with finite numbers ({e})") from None
-            encoded.append((key, split, bytes(jpg), text.encode()))
+            encoded.append((key, split, bytes(jpg), text.encode(), extras))
 
         def write(f):
             with tarfile.open(fileobj=f, mode="w", format=tarfile.PAX_FORMAT) as tar:
-                for key, split, jpg, js in encoded:
+                for key, split, jpg, js, extras in encoded:
                     tar_add(tar, f"{split}/{key}.jpg", jpg)
                     tar_add(tar, f"{split}/{key}.json", js)
+                    for ext, data in sorted(extras.items()):
+                        tar_add(tar, f"{split}/{key}.{ext}", bytes(data))
 
         atomic_write(self.chunk_path(chunk_id), write)
 
     def _iter_chunk(self, chunk_id):
+        """(key, split, jpg, json, extras) per sample, in the order written (members grouped by key)."""
         with tarfile.open(self.chunk_path(chunk_id), "r") as tar:
-            pending = {}
+            current, pending = None, {}
             for info in tar:
                 split, _, base = info.name.partition("/")
                 key, _, ext = base.partition(".")
-                pending[ext] = tar.extractfile(info).read()
-                if "jpg" in pending and "json" in pending:
-                    yield key, split, pending["jpg"], pending["json"]
+                if current is not None and (key, split) != current:
+                    yield current[0], current[1], pending.pop("jpg"), pending.pop("json"), pending
                     pending = {}
+                current = (key, split)
+                pending[ext] = tar.extractfile(info).read()
+            if current is not None:
+                yield current[0], current[1], pending.pop("jpg"), pending.pop("json"), pending
 
     # ---- finishing
     def finalize(self, extra_meta=None, background=None, expected_chunks=None, stats_images=STATS_IMAGES,
@@ -318,7 +334,7 @@ class DatasetWriter:
                           .tolist()) if counts["train"] else set()
         acc = np.zeros((3, 3))  # per channel: pixels, sum, sum of squares (0-1 scale)
         sizes = set()
-        shards_per_split, seen = {}, set()
+        shards_per_split, sizes_per_split, seen = {}, {}, set()
         bar = tqdm(total=sum(counts.values()), desc=f"shards {self.name}", unit="img", disable=not progress,
                    leave=False)
         for split in SPLITS:
@@ -328,8 +344,9 @@ class DatasetWriter:
                 stale.unlink(missing_ok=True)
             written, index = 0, 0
             sink = None
+            per_shard = self.shard_size or auto_shard_size(counts[split])
             for chunk_id in chunks:
-                for key, s, jpg, js in self._iter_chunk(chunk_id):
+                for key, s, jpg, js, extras in self._iter_chunk(chunk_id):
                     if s != split:
                         continue
                     if key in seen:
@@ -341,8 +358,8 @@ class DatasetWriter:
                     index += 1
                     if sink is None:
                         sink = ShardSink(split_dir / f"data-{written:06d}.tar")
-                    sink.add(key, jpg, js)
-                    if sink.count == self.shard_size:
+                    sink.add(key, jpg, js, extras)
+                    if sink.count == per_shard:
                         sink.commit()
                         written, sink = written + 1, None
                     bar.update(1)
@@ -353,8 +370,10 @@ class DatasetWriter:
                 stale.unlink()
             atomic_write(split_dir / "count.txt", lambda f, n=counts[split]: f.write(f"{n}\n".encode()))
             shards_per_split[split] = written
+            sizes_per_split[split] = per_shard
         bar.close()
-        metadata = self._metadata(extra, counts, shards_per_split, acc, sizes, stats_every, background)
+        metadata = self._metadata(extra, counts, shards_per_split, acc, sizes, stats_every, background,
+                                  sizes_per_split)
         atomic_write(self.dir / META_FILE, lambda f: f.write(json.dumps(metadata, indent=1).encode()))
         shutil.rmtree(self.parts, ignore_errors=True)
         return metadata
@@ -362,16 +381,16 @@ class DatasetWriter:
     def _count_samples(self, chunks):
         counts = dict.fromkeys(SPLITS, 0)
         for chunk_id in chunks:
-            for _, split, _, _ in self._iter_chunk(chunk_id):
+            for _, split, *_ in self._iter_chunk(chunk_id):
                 counts[split] += 1
         return counts
 
-    def _metadata(self, extra, counts, shards_per_split, acc, sizes, stats_every, background):
+    def _metadata(self, extra, counts, shards_per_split, acc, sizes, stats_every, background, sizes_per_split):
         import tacsim
 
         meta = {"format": "FoTa webdataset (tacsim)", "tacsim_version": tacsim.__version__, "dataset": self.name,
                 "splits": {s: {"count": counts[s], "shards": shards_per_split[s]} for s in SPLITS},
-                "shard_size": self.shard_size}
+                "shard_size": self.shard_size or {s: sizes_per_split[s] for s in SPLITS}}
         if acc[0, 0] > 0:
             mean, std = moments_to_stats(acc)
             meta["img_norm"] = {"mean": [round(float(v), 5) for v in mean], "std": [round(float(v), 5) for v in std],
@@ -396,6 +415,12 @@ class DatasetWriter:
         buf = io.BytesIO()
         Image.fromarray(arr).save(buf, format="PNG")
         atomic_write(self.dir / BACKGROUND_FILE, lambda f: f.write(buf.getvalue()))
+
+
+def auto_shard_size(n_samples, min_shards=MIN_SHARDS):
+    """Samples per shard so a split of n_samples has >= min_shards shards (when it has that many samples), at most
+    FoTa's 10,000: webdataset's loader gives each worker whole shards and fails with fewer shards than workers."""
+    return max(1, min(MAX_SHARD_SIZE, -(-int(n_samples) // min_shards)))
 
 
 def refuse_links(dataset_dir):
