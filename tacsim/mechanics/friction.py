@@ -63,6 +63,21 @@ class ShearOperator:
             self._norms[key] = (fshape, m)
         return self._norms[key]
 
+    def precondition(self, rx, ry):
+        """Approximate inverse of the window operator: the inverse of its 2x2 symbol per wave number (circulant
+        preconditioner; exact for a window-filling contact up to the zero padding)."""
+        wy, wx = rx.shape
+        key = ("inv", (wy, wx))
+        if key not in self._norms:
+            fshape, m = self._matrix((wy, wx))
+            a, b, c = m[0, 0].real, m[0, 1].real, m[1, 1].real
+            det = torch.clamp(a * c - b * b, min=1e-12 * float((a * c).abs().max()))
+            self._norms[key] = (fshape, torch.stack([torch.stack([c, -b]), torch.stack([-b, a])]) / det)
+        fshape, minv = self._norms[key]
+        R = torch.fft.rfft2(torch.stack([rx, ry]), s=fshape)
+        z = torch.fft.irfft2((minv * R[None]).sum(1), s=fshape)[:, :wy, :wx]
+        return z[0], z[1]
+
     def __call__(self, qx, qy):
         wy, wx = qx.shape
         fshape, m = self._matrix((wy, wx))
@@ -84,30 +99,40 @@ class ShearOperator:
 
 
 def _cg(op, bx, by, mask, x0, y0, tol, max_iter):
-    """Conjugate gradients for T_q q = b on the cells of `mask` (q fixed outside it at x0, y0 given the rhs).
-    Returns (qx, qy, iterations)."""
+    """Preconditioned conjugate gradients for T_q q = b on the cells of `mask` (circulant preconditioner, see
+    ShearOperator.precondition). x0, y0: the start (None: zero). Returns (qx, qy, iterations)."""
     m = mask.float()
-    qx, qy = x0 * m, y0 * m
-    ax, ay = op(qx, qy)
-    rx, ry = (bx - ax) * m, (by - ay) * m
-    dx_, dy_ = rx.clone(), ry.clone()
+    if x0 is None:
+        qx, qy = torch.zeros_like(bx), torch.zeros_like(bx)
+        rx, ry = bx * m, by * m
+    else:
+        qx, qy = x0 * m, y0 * m
+        ax, ay = op(qx, qy)
+        rx, ry = (bx - ax) * m, (by - ay) * m
+    zx, zy = op.precondition(rx, ry)
+    zx, zy = zx * m, zy * m
+    dx_, dy_ = zx.clone(), zy.clone()
+    rz = float((rx * zx + ry * zy).double().sum())
     rr = float((rx * rx + ry * ry).double().sum())
     bb = float(((bx * bx + by * by) * m).double().sum())
     it = 0
-    while it < max_iter and rr > tol * tol * max(bb, 1e-30):
+    while it < max_iter and rr > tol * tol * max(bb, 1e-30) and rz > 0:
         it += 1
         ax, ay = op(dx_, dy_)
         ax, ay = ax * m, ay * m
         dad = float((dx_ * ax + dy_ * ay).double().sum())
         if dad <= 0:
             break
-        alpha = rr / dad
+        alpha = rz / dad
         qx, qy = qx + alpha * dx_, qy + alpha * dy_
         rx, ry = rx - alpha * ax, ry - alpha * ay
-        rr_new = float((rx * rx + ry * ry).double().sum())
-        beta = rr_new / rr
-        dx_, dy_ = rx + beta * dx_, ry + beta * dy_
-        rr = rr_new
+        rr = float((rx * rx + ry * ry).double().sum())
+        zx, zy = op.precondition(rx, ry)
+        zx, zy = zx * m, zy * m
+        rz_new = float((rx * zx + ry * zy).double().sum())
+        beta = rz_new / rz
+        dx_, dy_ = zx + beta * dx_, zy + beta * dy_
+        rz = rz_new
     return qx, qy, it
 
 
@@ -130,11 +155,12 @@ def solve_tangential(op, p, bx, by, mu, tol=3e-4, cg_tol=1e-3, max_cg=200, max_i
     if not bool(contact.any()):
         z = torch.zeros_like(p)
         return Tangential(z, z.clone(), contact, 0, True)
-    x0 = q0[0] * contact if q0 is not None else torch.zeros_like(p)
-    y0 = q0[1] * contact if q0 is not None else torch.zeros_like(p)
     if not math.isfinite(mu):
+        x0, y0 = (q0[0], q0[1]) if q0 is not None else (None, None)
         qx, qy, it = _cg(op, bx, by, contact, x0, y0, cg_tol, max_cg)
         return Tangential(qx * contact, qy * contact, contact.clone(), it, True)
+    x0 = q0[0] * contact if q0 is not None else torch.zeros_like(p)
+    y0 = q0[1] * contact if q0 is not None else torch.zeros_like(p)
     bound = mu * p
     L = op.norm(tuple(p.shape))
     qx, qy = _project(x0, y0, bound, contact)
