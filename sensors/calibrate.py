@@ -29,6 +29,7 @@ FIT_STRIDE = 2          # every FIT_STRIDE-th pixel in each direction (neighbour
 RIDGE = 1e-4            # ridge weight relative to the mean diagonal of the normal equations
 MAX_DEPTH_FRACTION = 0.9  # candidate press depths stay below this fraction of the gel thickness
 REFINE_FACTORS = (0.9, 0.95, 1.05, 1.1)  # per-press depth multipliers tried around the current depth
+BACKGROUND_CLEAR = 3.0  # press frames count towards the background this many contact radii from the contact
 SATURATED = 253         # real values at or above this are clipped by the camera: left out of the fit
 
 
@@ -243,6 +244,19 @@ def fit_shading(X, Y, weight, ridge=RIDGE):
     return coef, float(np.sqrt(sq / 3))
 
 
+def background_estimate(presses, idx, clear=BACKGROUND_CLEAR):
+    """The no-contact appearance as the per-pixel mean of the no-contact frame and the press frames `idx` away
+    from their contacts (beyond `clear` contact radii): many frames average the camera noise down, which a
+    single frame would bake into every rendered image."""
+    total = presses.frame.astype(np.float64).copy()
+    count = np.ones(presses.frame.shape[:2])
+    for k in idx:
+        far = ~disk(presses.frame.shape[:2], presses.centres[k], clear * presses.radii[k])
+        total[far] += presses.images[k][far]
+        count[far] += 1
+    return (total / count[..., None]).astype(np.float32)
+
+
 def sensor_for(base, presses):
     """The base sensor at the frames' resolution, showing the real no-contact frame as its background."""
     from tacsim.sensors import load_sensor
@@ -265,8 +279,9 @@ def _frame_file(frame):
 def calibrate(presses, base, ball_radius_mm, idx=None, depth_scales=(0.8, 1.0, 1.25, 1.5), refine_rounds=1,
               progress=False):
     """Fit the learned shading on the presses `idx` (default all): (sensor with the model set, report dict)."""
-    sensor = sensor_for(base, presses)
     idx = list(range(len(presses.images))) if idx is None else list(idx)
+    presses = dataclasses.replace(presses, frame=background_estimate(presses, idx))
+    sensor = sensor_for(base, presses)
     sims = ball_presses(sensor, presses, ball_radius_mm, idx, depth_scales, progress)
     best = None
     for s in sims:  # one global depth scale first (a bias of the radius -> depth relation) ...
@@ -322,7 +337,8 @@ def write_spec(sensor, presses, base_path, out_path, report, name=None):
     spec["optics"]["calibration"] = calib.name
     spec["optics"]["vignetting"] = 0.0  # the real frame and the learned model hold it
     optics_mod.save_learned(calib, sensor.optics.learned, report)
-    if not cv2.imwrite(str(bg), np.clip(np.round(presses.frame), 0, 255).astype(np.uint8)[..., ::-1]):
+    frame = sensor._frame.cpu().numpy()  # the background estimate the fit used
+    if not cv2.imwrite(str(bg), np.clip(np.round(frame), 0, 255).astype(np.uint8)[..., ::-1]):
         raise UserError(f"{bg}: could not write the background image")
     header = (f"# Written by `tacsim calibrate` from {presses.source}: the learned shading model in {calib.name}, "
               f"the real no-contact frame in {bg.name}.\n# Fit: {json.dumps(report)}\n")

@@ -38,7 +38,7 @@ class Randomizer:
         self.base = sensor
         self.seed = int(seed)
         self.ranges = sensor.spec["randomize"]
-        self._variants = {1.0: sensor}
+        self._variants = {1.0: sensor.with_overrides({})}  # its own copies: `sensor` keeps its nominal look
         self.optics = sensor.optics  # the nominal optics (the sensors' own are replaced per sequence)
         self._frames = self._pool()
 

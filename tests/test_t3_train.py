@@ -16,11 +16,6 @@ from tacsim.t3.config import validate
 from tacsim.t3.train import Trainer, train
 
 
-@pytest.fixture(autouse=True)
-def _cache(tmp_path, monkeypatch):
-    monkeypatch.setenv("TACSIM_CACHE", str(tmp_path / "cache"))
-
-
 @pytest.fixture(scope="module")
 def root(tmp_path_factory):
     r = tmp_path_factory.mktemp("t3data")
@@ -258,3 +253,26 @@ def test_train_limit_trains_on_a_seeded_subset(root, tmp_path):
     assert set(tr.split.index.img_off) < set(full.index.img_off)
     assert [tr.split.label_of(i) for i in range(10)] == [
         full.label_of(int(np.flatnonzero(full.index.img_off == o)[0])) for o in tr.split.index.img_off]
+
+
+def test_checkpoint_targets_of_either_layout_are_read_per_dataset_and_task():
+    from tacsim.t3.setup import target_table
+
+    new = {"d": {"pose_estimation_3d": {"mean": [0, 0, 0], "std": [1, 1, 1]}, "force_reg": {"mean": [2], "std": [3]}}}
+    old = {"d": {"task": "force_reg", "mean": [2], "std": [3]}}          # one task per dataset (before the fix)
+    assert set(target_table(new)) == {("d", "pose_estimation_3d"), ("d", "force_reg")}
+    assert target_table(old) == {("d", "force_reg"): old["d"]}
+
+
+def test_demo_ends_with_scratch_vs_pretrained(capsys):
+    from tacsim.t3.demo import scratch_vs_pretrained
+
+    def runs(scratch, pre):
+        row = lambda v: {"eval": [{"rmse_mm": v, "baseline_rmse_mm": 16.3}]}  # noqa: E731
+        return {"finetune_from_scratch": row(scratch), "finetune_from_mae": row(pre)}
+
+    target = {"folder": "cnc_svelte"}
+    assert scratch_vs_pretrained(runs(10.0, 8.0), target, 150).startswith("pre-training helped: 8.00 mm")
+    out = capsys.readouterr().out
+    assert "from scratch" in out and "16.30" in out
+    assert "does not help yet" in scratch_vs_pretrained(runs(8.0, 9.0), target, 150)

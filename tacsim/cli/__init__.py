@@ -16,6 +16,7 @@ COMMANDS = {
     "preview": ("tacsim.cli.preview", "render a gallery of presses for a person to look at"),
     "generate": ("tacsim.dataset.generate", "generate a FoTa-format dataset (gantry or franka protocol)"),
     "merge": ("tacsim.dataset.merge", "assemble datasets generated part-wise (generate --part I/N)"),
+    "design": ("tacsim.design.cli", "compare sensor designs: metrics, report and plots per variant"),
     "check": ("tacsim.dataset.check", "validate a FoTa-format dataset"),
     "flat-filter": ("tacsim.dataset.flatfilter", "score frames for contact / no contact"),
     "calibrate": ("tacsim.sensors.calibrate_cli", "fit a sensor's appearance to real ball presses (writes a spec)"),
@@ -63,6 +64,15 @@ def build_parser(prog, description, commands, pass_name=False):
     return parser
 
 
+MAX_ERROR_CHARS = 800
+
+
+def bounded(text, limit=MAX_ERROR_CHARS):
+    """One line of at most `limit` characters: an error message never carries an unbounded value."""
+    text = " ".join(text.split("\n"))
+    return text if len(text) <= limit else f"{text[:limit // 2 - 3]} ... {text[-(limit // 2 - 3):]}"
+
+
 def run_command(parser, argv=None):
     """Parse and run; bad input (UserError) becomes one `error: ...` line and exit status 2."""
     from tacsim.progress import set_quiet
@@ -74,10 +84,10 @@ def run_command(parser, argv=None):
     try:
         return int(args._run(args) or 0)
     except UserError as e:
-        print(f"error: {e}", file=sys.stderr)
+        print(f"error: {bounded(str(e))}", file=sys.stderr)
         return 2
     except OSError as e:  # a read-only or full --out, a file where a folder belongs...: the system's one line
-        where = f"{e.filename}: " if e.filename else ""
+        where = f"{bounded(str(e.filename), 200)}: " if e.filename else ""
         print(f"error: {where}{e.strerror or e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

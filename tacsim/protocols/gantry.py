@@ -189,9 +189,9 @@ class Gantry:
         # probes in turn, so every class is equally represented in any prefix of the dataset
         return Placement(sequence, sequence % len(self.probes), x, y, rot, force, contact)
 
-    def frames(self, sequence):
-        """Yield (image RGB uint8, labels dict) for each recorded frame of a sequence."""
-        from tacsim.probes import raster
+    def frames(self, sequence, with_result=False):
+        """Yield (image RGB uint8, labels dict) for each recorded frame of a sequence; with_result: also the
+        PressResult (None for a no-contact frame), for dense ground truth."""
         from tacsim.mechanics.engine import press
 
         pl = self.placement(sequence)
@@ -214,8 +214,8 @@ class Gantry:
         if not pl.contact:
             gap = float((probe_z - sensor.grid.surface_z)[sensor.grid.gel_mask].min())
             labels = dict(base, z_mm=LIFT_MM - gap, force_N=0.0, depth_mm=0.0, contact_area_mm2=0.0,
-                          max_pressure_kPa=0.0, has_contact=False, frame=0)
-            yield image(None), labels
+                          max_pressure_kPa=0.0, has_contact=False, frame=0, **label_fields(sensor, 0.0))
+            yield (image(None), labels, None) if with_result else (image(None), labels)
             return
         by_depth = self.params.depth_range_mm is not None
         for frame, level in enumerate(pl.forces(self.params.approach_frames)):
@@ -224,10 +224,10 @@ class Gantry:
             labels = dict(base, z_mm=-res.probe_offset_mm, force_N=res.force_N * stiff, depth_mm=res.depth_mm,
                           contact_area_mm2=res.contact_area_mm2, max_pressure_kPa=res.max_pressure_kPa * stiff,
                           has_contact=res.force_N > 0, frame=frame, **label_fields(sensor, res.depth_mm))
-            yield image(res), labels
-        yield from self._shear_frames(sensor, stiff, image, pl, probe_z, res, base)
+            yield (image(res), labels, res) if with_result else (image(res), labels)
+        yield from self._shear_frames(sensor, stiff, image, pl, probe_z, res, base, with_result)
 
-    def _shear_frames(self, sensor, stiff, image, pl, probe_z, res, base):
+    def _shear_frames(self, sensor, stiff, image, pl, probe_z, res, base, with_result=False):
         """At the threshold force, shift the probe tangentially in even steps (direction drawn per sequence) until
         past the shift that gross slip needs on a half-space (Mindlin: 3 mu P (2 - nu) / (16 G a)): the frames go
         stick -> partial slip -> gross slip, with a Coulomb interface. `sensor`/`stiff`/`image`: the sequence's
@@ -253,7 +253,7 @@ class Gantry:
                           shear_dir_deg=direction, shear_x_N=r.shear_force_N[0] * stiff,
                           shear_y_N=r.shear_force_N[1] * stiff, stick_ratio=r.stick_ratio, slip_state=r.slip_state,
                           **label_fields(sensor, r.depth_mm))
-            yield image(r), labels
+            yield (image(r), labels, r) if with_result else (image(r), labels)
 
     @property
     def frames_per_sequence(self):
