@@ -70,8 +70,14 @@ class ShearOperator:
         key = ("inv", (wy, wx))
         if key not in self._norms:
             fshape, m = self._matrix((wy, wx))
+            # the truncated kernel's symbol may dip below zero at some wave numbers (a half-space's 1/r tail):
+            # keep the preconditioner symmetric positive definite
             a, b, c = m[0, 0].real, m[0, 1].real, m[1, 1].real
-            det = torch.clamp(a * c - b * b, min=1e-12 * float((a * c).abs().max()))
+            floor = 1e-3 * float(torch.maximum(a.abs().max(), c.abs().max()))
+            a, c = torch.clamp(a, min=floor), torch.clamp(c, min=floor)
+            lim = 0.99 * torch.sqrt(a * c)
+            b = torch.maximum(torch.minimum(b, lim), -lim)
+            det = a * c - b * b
             self._norms[key] = (fshape, torch.stack([torch.stack([c, -b]), torch.stack([-b, a])]) / det)
         fshape, minv = self._norms[key]
         R = torch.fft.rfft2(torch.stack([rx, ry]), s=fshape)
@@ -100,7 +106,7 @@ class ShearOperator:
 
 def _cg(op, bx, by, mask, x0, y0, tol, max_iter):
     """Preconditioned conjugate gradients for T_q q = b on the cells of `mask` (circulant preconditioner, see
-    ShearOperator.precondition). x0, y0: the start (None: zero). Returns (qx, qy, iterations)."""
+    ShearOperator.precondition). x0, y0: the start (None: zero). Returns (qx, qy, iterations, converged)."""
     m = mask.float()
     if x0 is None:
         qx, qy = torch.zeros_like(bx), torch.zeros_like(bx)
@@ -133,7 +139,7 @@ def _cg(op, bx, by, mask, x0, y0, tol, max_iter):
         beta = rz_new / rz
         dx_, dy_ = zx + beta * dx_, zy + beta * dy_
         rz = rz_new
-    return qx, qy, it
+    return qx, qy, it, rr <= tol * tol * max(bb, 1e-30)
 
 
 def _project(qx, qy, bound, contact):
@@ -157,8 +163,8 @@ def solve_tangential(op, p, bx, by, mu, tol=3e-4, cg_tol=1e-3, max_cg=200, max_i
         return Tangential(z, z.clone(), contact, 0, True)
     if not math.isfinite(mu):
         x0, y0 = (q0[0], q0[1]) if q0 is not None else (None, None)
-        qx, qy, it = _cg(op, bx, by, contact, x0, y0, cg_tol, max_cg)
-        return Tangential(qx * contact, qy * contact, contact.clone(), it, True)
+        qx, qy, it, ok = _cg(op, bx, by, contact, x0, y0, cg_tol, max_cg)
+        return Tangential(qx * contact, qy * contact, contact.clone(), it, ok)
     x0 = q0[0] * contact if q0 is not None else torch.zeros_like(p)
     y0 = q0[1] * contact if q0 is not None else torch.zeros_like(p)
     bound = mu * p
