@@ -170,7 +170,7 @@ def test_set_overrides_a_spec_field_for_press_and_generate(small_spec, tmp_path,
     """--set gives the same dotted spec overrides to both commands: a thinner gel is stiffer at equal force."""
     def depth(*extra):
         assert tacsim(["press", "--sensor", str(small_spec), "--probe", "sphere:r=3", "--force", "1", "--json",
-                       *extra]) == 0
+                       "--out", str(tmp_path / "p.png"), *extra]) == 0
         return json.loads(capsys.readouterr().out)["depth_mm"]
 
     assert depth("--set", "gel.thickness_mm=1.5") < 0.9 * depth()
@@ -179,7 +179,7 @@ def test_set_overrides_a_spec_field_for_press_and_generate(small_spec, tmp_path,
     meta = json.loads((tmp_path / "cnc_mini_thin" / "metadata.json").read_text())
     assert meta["generation"]["sensor_spec"]["gel"]["thickness_mm"] == 1.5
     assert tacsim(["press", "--sensor", str(small_spec), "--probe", "sphere:r=3", "--force", "1",
-                   "--set", "gel.nu=0.7"]) == 2
+                   "--out", str(tmp_path / "q.png"), "--set", "gel.nu=0.7"]) == 2
     assert "field 'gel.nu'" in capsys.readouterr().err
 
 
