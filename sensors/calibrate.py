@@ -165,7 +165,7 @@ def ball_presses(sensor, presses, ball_radius_mm, idx, depth_scales=(1.0,), prog
     out = {s: [] for s in depth_scales}
     it = idx
     if progress:
-        from tqdm import tqdm
+        from tacsim.progress import tqdm
 
         it = tqdm(idx, desc="simulating presses", unit="press", leave=False)
     for k in it:
