@@ -180,8 +180,8 @@ def scratch_vs_pretrained(runs: dict, target: dict, mae_steps: int) -> str:
                    f"({100 * (scr - pre) / scr:.0f}% lower)")
     else:
         verdict = (f"within this CPU budget ({mae_steps} MAE steps) pre-training does not help yet ({pre:.2f} mm "
-                   f"against {scr:.2f} mm from scratch); the evidence at larger scale is in experiments/REPORT.md "
-                   f"(`make experiments`)")
+                   f"against {scr:.2f} mm from scratch); larger runs are measured by `make experiments` "
+                   f"(experiments/REPORT.md)")
     print(verdict)
     return verdict
 
