@@ -126,24 +126,15 @@ def test_interface_from_spec_and_bad_values():
         press(s, probe, force=0.3, shear=(math.nan, 0))
 
 
-def test_generate_shear_sequences_reach_gross_slip(tmp_path):
+def test_generate_shear_sequences_reach_gross_slip(small_spec, tmp_path):
     """`tacsim generate --shear N`: each press is followed by N frames of rising shift that end in gross slip, with
     the shear force rising to mu x the normal force; markers follow the gel (the image changes frame to frame)."""
     import json
     import tarfile
-    from pathlib import Path
-
-    import yaml
 
     from tacsim.cli import main as tacsim
 
-    repo = Path(__file__).resolve().parents[1]
-    spec = yaml.safe_load((repo / "sensors/specs/mini.yaml").read_text())
-    spec["name"] = "mini_small"
-    spec["mechanics"]["dx_mm"] = 0.24
-    spec["camera"]["resolution"] = [60, 80]
-    path = tmp_path / "mini_small.yaml"
-    path.write_text(yaml.safe_dump(spec))
+    path = small_spec
     out = tmp_path / "data"
     assert tacsim(["generate", "--sensor", str(path), "--probes", "2", "-n", "12", "--out", str(out), "--seed", "1",
                    "--shear", "5", "--friction", "0.8", "--val-fraction", "0"]) == 0

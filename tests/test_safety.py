@@ -126,13 +126,8 @@ def test_out_that_is_a_file_is_one_line(tmp_path, capsys):
     assert f.read_text() == "x"
 
 
-def test_ctrl_c_with_workers_is_one_line_and_exit_130(tmp_path):
-    spec = yaml.safe_load((REPO / "sensors/specs/mini.yaml").read_text())
-    spec["name"] = "mini_small"
-    spec["mechanics"]["dx_mm"] = 0.24
-    spec["camera"]["resolution"] = [60, 80]
-    path = tmp_path / "mini_small.yaml"
-    path.write_text(yaml.safe_dump(spec))
+def test_ctrl_c_with_workers_is_one_line_and_exit_130(small_spec, tmp_path):
+    path = small_spec
     cmd = [sys.executable, "-m", "tacsim", "generate", "--sensor", str(path), "-n", "2000", "--workers", "2",
            "--out", str(tmp_path / "out")]
     env = dict(os.environ, OMP_NUM_THREADS="1")
