@@ -195,7 +195,7 @@ def to_model_input(images_u8: torch.Tensor, jitter_params, mean, std, device, dt
     x = apply_jitter(x, jitter_params)
     m = torch.as_tensor(mean, device=device, dtype=dtype).view(1, 3, 1, 1)
     s = torch.as_tensor(std, device=device, dtype=dtype).view(1, 3, 1, 1)
-    return (x - m) / s
+    return x.sub_(m).div_(s)   # in place: the same values as (x - m) / s without two more batch-sized tensors
 
 
 def denormalise(x: torch.Tensor, mean, std) -> torch.Tensor:

@@ -9,6 +9,7 @@ import math
 import numpy as np
 import torch
 import torch.nn.functional as F
+from timm.layers import Attention as TimmAttention
 from timm.layers import PatchEmbed
 from timm.models.vision_transformer import Block
 from torch import nn
@@ -122,9 +123,32 @@ def _init_vit_linear(module: nn.Module):
         nn.init.zeros_(module.bias)
 
 
+class Attention(TimmAttention):
+    """timm's ViT attention (same parameters, same function). Under bf16 autocast on a CPU it runs as explicit
+    matmuls + softmax: at these sizes (197 tokens, head width 32-64) torch's CPU flash kernel took ~2x as long
+    forward + backward (bench/bench_t3_train.py). Elsewhere (fp32, GPU) the fused kernel, unchanged."""
+
+    matmul_on_cpu_bf16 = True   # False: the fused kernel everywhere (for comparisons)
+
+    def forward(self, x: torch.Tensor, attn_mask=None, is_causal: bool = False) -> torch.Tensor:
+        if (not self.matmul_on_cpu_bf16 or attn_mask is not None or is_causal or x.device.type != "cpu"
+                or not _cpu_bf16_autocast()):
+            return super().forward(x, attn_mask=attn_mask, is_causal=is_causal)
+        b, n, _ = x.shape
+        q, k, v = self.qkv(x).reshape(b, n, 3, self.num_heads, self.head_dim).permute(2, 0, 3, 1, 4).unbind(0)
+        attn = (self.q_norm(q) * self.scale) @ self.k_norm(k).transpose(-2, -1)
+        x = self.attn_drop(attn.softmax(dim=-1)) @ v
+        return self.proj_drop(self.proj(self.norm(x.transpose(1, 2).reshape(b, n, self.attn_dim))))
+
+
+def _cpu_bf16_autocast() -> bool:
+    return torch.is_autocast_enabled("cpu") and torch.get_autocast_dtype("cpu") == torch.bfloat16
+
+
 def _blocks(width: int, heads: int, depth: int, eps: float) -> nn.ModuleList:
     norm = functools.partial(nn.LayerNorm, eps=eps)
-    return nn.ModuleList(Block(width, heads, MLP_RATIO, qkv_bias=True, norm_layer=norm) for _ in range(depth))
+    return nn.ModuleList(Block(width, heads, MLP_RATIO, qkv_bias=True, norm_layer=norm, attn_layer=Attention)
+                         for _ in range(depth))
 
 
 def _grid(img_size: int) -> int:

@@ -37,6 +37,7 @@ from tacsim.t3 import checkpoint as ckpt
 from tacsim.t3 import tasks
 from tacsim.t3.batches import BatchDataset, make_loader
 from tacsim.t3.config import Config
+from tacsim.t3.cpu import keep_freed_memory
 from tacsim.t3.model import build_t3
 from tacsim.t3.plots import loss_curve
 from tacsim.t3.setup import DataSetup
@@ -167,6 +168,7 @@ class Trainer:
         t = cfg.train
         if self.device.type == "cpu":
             torch.set_num_threads(t["threads"] or default_threads(self.dist.local_world))
+            keep_freed_memory()   # no page faults on each step's large activations (t3/cpu.py)
         self.run_dir = cfg.out_dir
         self.total_steps = t["steps"]
         self.corrupt: list[str] = []

@@ -217,3 +217,30 @@ def test_sincos_table_shape_and_cls_row():
     assert torch.allclose(table[:, :, 32:], table[:, :1, 32:].expand(4, 4, 32))
     assert math.isclose(float(table[0, 0, 16]), 1.0)  # cos(0) of the column part
     assert len({tuple(r.tolist()) for r in pe[1:]}) == 16  # every position distinct
+
+
+def test_attention_fp32_is_timms_and_bf16_cpu_matmuls_match_the_fused_kernel():
+    from timm.layers import Attention as TimmAttention
+
+    from tacsim.t3.model import Attention
+
+    torch.manual_seed(0)
+    attn = Attention(192, 3, qkv_bias=True)
+    x = torch.randn(4, 17, 192, requires_grad=True)
+    # fp32: exactly timm's forward (the fused kernel), so weights and outputs match the released code bit for bit
+    assert torch.equal(attn(x), TimmAttention.forward(attn, x))
+    # bf16 autocast on the CPU: explicit matmuls, same function as the fused kernel to bf16 rounding, with gradients
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        ours = attn(x)
+        Attention.matmul_on_cpu_bf16 = False
+        try:
+            fused = attn(x)
+        finally:
+            Attention.matmul_on_cpu_bf16 = True
+    ref = TimmAttention.forward(attn, x)
+    assert ours.dtype == torch.bfloat16
+    assert torch.allclose(ours.float(), ref, atol=3e-2) and torch.allclose(fused.float(), ref, atol=3e-2)
+    assert (ours.float() - ref).abs().mean() < 5e-3
+    g_ours, = torch.autograd.grad(ours.float().sum(), x)
+    g_ref, = torch.autograd.grad(ref.sum(), x)
+    assert torch.allclose(g_ours, g_ref, atol=5e-2, rtol=5e-2)
