@@ -152,21 +152,15 @@ class BatchDataset:
             corrupt.append(e.split.reader.where(i))
         return img
 
-    def _load_one(self, e: LoaderEntry, i: int, j, rng, corrupt: list):
-        """(image, image2 or None, label) of sample i (paired with j), replacing corrupt images."""
+    def _load(self, e: LoaderEntry, i: int, rng, corrupt: list, same_group: bool):
+        """(image, sample) of sample i; a corrupt image is replaced by another sample (of i's pairing group
+        when same_group) and reported."""
         split = e.split
         for _ in range(self.MAX_REPLACE):
             img = self._view(e, i, rng, corrupt)
-            img2 = None
-            if img is not None and j is not None:
-                img2 = self._view(e, j, rng, corrupt)
-            if img is not None and (j is None or img2 is not None):
-                if j is None:
-                    return img, None, split.label_of(i)
-                return img, img2, pose_target(split.label.kind, np.asarray(split.label_of(i)),
-                                              np.asarray(split.label_of(j)))
-            i = int(split.pairable[rng.integers(len(split.pairable))])
-            j = split.partner(i, rng) if j is not None else None
+            if img is not None:
+                return img, i
+            i = split.partner(i, rng) if same_group else int(split.pairable[rng.integers(len(split.pairable))])
         raise UserError(f"dataset {split.name}: {self.MAX_REPLACE} corrupt images in a row "
                         f"(last: {corrupt[-1]}); check the dataset with `tacsim check`")
 
@@ -178,30 +172,35 @@ class BatchDataset:
         e = self.entries[spec.dataset]
         rng = np.random.default_rng(list(spec.aug_seed))
         n = len(spec.indices)
-        jitter = sample_jitter(n, e.jitter, rng)
+        pose = spec.partners is not None
+        # pose: every sample of the batch's pairs is decoded once (a rolled batch holds B images for B pairs)
+        samples = [int(i) for i in spec.indices]
+        if pose:
+            samples = list(dict.fromkeys(samples + [int(j) for j in spec.partners]))
+        slot = {s: k for k, s in enumerate(samples)}
+        jitter = sample_jitter(len(samples), e.jitter, rng)
         corrupt: list = []
-        imgs, imgs2, labels = [], [], []
+        imgs, labels = [], []
         try:
-            for b in range(n):
-                j = None if spec.partners is None else int(spec.partners[b])
-                img, img2, label = self._load_one(e, int(spec.indices[b]), j, rng, corrupt)
+            for k, s in enumerate(samples):
+                img, s = self._load(e, s, rng, corrupt, same_group=pose)
                 if e.jitter_on_loader:
-                    img = jitter_uint8(img, jitter, b)
-                    img2 = None if img2 is None else jitter_uint8(img2, jitter, b)
+                    img = jitter_uint8(img, jitter, k)
                 imgs.append(img)
-                if img2 is not None:
-                    imgs2.append(img2)
-                labels.append(label)
+                labels.append(e.split.label_of(s))
+            if pose:
+                first = [slot[int(i)] for i in spec.indices]
+                second = [slot[int(j)] for j in spec.partners]
+                labels = [pose_target(e.split.label.kind, np.asarray(labels[a]), np.asarray(labels[b]))
+                          for a, b in zip(first, second)]
         except UserError as err:
             return {"error": str(err), "dataset": spec.dataset, "state": spec.state, "batch": spec.batch}
 
-        def stack(lst):
-            return torch.from_numpy(np.stack(lst)).permute(0, 3, 1, 2).contiguous()
-
-        out = {"dataset": spec.dataset, "images": stack(imgs), "state": spec.state, "batch": spec.batch,
-               "corrupt": corrupt, "jitter": None if e.jitter_on_loader else jitter, "error": None}
-        if imgs2:
-            out["images2"] = stack(imgs2)
+        out = {"dataset": spec.dataset, "images": torch.from_numpy(np.stack(imgs)).permute(0, 3, 1, 2).contiguous(),
+               "state": spec.state, "batch": spec.batch, "corrupt": corrupt,
+               "jitter": None if e.jitter_on_loader else jitter, "error": None}
+        if pose:   # pair b = (images[pairs[0, b]], images[pairs[1, b]])
+            out["pairs"] = torch.as_tensor([first, second], dtype=torch.long)
         kind = e.split.label.kind
         if kind == "cls":
             out["target"] = torch.as_tensor(labels, dtype=torch.long)

@@ -21,7 +21,7 @@ from tacsim.io import load_yaml, parse_assignments
 from tacsim.schema import Field, Schema, check
 from tacsim.t3.model import MASK_RATIO_RANGE, PATCH, SIZES, check_decoder_spec
 from tacsim.t3.labels import LabelFn, get_label_fn
-from tacsim.t3.sampler import WEIGHTINGS
+from tacsim.t3.sampler import PAIRINGS, WEIGHTINGS
 from tacsim.t3.tasks import LABEL_KINDS, MAE_TASK, TASKS, default_label, known_decoder
 
 PHASES = ("mae", "multitask", "finetune")
@@ -68,6 +68,7 @@ class DatasetEntry(Schema):
     label: Union[str, dict, None] = None
     weight: Optional[float] = Field(None, gt=0.0)
     pair_within: Optional[str] = None
+    pairing: Optional[Literal[PAIRINGS]] = Field(None, description="pose tasks: roll (default) or random")
     train_split: str = "train"
     train_limit: Optional[int] = Field(None, ge=2, description="train on a seeded subset of this many samples")
     val_split: str = "val"
@@ -195,6 +196,7 @@ class DatasetSpec:
     augment: dict          # merged: global augment + this dataset's overrides
     where: str             # dotted path for messages
     train_limit: int | None = None   # train on a seeded random subset of this many samples
+    pairing: str | None = None       # pose tasks: "roll" | "random" (None for other tasks)
 
 
 @dataclass
@@ -325,6 +327,9 @@ def validate(raw: dict, command: str | None = None, source: str = "<dict>") -> C
                             f"{dec['out']}")
         if e["pair_within"] and dec["type"] != "pose":
             fail(f"{where}.pair_within", f"only for pose tasks (task {task!r} is {dec['type']})")
+        if e["pairing"] and dec["type"] != "pose":
+            fail(f"{where}.pairing", f"only for pose tasks (task {task!r} is {dec['type']})")
+        pairing = (e["pairing"] or "roll") if dec["type"] == "pose" else None
         stats = e["image_stats"]
         aug = dict(cfg["augment"])
         if e["augment"] is not None:  # this dataset's overrides of the global augment section
@@ -347,7 +352,7 @@ def validate(raw: dict, command: str | None = None, source: str = "<dict>") -> C
             names[key] = where
             datasets.append(DatasetSpec(name, folder, sensor, encoder, task, dec, label, e["weight"],
                                         e["pair_within"], e["train_split"], e["val_split"], stats, aug, where,
-                                        e["train_limit"]))
+                                        e["train_limit"], pairing))
 
     # --- phase rules ---
     if t["phase"] == "mae":

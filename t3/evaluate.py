@@ -23,7 +23,7 @@ from tacsim.t3.batches import BatchDataset, make_loader
 from tacsim.t3.labels import d6_to_matrix, geodesic_deg
 from tacsim.t3.model import mae_reconstruction
 from tacsim.t3.sampler import eval_specs
-from tacsim.t3.tasks import forward_loss
+from tacsim.t3.tasks import forward_loss, n_samples
 
 EVAL_SEED = 1234
 
@@ -79,7 +79,7 @@ def evaluate(model, cfg, data, device, precision: str = "bf16", max_batches: int
         ds = cfg.datasets[present[d]]
         norm = data.image_norm[ds.name]
         kind = ds.decoder["type"]
-        n = len(batch["images"])
+        n = n_samples(batch)
         gen.manual_seed(EVAL_SEED + d)
         loss, out, x, y = forward_loss(model, batch, ds, norm, device, mr, autocast, generator=gen)
         a = acc[d]

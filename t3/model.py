@@ -404,20 +404,29 @@ class T3(nn.Module):
         return torch.cat(parts, dim=1)
 
     def forward(self, x, encoder: str, decoder: str, mask_ratio: float = DEFAULT_MASK_RATIO,
-                generator: torch.Generator | None = None) -> dict:
-        """One sensor-task pair. x: [B,3,S,S], or (x1, x2) for pose decoders.
+                generator: torch.Generator | None = None, pairs: torch.Tensor | None = None) -> dict:
+        """One sensor-task pair. x: [B,3,S,S]; for pose decoders (x1, x2), or images [N,3,S,S] with pairs [2, B]
+        (pair b = images pairs[0, b] and pairs[1, b]: each image encoded once however many pairs it is in).
 
         cls/reg/pose -> {"pred"}; mae -> {"loss", "pred" [B,L,768] (per-patch normalised pixels when norm_pix),
         "mask" [B,L] (1 = hidden)}. generator: optional torch.Generator for the MAE masking draw."""
         head, spec = self._decoder(decoder)
         kind = spec["type"]
         if kind == "pose":
-            if not isinstance(x, (tuple, list)) or len(x) != 2:
-                raise UserError(f"decoder {decoder!r} is a pose decoder: it takes a pair of image batches (x1, x2)")
-            x1, x2 = x
             # both towers share encoder and trunk; one batched pass equals two separate ones (no batch-wise ops)
+            if pairs is not None:
+                if isinstance(x, (tuple, list)) or pairs.ndim != 2 or pairs.shape[0] != 2:
+                    raise UserError(f"decoder {decoder!r}: with pairs [2, B], x is one batch of images")
+                t = self.tokens(x, encoder)
+                return {"pred": head(t[pairs[0]], t[pairs[1]])}
+            if not isinstance(x, (tuple, list)) or len(x) != 2:
+                raise UserError(f"decoder {decoder!r} is a pose decoder: it takes a pair of image batches (x1, x2) "
+                                f"or images with pairs")
+            x1, x2 = x
             t = self.tokens(torch.cat([x1, x2], dim=0), encoder)
             return {"pred": head(t[: len(x1)], t[len(x1):])}
+        if pairs is not None:
+            raise UserError(f"decoder {decoder!r} ({kind}) takes no pairs")
         if isinstance(x, (tuple, list)):
             raise UserError(f"decoder {decoder!r} ({kind}) takes one image batch, got a pair")
         if kind == "mae":

@@ -5,6 +5,11 @@ Every batch comes from one dataset, chosen with weights equal, proportional to 1
 a pure function of (seed, batch number, per-dataset cursors), so all DDP ranks pick the same dataset for
 the same step (they use the same decoder: no unused-parameter mismatch), each rank takes its own slice of
 the global batch, and a resumed run replays exactly the batches the interrupted one would have seen.
+
+Pose batches pair each sample with a partner. `roll` (the default, as the official T3 code does) pairs the batch
+with a roll of itself, so a batch of B pairs decodes and encodes B images instead of 2B (the encoder and trunk run
+once per image; the pose head takes the tokens rolled); `random` draws a partner per sample from the whole
+dataset (2B images).
 """
 from __future__ import annotations
 
@@ -15,6 +20,7 @@ import numpy as np
 from tacsim.errors import UserError
 
 WEIGHTINGS = ("sqrt", "equal", "inverse")
+PAIRINGS = ("roll", "random")   # pose pairs: the batch against a roll of itself, or a random partner per sample
 
 
 def mixture_weights(sizes, mode: str = "sqrt", overrides=None) -> np.ndarray:
@@ -51,7 +57,7 @@ class MixtureSampler:
     (all samples, or those with a pose partner); `partner(d, i, rng)` draws the second image of a pair."""
 
     def __init__(self, pools, weights, batch_size: int, seed: int, rank: int = 0, world_size: int = 1,
-                 partner=None, pair=None, state: dict | None = None):
+                 partner=None, pair=None, state: dict | None = None, pairing=None, groups=None):
         self.pools = [np.asarray(p) for p in pools]
         self.weights = np.asarray(weights, float)
         self.batch_size = batch_size
@@ -59,6 +65,8 @@ class MixtureSampler:
         self.rank, self.world_size = rank, world_size
         self.partner = partner
         self.pair = pair or [False] * len(pools)
+        self.pairing = pairing or ["random"] * len(pools)   # per dataset, for pose datasets: PAIRINGS
+        self.groups = groups or [None] * len(pools)         # per dataset: group id per sample (pair_within)
         n = len(self.pools)
         self.batches = 0
         self.cursor = np.zeros(n, np.int64)
@@ -100,18 +108,37 @@ class MixtureSampler:
         k = self.batches
         d = int(np.random.default_rng([self.seed, 0, k]).choice(len(self.pools), p=self.weights))
         glob = self._take(d, self.batch_size * self.world_size)
-        partners = None
-        if self.pair[d]:
-            prng = np.random.default_rng([self.seed, 2, k])
-            partners = np.asarray([self.partner(d, int(i), prng) for i in glob])
         lo, hi = self.rank * self.batch_size, (self.rank + 1) * self.batch_size
+        mine, partners = glob[lo:hi], None
+        if self.pair[d] and self.pairing[d] == "roll":   # within this rank's batch
+            partners = roll_partners(mine, self.groups[d], np.random.default_rng([self.seed, 2, k, self.rank]),
+                                     lambda i, rng: self.partner(d, i, rng))
+        elif self.pair[d]:
+            prng = np.random.default_rng([self.seed, 2, k])
+            partners = np.asarray([self.partner(d, int(i), prng) for i in glob])[lo:hi]
         self.batches += 1
-        return BatchSpec(d, glob[lo:hi], None if partners is None else partners[lo:hi],
-                         (self.seed, 3, k, self.rank), k, self.state())
+        return BatchSpec(d, mine, partners, (self.seed, 3, k, self.rank), k, self.state())
 
     def __iter__(self):
         while True:
             yield self.next_spec()
+
+
+def roll_partners(indices: np.ndarray, groups, rng: np.random.Generator, partner) -> np.ndarray:
+    """Partners by roll: sample b's partner is the sample k places before it in the batch (torch.roll(batch, k)),
+    k drawn from 1..n-1 (the official code also draws 0, pairing samples with themselves; never here). With groups
+    (pair_within), the roll runs within each group's members of the batch; a sample alone in its group here
+    gets partner(i, rng) from the rest of the dataset (one image more to load)."""
+    indices = np.asarray(indices)
+    keys = np.zeros(len(indices), np.int64) if groups is None else np.asarray(groups)[indices]
+    partners = np.empty(len(indices), np.int64)
+    for g in np.unique(keys):
+        pos = np.flatnonzero(keys == g)
+        if len(pos) == 1:
+            partners[pos[0]] = partner(int(indices[pos[0]]), rng)
+        else:
+            partners[pos] = indices[np.roll(pos, int(rng.integers(1, len(pos))))]
+    return partners
 
 
 def eval_specs(pools, pair, partner, batch_size: int, max_batches: int | None, seed: int):

@@ -73,12 +73,14 @@ def loss(kind: str, out: dict, target):
 
 
 def batch_inputs(batch: dict, image_norm: dict, device):
-    """uint8 batch -> model input on the device (colour jitter here when the loader did not do it); a pose batch
-    gives the pair (first images, second images)."""
-    x = to_model_input(batch["images"], batch.get("jitter"), image_norm["mean"], image_norm["std"], device)
-    if "images2" in batch:
-        x = (x, to_model_input(batch["images2"], batch.get("jitter"), image_norm["mean"], image_norm["std"], device))
-    return x
+    """uint8 batch -> model input on the device (colour jitter here when the loader did not do it). A pose
+    batch holds each distinct image once plus `pairs` [2, B], the two images of each pair."""
+    return to_model_input(batch["images"], batch.get("jitter"), image_norm["mean"], image_norm["std"], device)
+
+
+def n_samples(batch: dict) -> int:
+    """Samples (pose: pairs) in a batch."""
+    return batch["pairs"].shape[1] if "pairs" in batch else len(batch["images"])
 
 
 def forward_loss(model, batch: dict, ds, image_norm: dict, device, mask_ratio: float, autocast, generator=None):
@@ -87,6 +89,8 @@ def forward_loss(model, batch: dict, ds, image_norm: dict, device, mask_ratio: f
     target = batch.get("target")
     if target is not None:
         target = target.to(device, non_blocking=True)
+    pairs = batch.get("pairs")
+    kw = {} if pairs is None else {"pairs": pairs.to(device, non_blocking=True)}
     with autocast:
-        out = model(x, encoder=ds.encoder, decoder=ds.task, mask_ratio=mask_ratio, generator=generator)
+        out = model(x, encoder=ds.encoder, decoder=ds.task, mask_ratio=mask_ratio, generator=generator, **kw)
     return loss(ds.decoder["type"], out, target), out, x, target

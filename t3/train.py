@@ -224,7 +224,9 @@ class Trainer:
                                   [ds.weight for ds in cfg.datasets])
         self.sampler = MixtureSampler(pools, weights, cfg.data["batch_size"], cfg.run["seed"], self.dist.rank,
                                       self.dist.world, partner=lambda d, i, rng: self.data.train[d].split.partner(i, rng),
-                                      pair=[e.split.is_pair for e in self.data.train], state=sampler_state)
+                                      pair=[e.split.is_pair for e in self.data.train], state=sampler_state,
+                                      pairing=[ds.pairing for ds in cfg.datasets],
+                                      groups=[e.split.groups for e in self.data.train])
         self.weights = weights
         self.tb = self.csv = None
 
@@ -490,7 +492,7 @@ class Trainer:
                     self.log(f"step {step}: unfroze {self.frozen_parts}")
                 batches = [self._take(it) for _ in range(accum)]
                 step_loss, tasks, gnorm = self.train_step(step, batches)
-                n_img += sum(len(b["images"]) * (2 if "images2" in b else 1) for b in batches)
+                n_img += sum(len(b["images"]) for b in batches)   # images through the model (pose: distinct ones)
                 sampler_state = batches[-1]["state"]
                 step += 1
                 losses.append(step_loss)

@@ -10,7 +10,7 @@ from tacsim.t3 import augment as A
 from tacsim.t3.batches import BatchDataset, LoaderEntry, SplitData, make_loader
 from tacsim.t3.fota import index_split
 from tacsim.t3.labels import LABELS, MissingLabel, d6_to_matrix, geodesic_deg, get_label_fn, pose_target, quat_to_matrix
-from tacsim.t3.sampler import MixtureSampler, eval_specs, mixture_weights
+from tacsim.t3.sampler import MixtureSampler, eval_specs, mixture_weights, roll_partners
 
 
 # ---------------------------------------------------------------------------------------------- index
@@ -226,11 +226,43 @@ def test_pose_batches_hold_two_images_and_normalised_targets(tmp_path):
     entry = LoaderEntry(split, A.Geometry(32), None, True, (48, 64), [0.0, 0.0, 0.0], [2.0, 2.0, 2.0])
     spec = eval_specs([split.pairable], [True], lambda d, i, rng: split.partner(i, rng), 6, 1, 0)[0]
     batch = BatchDataset([entry])[spec]
-    assert batch["images"].shape == batch["images2"].shape == (6, 3, 32, 32)
+    distinct = list(dict.fromkeys([*spec.indices.tolist(), *spec.partners.tolist()]))
+    assert batch["images"].shape == (len(distinct), 3, 32, 32) and batch["pairs"].shape == (2, 6)
+    first, second = batch["pairs"].numpy()
+    assert [distinct[k] for k in first] == spec.indices.tolist()
+    assert [distinct[k] for k in second] == spec.partners.tolist()
     want = np.stack([pose_target("pose3", np.asarray(split.label_of(int(i))), np.asarray(split.label_of(int(j))))
                      for i, j in zip(spec.indices, spec.partners)]) / 2.0
     assert np.allclose(batch["target"].numpy(), want, atol=1e-5)
     assert all(i != j for i, j in zip(spec.indices, spec.partners))
+
+
+def test_roll_pairing_is_the_batch_against_a_roll_of_itself(tmp_path):
+    """roll (the pose default): each image is decoded once, pairs are (image b, image b-k); with pair_within the
+    roll stays within each group, and a sample alone in its group gets a partner from outside the batch."""
+    folder = write_dataset(tmp_path, "p", n_train=24, n_val=4)
+    split = SplitData("p", folder / "train", LABELS["xyz"])
+    partner = lambda d, i, rng: split.partner(i, rng)  # noqa: E731
+    sampler = MixtureSampler([split.pairable], [1.0], 8, seed=2, partner=partner, pair=[True], pairing=["roll"])
+    entry = LoaderEntry(split, A.Geometry(32), None, True, (48, 64), [0.0, 0.0, 0.0], [1.0, 1.0, 1.0])
+    for _ in range(3):
+        spec = sampler.next_spec()
+        k = (np.flatnonzero(spec.indices == spec.partners[0])[0] * -1) % 8
+        assert 1 <= k <= 7 and np.array_equal(spec.partners, np.roll(spec.indices, k))
+        batch = BatchDataset([entry])[spec]
+        assert batch["images"].shape[0] == 8          # 8 pairs from 8 decoded images
+        assert batch["pairs"][0].tolist() == list(range(8))
+        assert batch["pairs"][1].tolist() == np.roll(np.arange(8), k).tolist()
+    # grouped: split.groups from a pair_within key; every pair within one group, never a sample with itself
+    groups = np.arange(24) % 5
+    grouped = SplitData("p", folder / "train", LABELS["xyz"])
+    grouped.groups, grouped._members = groups, [np.flatnonzero(groups == g) for g in range(5)]
+    rng = np.random.default_rng(0)
+    idx = np.asarray([0, 5, 10, 1, 6, 2, 3])     # groups 0,0,0,1,1,2,3: groups 2 and 3 alone
+    parts = roll_partners(idx, groups, rng, lambda i, r: grouped.partner(i, r))
+    assert all(groups[i] == groups[j] and i != j for i, j in zip(idx, parts))
+    assert set(parts[:3]) == {0, 5, 10} and set(parts[3:5]) == {1, 6}
+    assert parts[5] not in idx and parts[6] not in idx   # the lone ones: partners from outside the batch
 
 
 def test_helper_shards_decode_with_plain_webdataset(tmp_path):

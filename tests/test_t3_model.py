@@ -109,6 +109,25 @@ def test_pose_towers_run_separately_and_order_matters(model):
         model(x1, "wedge", "pose_estimation_3d")
 
 
+def test_pose_pairs_by_index_equal_the_two_batches(model):
+    """images + pairs [2, B] (each image encoded once, e.g. a batch against a roll of itself) gives what the
+    two image batches give, in eval and in train mode (BatchNorm sees each tower's batch)."""
+    x = images(4, seed=3)
+    pairs = torch.stack([torch.arange(4), torch.arange(4).roll(1)])
+    try:
+        for train in (False, True):
+            model.train(train)
+            torch.manual_seed(0)
+            by_index = model(x, "wedge", "pose_estimation_3d", pairs=pairs)["pred"]
+            torch.manual_seed(0)
+            by_batches = model((x, x.roll(1, 0)), "wedge", "pose_estimation_3d")["pred"]
+            assert torch.allclose(by_index, by_batches, atol=1e-5)
+    finally:
+        model.eval()
+    with pytest.raises(UserError, match="pairs"):
+        model(x, "wedge", "cls_cnc", pairs=pairs)
+
+
 def test_mae_loss_masking_and_reconstruction(model):
     x = images(2)
     g = torch.Generator().manual_seed(0)
