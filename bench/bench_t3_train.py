@@ -4,14 +4,16 @@ batch) in the same run, for classification, MAE (mask 0.8) and 3D pose (pairs by
 random partner), fp32 and bf16; then the loader (decode + augment of the same batches) against the step, and
 the trainer fed by its loader. Batch 32, 224x224.
 
-    .venv/bin/python bench/bench_t3_train.py [--rounds 5] [--threads 2] [--precisions fp32,bf16] [--compare]
+    .venv/bin/python bench/bench_t3_train.py [--rounds 5] [--threads 2] [--precisions fp32,bf16]
+    .venv/bin/python bench/bench_t3_train.py --compare [--threads 1]
 
 Every timed variant runs one step per round, round-robin (after 2 warm-up steps), so load spikes on a shared
-machine hit all alike; best (median) of --rounds. --compare adds the measurements behind the CPU choices: the
-bf16 model-only step with torch's fused attention kernel vs explicit matmuls (t3/model.py Attention), each with
-glibc's default allocator and with freed memory kept (t3/cpu.py). Floors (issue 8, this 2-core machine, 2
-threads): bf16 classification >= 50 img/s, MAE >= 15 img/s, pose >= 25 pairs/s, trainer >= 95% of the
-model-only step, the loader faster than the step."""
+machine hit all alike; best (median) of --rounds. --compare instead measures the CPU choices behind these
+figures: the bf16 model-only step with torch's fused attention kernel vs explicit matmuls (t3/model.py
+Attention), each with glibc's default allocator and with freed memory kept (t3/cpu.py); on a loaded machine
+compare at 1 thread (2-thread steps swing with the load: OpenMP threads wait for descheduled peers).
+Floors (issue 8, this 2-core machine, 2 threads): bf16 classification >= 50 img/s, MAE >= 15 img/s, pose >= 25
+pairs/s, trainer >= 95% of the model-only step, the loader faster than the step."""
 import argparse
 import contextlib
 import json
@@ -154,7 +156,8 @@ def compare_table(tmp: Path, args):
                 times.setdefault(key, []).append(time.perf_counter() - t0)
     Attention.matmul_on_cpu_bf16 = True
     keep_freed_memory(True)
-    print(f"\nbf16 model-only step, img/s, best (median) of {args.rounds}; {load_average()}")
+    print(f"\nbf16 model-only step, batch {args.batch}, {args.img}x{args.img}, {args.threads} torch thread(s), img/s, "
+          f"best (median) of {args.rounds}; {load_average()}")
     print(f"{'step':16s} {'attention':10s} {'glibc default':>16s} {'freed memory kept':>20s}")
     for name in ("classification", "MAE (mask 0.8)"):
         for attn in ("fused", "matmul"):
@@ -170,7 +173,7 @@ def main():
     ap.add_argument("--img", type=int, default=224)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--precisions", default="fp32,bf16")
-    ap.add_argument("--compare", action="store_true", help="also the attention/allocator comparison")
+    ap.add_argument("--compare", action="store_true", help="only the attention/allocator comparison")
     ap.add_argument("--loader-steps", type=int, default=6, help="steps of the trainer fed by its loader")
     args = ap.parse_args()
     from tacsim.t3.batches import BatchDataset, make_loader
@@ -181,6 +184,9 @@ def main():
     write_tiny_dataset(tmp, n=max(256, 4 * args.batch))
     print(f"T3-tiny training, batch {args.batch}, {args.img}x{args.img}, {args.threads} torch threads; "
           f"start: {load_average()}", file=sys.stderr)
+    if args.compare:
+        compare_table(tmp, args)
+        return
 
     # 1. model-only vs trainer step, all variants round-robin
     timer, trainers, batches = Timer(), {}, {}
@@ -251,8 +257,6 @@ def main():
             alone = timer.rate((name, precision, "trainer"))[1]
             print(f"{name:22s} {workers:7d} {rate:10.1f} {alone:19.1f} {100 * rate / alone:5.0f}%")
 
-    if args.compare:
-        compare_table(tmp, args)
 
 
 if __name__ == "__main__":
