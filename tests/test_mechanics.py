@@ -167,6 +167,25 @@ def test_block_solve_matches_full_grid_and_keeps_fine_texture(spec, depth_tol):
     assert bool((torch.isfinite(block.probe_z) & ~block.contact).any())
 
 
+@pytest.mark.parametrize("stride,shape,window", [(2, (60, 80), (10, 42, 24, 56)), (3, (40, 53), (0, 16, 37, 53)),
+                                                   (4, (30, 30), (5, 30, 0, 12))])
+def test_window_upsample_equals_the_full_grid_upsample(stride, shape, window):
+    """The block pressure is interpolated back on its window only (a press's cost); the values are the full
+    grid's, at the window's edges and at the grid's."""
+    from tacsim.mechanics.engine import _upsample_window, upsample
+
+    i0, i1, j0, j1 = window
+    a = torch.zeros(shape)
+    a[i0:i1, j0:j1] = torch.rand((i1 - i0, j1 - j0), generator=torch.Generator().manual_seed(stride)) + 0.1
+    fine = (shape[0] * stride - 1, shape[1] * stride - 2)
+    full = upsample(a, stride, fine)
+    win = _upsample_window(a, window, stride, fine)
+    if stride == 2:
+        assert torch.equal(win, full)  # halves are exact in binary: the same bits
+    assert float((win - full).abs().max()) <= 1e-5 * float(full.abs().max())  # float rounding of 1/stride
+    assert float(full[win == 0].abs().max()) == 0
+
+
 def test_every_analytic_shape_parses_and_touches_at_zero():
     s = half_space(61, 61, 0.1)  # odd: a cell centre sits under the probe axis
     for name, (required, optional) in shapes.SHAPES.items():

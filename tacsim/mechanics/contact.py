@@ -70,7 +70,7 @@ class Convolver:
         return {k: torch.fft.irfft2(P * spec[k], s=shape)[: dst_shape[0], : dst_shape[1]] for k in which}
 
 
-def _round_window(i0, i1, n, multiple=16):
+def round_window(i0, i1, n, multiple=16):
     """Grow [i0, i1) to a multiple of `multiple` cells (bounds the number of cached FFT kernels), clipped to [0, n)."""
     size = min(n, int(math.ceil((i1 - i0) / multiple) * multiple))
     c = (i0 + i1) // 2
@@ -88,7 +88,7 @@ def _window_for(h0, reach, pad=3):
     ny, nx = h0.shape
     i0, i1 = max(0, int(rows[0]) - pad), min(ny, int(rows[-1]) + 1 + pad)
     j0, j1 = max(0, int(cols[0]) - pad), min(nx, int(cols[-1]) + 1 + pad)
-    return _round_window(i0, i1, ny) + _round_window(j0, j1, nx)
+    return round_window(i0, i1, ny) + round_window(j0, j1, nx)
 
 
 def winkler_approach(h0, force, dA, k):
@@ -200,7 +200,8 @@ class ContactSolver:
             ck.gap_and_direction(S, A)
             S[ck.R] = self.conv.same(S[ck.T])
             ck.step_and_project(S, A)
-            if float(sc[ck.EPS]) < self.tol and it > 1:
+            # from the uniform start the first step's change says nothing; from p0 it is a step off a solution
+            if float(sc[ck.EPS]) < self.tol and (it > 1 or p0 is not None):
                 converged = True
                 break
         p = S[ck.P].clone()

@@ -90,6 +90,19 @@ def upsample(a, stride, shape):
     return up[0, 0, : shape[0], : shape[1]].contiguous()
 
 
+def _upsample_window(a, window, stride, shape):
+    """upsample(a, stride, shape) for an `a` that is zero outside the window (i0, i1, j0, j1): only the window and
+    a one-block zero margin are interpolated (the same values; the rest of the grid is zero)."""
+    ny, nx = a.shape
+    i0, i1, j0, j1 = window
+    r0, r1, c0, c1 = max(i0 - 1, 0), min(i1 + 1, ny), max(j0 - 1, 0), min(j1 + 1, nx)
+    out = torch.zeros(shape, dtype=a.dtype, device=a.device)
+    fy, fx = min(stride * r1, shape[0]) - stride * r0, min(stride * c1, shape[1]) - stride * c0
+    part = upsample(a[r0:r1, c0:c1].contiguous(), stride, (fy, fx))
+    out[stride * r0: stride * r0 + fy, stride * c0: stride * c0 + fx] = part
+    return out
+
+
 def _no_contact(grid, probe_z, offset):
     z = torch.zeros_like(grid.surface_z)
     return PressResult(z, z.clone(), z.clone(), z.clone(), torch.zeros_like(z, dtype=torch.bool),
@@ -168,7 +181,7 @@ def press(sensor, probe_z, force=None, depth=None, shear=(0.0, 0.0), tol=DEFAULT
         surf = torch.minimum(grid.surface_z - uz, final_probe)
         uz = torch.where(grid.gel_mask, grid.surface_z - surf, uz)
         touching = grid.gel_mask & (final_probe <= surf + 1e-4)
-        p = upsample(pc, stride, h0.shape).clamp(min=0) * touching
+        p = _upsample_window(pc, sol.window, stride, h0.shape).clamp(min=0) * touching
         total = float(p.double().sum())
         if total > 0:
             p = p * (sol.force / (total * grid.dx_mm ** 2))
