@@ -1,13 +1,15 @@
 """Contact mechanics: validation against closed forms and a finite-element reference, and press speed at 240x320.
 
-    .venv/bin/python bench/bench_mechanics.py [--quick] [--fem-only]
+    .venv/bin/python bench/bench_mechanics.py [--quick] [--fem-only | --interface-only] [--old DIR]
 
 Table 1: Hertz (sphere on a thick layer), Boussinesq flat punch, layer-thickness monotonicity, grid halving.
 Table 2 (needs scikit-fem, the test extra): the layer kernels against plane-strain finite elements (strip loads,
 normal and tangential, by nu and b/h), sphere force-depth frictionless and no-slip against axisymmetric finite
 elements (by nu and a/h), Cattaneo-Mindlin partial slip on a half-space.
-Table 3: force-controlled press time on `mini` by interface (frictionless / no-slip / Coulomb, with and without a
-shear), interleaved so that machine load hits all alike.
+Table 3: force-controlled press time on `mini` by interface (frictionless / no-slip / Coulomb mu 0.5 and 1, with and
+without a shear), against the frictionless press of the engine before friction (commit 0722a3e, checked out at
+--old DIR: `git worktree add /tmp/tacsim-0722a3e 0722a3e`); each engine in a process of its own, cases interleaved
+press by press so that machine load hits all alike.
 Table 4: frames/s of force-controlled presses on a 240x320 sensor (the built-in `mini`), split into
 mechanics (rasterise/analytic probe + contact solve + displacement fields), optics (render) and JPEG encoding.
 """
@@ -126,35 +128,128 @@ def fem_tables():
         row(ratio, f"{Qr:.4f}", f"{c:.4f}", f"{th:.4f}", f"{c / th - 1:+.2%}", widths=(16, 10, 8, 16, 8))
 
 
-def interface_speed(n_frames):
+INTERFACE_CASES = [  # (label, engine, press keywords); "old": the engine at --old (before friction existed)
+    ("frictionless", "old", {}),
+    ("frictionless", "now", {}),
+    ("frictionless, shear 0.1 mm", "now", dict(shear=[0.1, 0.0])),
+    ("no_slip", "now", dict(interface="no_slip")),
+    ("no_slip, shear 0.1 mm", "now", dict(interface="no_slip", shear=[0.1, 0.0])),
+    ("coulomb mu=0.5", "now", dict(interface="coulomb", mu=0.5)),
+    ("coulomb mu=1.0", "now", dict(interface="coulomb", mu=1.0)),
+    ("coulomb mu=0.5, shear 0.1 mm", "now", dict(interface="coulomb", mu=0.5, shear=[0.1, 0.0])),
+    ("coulomb mu=1.0, shear 0.1 mm", "now", dict(interface="coulomb", mu=1.0, shear=[0.1, 0.0])),
+]
+
+
+def _import_checkout(root):
+    """press, shapes and load_sensor of the checkout at `root`. Another checkout's tacsim (e.g. commit 0722a3e,
+    before friction: tacsim/engine.py, sensors/ beside it) is imported under its own name in place of the
+    installed one, so each engine runs in a process of its own."""
+    import importlib
+    import importlib.util
+
+    here = os.path.realpath(os.path.join(os.path.dirname(__file__), ".."))
+    if os.path.realpath(root) != here:
+        sys.meta_path[:] = [f for f in sys.meta_path if "editable" not in type(f).__module__]  # the installed tree
+        for name, sub in (("tacsim", "tacsim"), ("tacsim.sensors", "sensors"), ("tacsim.probes", "probes")):
+            spec = importlib.util.spec_from_file_location(name, os.path.join(root, sub, "__init__.py"),
+                                                          submodule_search_locations=[os.path.join(root, sub)])
+            mod = importlib.util.module_from_spec(spec)
+            sys.modules[name] = mod
+            spec.loader.exec_module(mod)
+    old_layout = os.path.exists(os.path.join(root, "tacsim", "engine.py"))
+    pkg = "tacsim" if old_layout else "tacsim.mechanics"
+    engine = importlib.import_module(f"{pkg}.engine")
+    from tacsim.sensors import load_sensor
+    return engine.press, importlib.import_module(f"{pkg}.shapes"), load_sensor
+
+
+def press_worker(root):
+    """Serve timed presses on `mini`: one JSON line in ({"x", "y", "force", "kw"}), one out ({"ms", "iterations"})."""
+    import json
+
+    press_fn, shp, load_sensor = _import_checkout(root)
+    sensor = load_sensor("mini")
+    print(json.dumps({"ready": root}), flush=True)
+    for line in sys.stdin:
+        job = json.loads(line)
+        probe = shp.heightfield(sensor.grid, "sphere:r=5", x=job["x"], y=job["y"])
+        t0 = time.perf_counter()
+        res = press_fn(sensor, probe, force=job["force"], **job["kw"])
+        ms = 1e3 * (time.perf_counter() - t0)
+        print(json.dumps({"ms": ms, "iterations": res.iterations}), flush=True)
+
+
+def interface_speed(n_frames, rounds, old_root):
+    """Each engine in a worker process of its own (pinned to one core, one thread), driven in lockstep: every
+    press is timed inside its worker, the cases of one draw run back to back (order alternating), so load from
+    other jobs falls on all alike. Ratios are medians of per-draw ratios to the old frictionless press."""
+    import json
+    import subprocess
+
     from tacsim.sensors import load_sensor
 
+    here = os.path.realpath(os.path.join(os.path.dirname(__file__), ".."))
+    roots = {"now": here}
+    if old_root:
+        roots["old"] = os.path.realpath(old_root)
+    cases = [c for c in INTERFACE_CASES if c[1] in roots]
+    env = dict(os.environ, TACSIM_TI_THREADS="1", TACSIM_TORCH_THREADS="1", OMP_NUM_THREADS="1",
+               OMP_WAIT_POLICY="PASSIVE")
+    core = sorted(os.sched_getaffinity(0))[-1]
+    workers = {}
+    for name, root in roots.items():
+        w = subprocess.Popen([sys.executable, os.path.abspath(__file__), "--worker", root], stdin=subprocess.PIPE,
+                             stdout=subprocess.PIPE, text=True, env=env, cwd="/")
+        os.sched_setaffinity(w.pid, {core})
+        workers[name] = w
+
+    def reply(w):  # an old Taichi prints its banner on stdout: the replies are the JSON lines
+        while True:
+            line = w.stdout.readline()
+            if not line:
+                raise SystemExit("bench: a press worker died (see its error above)")
+            if line.startswith("{"):
+                return json.loads(line)
+
+    def run(engine, x, y, f, kw):
+        w = workers[engine]
+        w.stdin.write(json.dumps(dict(x=x, y=y, force=f, kw=kw)) + "\n")
+        w.stdin.flush()
+        return reply(w)
+
+    for w in workers.values():
+        reply(w)
     sensor = load_sensor("mini")
     lo, hi = sensor.force_range_N
-    cases = [("frictionless", {}), ("no_slip", dict(interface="no_slip")),
-             ("coulomb mu=1", dict(interface="coulomb", mu=1.0)),
-             ("coulomb mu=1, shear 0.1 mm", dict(interface="coulomb", mu=1.0, shear=(0.1, 0.0))),
-             ("frictionless, shear 0.1 mm", dict(shear=(0.1, 0.0)))]
-    times = {name: [] for name, _ in cases}
-    its = {name: [] for name, _ in cases}
+    for _, engine, kw in cases:  # warm-up: kernels compiled, spectra cached
+        run(engine, 0.0, 0.0, lo, kw)
     rng = np.random.default_rng(0)
     draws = [(rng.uniform(-3, 3), rng.uniform(-3, 3), rng.uniform(lo, hi)) for _ in range(n_frames)]
-    for name, kw in cases:  # warm-up: kernels compiled, spectra cached
-        press(sensor, shapes.heightfield(sensor.grid, "sphere:r=5"), force=lo, **kw)
-    for x, y, f in draws:
-        probe = shapes.heightfield(sensor.grid, "sphere:r=5", x=x, y=y)
-        for name, kw in cases:  # interleaved: a load spike hits every case
-            t0 = time.perf_counter()
-            res = press(sensor, probe, force=f, **kw)
-            times[name].append(time.perf_counter() - t0)
-            its[name].append(res.iterations)
-    print(f"\n## Force-controlled press on `mini` by interface (sphere r=5, {n_frames} presses, forces "
-          f"{lo}-{hi} N, stride 2), torch threads {torch.get_num_threads()}")
-    row("interface", "median ms", "vs frictionless", "iterations", widths=(30, 10, 16, 10))
-    base = float(np.median(times["frictionless"]))
-    for name, _ in cases:
-        m = float(np.median(times[name]))
-        row(name, f"{1e3 * m:.1f}", f"x{m / base:.2f}", f"{np.mean(its[name]):.0f}", widths=(30, 10, 16, 10))
+    times = [[] for _ in cases]
+    its = [[] for _ in cases]
+    for r in range(rounds):
+        for k, (x, y, f) in enumerate(draws):
+            order = list(enumerate(cases))
+            for i, (_, engine, kw) in (order if (k + r) % 2 == 0 else order[::-1]):
+                out = run(engine, x, y, f, kw)
+                times[i].append(out["ms"])
+                its[i].append(out["iterations"])
+    for w in workers.values():
+        w.stdin.close()
+        w.wait()
+    base_name = "0722a3e frictionless" if old_root else "frictionless now"
+    base = np.array(times[0])
+    print(f"\n## Force-controlled press on `mini` by interface (sphere r=5, {n_frames} draws x {rounds} rounds, "
+          f"forces {lo}-{hi} N, stride 2; one thread, each engine in its own process on core {core}; "
+          f"load average {os.getloadavg()[0]:.1f})")
+    print(f"ratio: median over draws of ms / ms of the {base_name} press on the same draw"
+          + ("" if old_root else " (no --old checkout given: the engine before friction is not in this table)"))
+    row("interface", "engine", "median ms", f"x {base_name}", "iterations", widths=(30, 8, 10, 24, 10))
+    for (label, engine, _), t, n in zip(cases, times, its):
+        t = np.array(t)
+        row(label, "0722a3e" if engine == "old" else "now", f"{np.median(t):.1f}", f"x{np.median(t / base):.2f}",
+            f"{np.mean(n):.0f}", widths=(30, 8, 10, 24, 10))
 
 
 def speed(n_frames):
@@ -205,15 +300,26 @@ def speed(n_frames):
 
 
 if __name__ == "__main__":
+    if len(sys.argv) == 3 and sys.argv[1] == "--worker":
+        press_worker(sys.argv[2])
+        sys.exit(0)
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="fewer frames, no validation table")
     ap.add_argument("--frames", type=int, default=30)
     ap.add_argument("--fem-only", action="store_true", help="only the finite-element and interface tables")
+    ap.add_argument("--interface-only", action="store_true", help="only the press-speed-by-interface table")
+    ap.add_argument("--rounds", type=int, default=3, help="rounds over the draws in the interface table")
+    ap.add_argument("--old", metavar="DIR", help="a checkout of the engine before friction, for the interface "
+                    "table's baseline: git worktree add /tmp/tacsim-0722a3e 0722a3e")
     a = ap.parse_args()
-    if not a.quick and not a.fem_only:
+    if a.old and not os.path.isdir(os.path.join(a.old, "tacsim")):
+        print(f"bench_mechanics: --old {a.old}: not a tacsim checkout (no tacsim/ folder in it)", file=sys.stderr)
+        sys.exit(2)
+    only = a.interface_only
+    if not a.quick and not a.fem_only and not only:
         validation()
-    if not a.quick:
+    if not a.quick and not only:
         fem_tables()
-    interface_speed(5 if a.quick else a.frames)
-    if not a.fem_only:
+    interface_speed(5 if a.quick else a.frames, 1 if a.quick else a.rounds, a.old)
+    if not a.fem_only and not only:
         speed(5 if a.quick else a.frames)

@@ -167,3 +167,21 @@ def test_gel_surface_stays_continuous_from_stick_to_gross_slip():
         assert strain < 1.0, (shift, strain)  # measured 0.16, 0.35, 0.43
         assert float(res.ux[res.contact].mean()) > 0
     assert res.slip_state == "gross"
+
+
+@pytest.mark.parametrize("kw", [dict(interface="no_slip"), dict(interface="coulomb", mu=0.5, shear=(0.02, 0.0))])
+def test_alternation_stops_where_a_converged_one_ends(kw):
+    """The normal-tangential alternation stops once the next re-solve would move the pressure by < tol (an estimate
+    from how much the traction still changes): on a thin, nearly incompressible gel (strong coupling: no-slip
+    +22% force at equal depth) that matches an alternation run to a 100x tighter tolerance."""
+    s = flat_gel(96, 96, 0.05, E=1.0, nu=0.49, h=1.0)
+    probe = shapes.heightfield(s.grid, f"sphere:r={R}", x=0.1, y=-0.05)
+    fast = press(s, probe, depth=0.3, stride=1, **kw)
+    tight = press(s, probe, depth=0.3, stride=1, tol=1e-5, **kw)
+    assert fast.converged and tight.converged
+    free = press(s, probe, depth=0.3, stride=1)
+    assert fast.force_N > 1.05 * free.force_N  # the coupling is strong here
+    assert abs(fast.force_N / tight.force_N - 1) < 1e-3  # measured: no-slip -0.04%, Coulomb -0.02%
+    assert abs(fast.shear_force_N[0] - tight.shear_force_N[0]) < 1e-3 * max(abs(tight.shear_force_N[0]), 1e-3)
+    du = float((fast.ux - tight.ux).pow(2).mean().sqrt() / tight.ux.pow(2).mean().sqrt())
+    assert du < 1e-2

@@ -133,6 +133,8 @@ def press(sensor, probe_z, force=None, depth=None, shear=(0.0, 0.0), tol=DEFAULT
     normal-tangential coupling), "no_slip" (bonded from first touch) or "coulomb" (friction coefficient mu: stick
     and slip zones, gross slip when the shear exceeds mu x the normal force); default: the spec's
     mechanics.interface / mechanics.friction, else frictionless.
+    tol: relative pressure change per iteration at which the contact solve stops, and per re-solve at which the
+    normal-tangential alternation (no_slip, coulomb) stops.
     stride: solve the contact on stride x stride blocks (default: the spec's mechanics.solve_stride), ~4x
     faster per block size step. Blocks take the mean gap over them; the displacements are interpolated back
     to the grid and the gel then follows the probe's fine shape wherever it is in contact, so textures finer
@@ -166,7 +168,7 @@ def press(sensor, probe_z, force=None, depth=None, shear=(0.0, 0.0), tol=DEFAULT
     tang = None
     if iface.kind != "frictionless" or any(float(v) for v in shear) or twist_deg:
         shift = _probe_shift(sol, solver.dx, coarse_shape, shear, twist_deg)
-        sol, tang = solve_interface(solver, hc, sol, force, depth, shift, iface)
+        sol, tang = solve_interface(solver, hc, sol, force, depth, shift, iface, tol=tol)
     uz, ux, uy = (upsample(f, stride, h0.shape) for f in _fields(solver, sol, coarse_shape, tang, iface))
     pc = torch.zeros(coarse_shape, dtype=torch.float32, device=h0.device)
     i0, i1, j0, j1 = sol.window

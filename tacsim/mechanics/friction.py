@@ -263,10 +263,13 @@ def solve_interface(solver, h0, sol, force, depth, shift, interface, tol=1e-3, m
         normal_its += sol.iterations
         tang_its += new_tang.iterations
         # the next re-solve responds to the change of q alone (the alternation is linear in q up to the slip
-        # zone's shift): it would move the pressure by about change * dq / dq_prev
+        # zone's shift): it would move the pressure by about change * dq / dq_prev. The changes shrink
+        # geometrically, so the rest of the alternation adds up to about that; asking for tol / 3 keeps a thin,
+        # nearly incompressible gel's depth-controlled no-slip force within 0.04% of a fully converged one
+        # (tests/test_friction.py), as close as stopping on change < tol one re-solve later
         dq = _l1_change(torch.stack([new_tang.qx, new_tang.qy]), torch.stack([tang.qx, tang.qy]))
         tang = new_tang
-        if change < tol or change * dq / max(dq_prev, 1e-30) < tol:
+        if change < tol or change * dq / max(dq_prev, 1e-30) < tol / 3:
             break
         dq_prev = dq
     else:
