@@ -197,8 +197,9 @@ def solve_tangential(op, p, b, mu, tol=3e-4, cg_tol=1e-3, max_cg=200, max_iter=2
         new = _project(q - step * g, bound, m)
         h = (op(new) - b) * m
         s, y = new - q, h - g
-        ss, sy = _dots((s, s), (s, y))
-        change = float(torch.sqrt((s * s).sum(0)).double().sum()) / scale
+        s2 = (s * s).sum(0)
+        ss, sy, step_l1 = torch.stack([s2, (s * y).sum(0), torch.sqrt(s2)]).double().sum((1, 2)).tolist()
+        change = step_l1 / scale
         q, g = new, h
         if change < tol:
             converged = True
