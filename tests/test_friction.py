@@ -171,9 +171,10 @@ def test_gel_surface_stays_continuous_from_stick_to_gross_slip():
 
 @pytest.mark.parametrize("kw", [dict(interface="no_slip"), dict(interface="coulomb", mu=0.5, shear=(0.02, 0.0))])
 def test_alternation_stops_where_a_converged_one_ends(kw):
-    """The normal-tangential alternation stops once the next re-solve would move the pressure by < tol (an estimate
-    from how much the traction still changes): on a thin, nearly incompressible gel (strong coupling: no-slip
-    +22% force at equal depth) that matches an alternation run to a 100x tighter tolerance."""
+    """The normal-tangential alternation stops once the next re-solve would move the pressure by < tol / 3 (an
+    estimate from how much the traction still changes): on a thin, nearly incompressible gel (strong coupling:
+    no-slip +22% force at equal depth) that matches an alternation run to a 100x tighter tolerance. (With < tol
+    the no-slip force was 0.14% low here.)"""
     s = flat_gel(96, 96, 0.05, E=1.0, nu=0.49, h=1.0)
     probe = shapes.heightfield(s.grid, f"sphere:r={R}", x=0.1, y=-0.05)
     fast = press(s, probe, depth=0.3, stride=1, **kw)

@@ -235,11 +235,13 @@ def _shear_labels(res, sol, tang, dx, shape, stride, fine_shape):
     res.slip_state = "none" if n == 0 else ("stick" if res.stick_ratio >= 1.0 else
                                             "gross" if res.stick_ratio == 0.0 else "partial")
     i0, i1, j0, j1 = sol.window
+    fi0, fj0 = i0 * stride, j0 * stride  # each block's value to its cells: only the window's blocks are nonzero
+    fi1, fj1 = min(i1 * stride, fine_shape[0]), min(j1 * stride, fine_shape[1])
     full = []
     for a in (tang.qx, tang.qy, tang.stick.float()):
-        f = torch.zeros(shape, dtype=torch.float32, device=a.device)
-        f[i0:i1, j0:j1] = a
-        full.append(f.repeat_interleave(stride, 0).repeat_interleave(stride, 1)[: fine_shape[0], : fine_shape[1]])
+        f = torch.zeros(fine_shape, dtype=torch.float32, device=a.device)
+        f[fi0:fi1, fj0:fj1] = a.repeat_interleave(stride, 0).repeat_interleave(stride, 1)[: fi1 - fi0, : fj1 - fj0]
+        full.append(f)
     res.shear_x, res.shear_y = full[0], full[1]
     res.stick = (full[2] > 0.5) & res.contact
     res.iterations += tang.iterations
@@ -260,12 +262,13 @@ def _fields(solver, sol, shape, tang, iface):
     if tang is None:
         f = solver.conv.expand(full(sol.pressure), shape)
         return [f[k].contiguous() for k in ("n", "x", "y")]
-    # sum the three sources' contributions in Fourier space: three forward and three inverse FFTs in all
+    # sum the three sources' contributions in Fourier space: one batched forward and one inverse FFT of three
     coupled = iface.kind != "frictionless"
     names = ("n", "x", "y", "xx", "xy", "yy") + (("zx", "zy") if coupled else ())
     fshape, spec = solver.conv._spec(tuple(shape), tuple(shape), names)
-    P, QX, QY = (torch.fft.rfft2(full(a), s=fshape) for a in (sol.pressure, tang.qx, tang.qy))
+    P, QX, QY = torch.fft.rfft2(torch.stack([full(a) for a in (sol.pressure, tang.qx, tang.qy)]), s=fshape)
     UZ = P * spec["n"] + (QX * spec["zx"] + QY * spec["zy"] if coupled else 0)
     UX = P * spec["x"] + QX * spec["xx"] + QY * spec["xy"]
     UY = P * spec["y"] + QX * spec["xy"] + QY * spec["yy"]
-    return [torch.fft.irfft2(U, s=fshape)[: shape[0], : shape[1]].contiguous() for U in (UZ, UX, UY)]
+    u = torch.fft.irfft2(torch.stack([UZ, UX, UY]), s=fshape)[:, : shape[0], : shape[1]]
+    return [f.contiguous() for f in u]
