@@ -35,6 +35,7 @@ import yaml
 
 SETS = {"r15": ("taxim:gelsight", "gelsight_r15"), "mini": ("taxim:gelsight_mini", "mini_nomarkers")}
 BALL_MM = 2.0
+JITTER = {"brightness": 0.1, "contrast": 0.1, "saturation": 0.1, "hue": 0.02}
 
 
 def labels_mm(sensor, centres):
@@ -99,9 +100,11 @@ def t3_config(name, out, datasets, steps, img_size, batch):
     return {"run": {"name": name, "out_dir": str(out / "runs" / name), "seed": 0},
             "model": {"size": "tiny", "img_size": img_size},
             "data": {"root": str(out), "batch_size": batch, "workers": 0, "datasets": datasets},
-            "augment": {"random_crop": False, "flips": False},  # x, y labels: no geometric augmentation
+            # x, y labels: no geometric augmentation; mild colour jitter only (the paper's hue 0.3 and
+            # brightness/contrast 0.4 swamp these low-contrast frames: nothing was learnt in 600 steps)
+            "augment": {"random_crop": False, "flips": False, "jitter": JITTER},
             "train": {"phase": "finetune", "steps": steps, "lr": 5e-4, "weight_decay": 0.05,
-                      "warmup_steps": max(1, steps // 20), "precision": "fp32", "threads": 2,
+                      "warmup_steps": max(1, steps // 20), "precision": "bf16", "threads": 2,
                       "checkpoint_every": steps, "eval_every": 0, "eval_batches": None, "log_every": 20}}
 
 
@@ -133,7 +136,7 @@ def main(argv=None):
     # 1. calibrate on the real training half; a smaller copy of the spec renders the training frames faster
     sensor, report = cal.calibrate(presses, base, BALL_MM, train)
     spec_path, _, _ = cal.write_spec(sensor, presses, cal.base_spec_path(base), out / "spec" / "calibrated.yaml",
-                                     report, name=f"{args.sensor}cal")
+                                     report, name=f"{args.sensor}cal", pool_idx=train)
     spec = yaml.safe_load(spec_path.read_text())
     spec["camera"]["resolution"] = [120, 160]
     spec["mechanics"]["dx_mm"] = 0.118

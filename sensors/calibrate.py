@@ -5,11 +5,13 @@ centre and contact radius read from the data (taxim's dataPack.npz, a presses.cs
 simulated with tacsim's own mechanics (a sphere at that place, the depth whose contact radius matches, times one
 global depth scale); the camera sees the deformed membrane normal n at every pixel. The learned shading model
 (`optics.LearnedShading`: a polynomial in the normal's x, y components times a polynomial in the image position)
-is then a ridge least-squares fit of  real - frame  against  F(n_deformed) - F(n_undeformed)  over the pixels
-near the contacts. The depth scale is chosen among a few candidates by the residual on the same presses, so press
+is then a ridge least-squares fit of  real - frame  against  F(n_deformed) - F(n_undeformed)  plus the in-gel
+shadow features of the displacement (sensors/shadows.py: the light a dent blocks) over the pixels near the
+contacts and their shadow tails. The depth scale is chosen among a few candidates by the residual on the same presses, so press
 depth and shading are fitted together; the gel's curvature enters through n_undeformed (the base spec's gel
-shape). Output: a spec (the base spec with the learned model, the real frame as background) and a calibration
-file beside it, usable as `--sensor PATH` everywhere.
+shape). Output: a spec (the base spec with the learned model, the real frame as background, the press frames with
+their contacts blended out as its `randomize.background_pool`) and a calibration file beside it, usable as
+`--sensor PATH` everywhere.
 """
 import csv
 import dataclasses
@@ -24,7 +26,7 @@ from tacsim.errors import UserError
 from tacsim.sensors import optics as optics_mod
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp")
-FIT_DISK = 1.6          # pixels within this many contact radii of a press centre feed the fit
+FIT_DISK = 2.5          # pixels within this many contact radii of a press centre feed the fit (the shadow tail too)
 FIT_STRIDE = 2          # every FIT_STRIDE-th pixel in each direction (neighbours carry nearly the same data)
 RIDGE = 1e-4            # ridge weight relative to the mean diagonal of the normal equations
 MAX_DEPTH_FRACTION = 0.9  # candidate press depths stay below this fraction of the gel thickness
@@ -204,8 +206,8 @@ def _scaled_positions(shape):
 
 
 def design(sensor, results, presses, idx, stride=FIT_STRIDE):
-    """Per press, the rows of the fit: features F(n_def) - F(n_undef) [M, n_features], targets real - frame
-    [M, 3] and weights [M, 3] (0 for saturated real values)."""
+    """Per press, the rows of the fit: features F(n_def) - F(n_undef) and the shadow features [M, n_features +
+    shadows.N_FEATURES], targets real - frame [M, 3] and weights [M, 3] (0 for saturated real values)."""
     H, W = sensor.image_size
     u, v = _scaled_positions((H, W))
     n0 = sensor.pixel_normals(None)
@@ -215,8 +217,9 @@ def design(sensor, results, presses, idx, stride=FIT_STRIDE):
     for res, k in zip(results, idx):
         m = disk((H, W), presses.centres[k], FIT_DISK * presses.radii[k]) & sub & sensor.view.valid
         n1 = sensor.pixel_normals(res)
-        X = (optics_mod.LearnedShading.features(n1[m, 0], n1[m, 1], u[m], v[m])
-             - optics_mod.LearnedShading.features(n0[m, 0], n0[m, 1], u[m], v[m]))
+        X = np.concatenate([optics_mod.LearnedShading.features(n1[m, 0], n1[m, 1], u[m], v[m])
+                            - optics_mod.LearnedShading.features(n0[m, 0], n0[m, 1], u[m], v[m]),
+                            sensor.shadow_features(res)[m]], axis=1)
         real = presses.images[k][m].astype(np.float64)
         out.append((X, real - presses.frame[m], (real < SATURATED).astype(np.float64)))
     return out
@@ -255,6 +258,21 @@ def background_estimate(presses, idx, clear=BACKGROUND_CLEAR):
         total[far] += presses.images[k][far]
         count[far] += 1
     return (total / count[..., None]).astype(np.float32)
+
+
+def background_pool(presses, idx, clear=BACKGROUND_CLEAR):
+    """Each press frame of `idx` with its contact (within `clear` contact radii, feathered) replaced by the
+    background estimate: real no-contact-like frames that keep what changes from frame to frame on a real
+    sensor (illumination drift, the gel settling), for `--randomize` to draw from."""
+    import cv2
+
+    mean = background_estimate(presses, idx, clear)
+    out = []
+    for k in idx:
+        keep = (~disk(presses.frame.shape[:2], presses.centres[k], clear * presses.radii[k])).astype(np.float32)
+        keep = cv2.GaussianBlur(keep, (0, 0), 0.5 * presses.radii[k])[..., None] * keep[..., None]
+        out.append(keep * presses.images[k] + (1 - keep) * mean)
+    return out
 
 
 def sensor_for(base, presses):
@@ -306,7 +324,8 @@ def calibrate(presses, base, ball_radius_mm, idx=None, depth_scales=(0.8, 1.0, 1
                 if _residual(r, coef) < _residual(rows[n], coef):
                     chosen[n], rows[n] = cand, r
         coef, rms = fit_shading(*_stack(rows))
-    sensor.set_optics(dataclasses.replace(sensor.optics, learned=optics_mod.LearnedShading(coef)))
+    n = optics_mod.LearnedShading.N_FEATURES
+    sensor.set_optics(dataclasses.replace(sensor.optics, learned=optics_mod.LearnedShading(coef[:n], coef[n:])))
     depths = [round(r.depth_mm, 4) for r in chosen]
     report = {"source": presses.source, "base": str(base), "presses": len(idx), "ball_radius_mm": ball_radius_mm,
               "centres_detected": presses.detected, "depth_scale": scale, "rms_residual": round(rms, 3),
@@ -315,11 +334,17 @@ def calibrate(presses, base, ball_radius_mm, idx=None, depth_scales=(0.8, 1.0, 1
     return sensor, report
 
 
-def write_spec(sensor, presses, base_path, out_path, report, name=None):
-    """Write OUT.yaml (the base spec's YAML with the learned model and the real frame), OUT.calib.npz and
-    OUT.background.png beside it; returns the paths."""
+def _write_png(path, frame):
     import cv2
 
+    if not cv2.imwrite(str(path), np.clip(np.round(frame), 0, 255).astype(np.uint8)[..., ::-1]):
+        raise UserError(f"{path}: could not write the image")
+
+
+def write_spec(sensor, presses, base_path, out_path, report, name=None, pool_idx=None):
+    """Write OUT.yaml (the base spec's YAML with the learned model and the real frame), OUT.calib.npz,
+    OUT.background.png and, for the presses `pool_idx`, OUT.backgrounds/*.png (the `randomize.background_pool`
+    of the spec: `background_pool`) beside it; returns the paths of the first three."""
     out = Path(out_path)
     if out.suffix not in (".yaml", ".yml"):
         raise UserError(f"--out {out_path!r}: the spec must be a .yaml file")
@@ -337,9 +362,15 @@ def write_spec(sensor, presses, base_path, out_path, report, name=None):
     spec["optics"]["calibration"] = calib.name
     spec["optics"]["vignetting"] = 0.0  # the real frame and the learned model hold it
     optics_mod.save_learned(calib, sensor.optics.learned, report)
-    frame = sensor._frame.cpu().numpy()  # the background estimate the fit used
-    if not cv2.imwrite(str(bg), np.clip(np.round(frame), 0, 255).astype(np.uint8)[..., ::-1]):
-        raise UserError(f"{bg}: could not write the background image")
+    _write_png(bg, sensor._frame.cpu().numpy())  # the background estimate the fit used
+    if pool_idx:
+        folder = Path(f"{stem}.backgrounds")
+        folder.mkdir(exist_ok=True)
+        names = []
+        for k, frame in zip(pool_idx, background_pool(presses, pool_idx)):
+            names.append(f"{folder.name}/press_{k:03d}.png")
+            _write_png(out.parent / names[-1], frame)
+        spec["randomize"] = dict(spec.get("randomize") or {}, background_pool=names)
     header = (f"# Written by `tacsim calibrate` from {presses.source}: the learned shading model in {calib.name}, "
               f"the real no-contact frame in {bg.name}.\n# Fit: {json.dumps(report)}\n")
     tmp = out.with_suffix(".yaml.tmp")

@@ -65,12 +65,12 @@ def _calibrate(args):
             for res, k in zip(sims[report["depth_scale"]], test)]
         report["heldout_presses"] = len(test)
         report["heldout_contact_mae"] = round(float(np.mean(maes)), 3)
-    spec, calib, bg = cal.write_spec(sensor, presses, base, args.out, report, args.name)
+    spec, calib, bg = cal.write_spec(sensor, presses, base, args.out, report, args.name, pool_idx=train)
     report.update(spec=str(spec), calibration=str(calib), background=str(bg))
     if not args.json:
         print(f"calibrated {len(train)} presses from {args.data}: depth scale {report['depth_scale']}, "
               f"rms residual {report['rms_residual']:.2f} grey levels"
               + (f", held-out contact-disk MAE {report['heldout_contact_mae']:.2f} ({len(test)} presses)"
-                 if test else "") + f"\n  -> {spec} (+ {calib.name}, {bg.name}); use --sensor {spec}",
+                 if test else "") + f"\n  -> {spec} (+ {calib.name}, {bg.name}, the background pool); use --sensor {spec}",
               file=sys.stderr)
     return report

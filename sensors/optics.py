@@ -184,9 +184,17 @@ class LearnedShading:
     calmly to steeper probes than the calibration ball), (u, v) the pixel position scaled to [-1, 1], the normal
     monomials NORMAL_TERMS (total degree 1..6) and the P position monomials POSITION_TERMS (total degree 0..2).
     The image is frame + F(n_deformed) - F(n_undeformed): continuous in the normal, no change where the
-    membrane is not deformed, and the gel's own curvature enters through n_undeformed."""
+    membrane is not deformed, and the gel's own curvature enters through n_undeformed. Added to it: the light the
+    dent blocks, linear in the displacement (`shadow` weights of sensors/shadows.py; zero: no shadow term)."""
 
     coef: np.ndarray            # [len(NORMAL_TERMS) * len(POSITION_TERMS), 3] grey levels
+    shadow: np.ndarray = None   # [shadows.N_FEATURES, 3] grey levels per mm of displacement (None: zeros)
+
+    def __post_init__(self):
+        from tacsim.sensors import shadows
+
+        if self.shadow is None:
+            self.shadow = np.zeros((shadows.N_FEATURES, 3))
 
     N_FEATURES = len(NORMAL_TERMS) * len(POSITION_TERMS)
 
@@ -202,25 +210,37 @@ def load_learned(path):
     """The LearnedShading of a calibration file (`tacsim calibrate`); a bad file is a UserError naming it."""
     from tacsim.errors import UserError
 
+    from tacsim.sensors import shadows
+
     try:
         with np.load(path, allow_pickle=False) as data:
             coef = np.asarray(data["coef"], dtype=np.float64)
             terms = (data["normal_terms"].tolist(), data["position_terms"].tolist())
+            # files written before the shadow term have none: they render as they did
+            shadow = np.asarray(data["shadow_coef"], dtype=np.float64) if "shadow_coef" in data else None
+            shadow_terms = data["shadow_terms"].tolist() if "shadow_terms" in data else None
     except (OSError, ValueError, KeyError) as e:
         raise UserError(f"{path}: not a tacsim calibration file ({e})") from None
+    if shadow is not None and (shadow_terms != [shadows.DIRECTIONS, *shadows.LENGTHS_MM]
+                               or shadow.shape != (shadows.N_FEATURES, 3) or not np.isfinite(shadow).all()):
+        raise UserError(f"{path}: its shadow term ({shadow_terms}, {shadow.shape}) differs from this tacsim's "
+                        f"({shadows.DIRECTIONS} directions, lengths {shadows.LENGTHS_MM} mm); rerun tacsim calibrate")
     if terms != ([list(t) for t in NORMAL_TERMS], [list(t) for t in POSITION_TERMS]):
         raise UserError(f"{path}: polynomial terms differ from this tacsim's (normal degree {DEGREE_NORMAL}, "
                         f"position degree {DEGREE_POSITION}); rerun tacsim calibrate")
     if coef.shape != (LearnedShading.N_FEATURES, 3) or not np.isfinite(coef).all():
         raise UserError(f"{path}: 'coef' must be finite [{LearnedShading.N_FEATURES}, 3], got {coef.shape}")
-    return LearnedShading(coef)
+    return LearnedShading(coef, shadow)
 
 
 def save_learned(path, learned, meta):
     """Write a calibration file: coefficients, the polynomial terms, and `meta` (JSON text) about the fit."""
     import json
 
+    from tacsim.sensors import shadows
+
     np.savez(path, coef=learned.coef, normal_terms=np.array(NORMAL_TERMS), position_terms=np.array(POSITION_TERMS),
+             shadow_coef=learned.shadow, shadow_terms=np.array([shadows.DIRECTIONS, *shadows.LENGTHS_MM]),
              meta=np.array(json.dumps(meta)))
 
 

@@ -8,7 +8,7 @@ import numpy as np
 import torch
 
 from tacsim.errors import UserError
-from tacsim.sensors import geometry, optics as optics_mod
+from tacsim.sensors import geometry, optics as optics_mod, shadows
 from tacsim.sensors.markers import marker_field
 from tacsim.sensors.optics import Optics
 
@@ -83,6 +83,7 @@ class Sensor:
         self._surf = torch.empty((self.grid.ny, self.grid.nx, optics_mod.N_SURF), dtype=torch.float32,
                                  device=self.device)
         self._frame = None
+        self._shadow_feats = None  # shadows.ShadowFeatures of this grid, built when first needed
         if spec["optics"]["background"] != "render":
             self._frame = torch.from_numpy(load_frame(spec["optics"]["background"], self.image_size)).to(self.device)
         self.set_optics(Optics.from_spec(spec))
@@ -98,6 +99,9 @@ class Sensor:
         self._leds = torch.from_numpy(optics.led_table()).to(self.device).contiguous()
         self._coef = torch.from_numpy(optics.coef_table()).to(self.device).contiguous()
         self._prm = torch.from_numpy(optics.param_vector(self.camera.distance_mm, self.grid.dx_mm)).to(self.device)
+        self._shadow_kernels = None  # the learned model's in-gel shadow term (sensors/shadows.py), if it has one
+        if optics.learned is not None and np.any(optics.learned.shadow):
+            self._shadow_kernels = self._shadow_features().combined(optics.learned.shadow)
         H, W = self.image_size
         if self._frame is None:
             self._offset = torch.zeros((H, W, 3), dtype=torch.float32, device=self.device)
@@ -140,6 +144,24 @@ class Sensor:
                    if len(rows) else [1, 0, 1, 0])
             self._prm[optics_mod.P_BOX:optics_mod.P_BOX + 4] = torch.tensor([float(b) for b in box])
 
+    def _shadow_features(self):
+        if self._shadow_feats is None:
+            self._shadow_feats = shadows.ShadowFeatures((self.grid.ny, self.grid.nx), self.grid.dx_mm, self.device)
+        return self._shadow_feats
+
+    def _offset_for(self, res):
+        """The per-pixel additive term of a press: the background offset, plus the learned shadow term."""
+        if self._shadow_kernels is None or res is None:
+            return self._offset
+        uz = self._fields(res)[0]
+        return self._offset + shadows.to_pixels(self._shadow_features().colour(uz, self._shadow_kernels), self._view)
+
+    def shadow_features(self, res):
+        """Per pixel, the shadow features A_{k,L} of a press (sensors/shadows.py): float32 [H, W, N] numpy, what the
+        learned model's shadow weights multiply."""
+        feats = self._shadow_features().features(self._fields(res)[0])
+        return shadows.to_pixels(feats, self._view).cpu().numpy()
+
     def _linear(self, res):
         self._pack(res)
         out = torch.empty((*self.image_size, 3), dtype=torch.float32, device=self.device)
@@ -159,7 +181,8 @@ class Sensor:
             # One draw from rng seeds the counter-based noise generator inside the kernel (fast, same on GPU).
             seed = int(np.random.default_rng(rng).integers(0, 2**31 - 1))
         out = torch.empty((*self.image_size, 3), dtype=torch.uint8, device=self.device)
-        optics_mod.render_image(self._surf, self._view, self._leds, self._coef, self._prm, self._offset, seed, out)
+        optics_mod.render_image(self._surf, self._view, self._leds, self._coef, self._prm, self._offset_for(res), seed,
+                                out)
         image = out.cpu().numpy()
         if jpeg_quality is not None:
             image = optics_mod.jpeg_roundtrip(image, jpeg_quality)
@@ -168,7 +191,7 @@ class Sensor:
     def render_float(self, res):
         """Shading plus background (0..255 float32 [H, W, 3] numpy), without markers, noise or rounding: a smooth
         function of the optics parameters, for fitting them to real frames."""
-        return (self._linear(res) + self._offset).cpu().numpy()
+        return (self._linear(res) + self._offset_for(res)).cpu().numpy()
 
     def pixel_normals(self, res):
         """Unit outward normal of the (deformed) membrane seen by each pixel, float32 [H, W, 3] numpy (zero where

@@ -63,6 +63,16 @@ def test_calibrate_recovers_known_optics(known, tmp_path, capsys):
     assert (tmp_path / "cal" / "mine.calib.npz").is_file() and (tmp_path / "cal" / "mine.background.png").is_file()
     learned = load_sensor(str(out))
     assert learned.optics.learned is not None and learned.name == "mine"
+    # the background pool: every press frame with its contact blended into the background estimate
+    pool = learned.spec["randomize"]["background_pool"]
+    assert len(pool) == len(rows) == len(set(pool))
+    for name, row in zip(pool, rows):
+        frame = cv2.imread(str(tmp_path / "cal" / name)).astype(float)
+        shot = cv2.imread(str(data / row["file"])).astype(float)
+        far = ~cal.disk(frame.shape[:2], (row["u"], row["v"]), 4 * row["radius_px"])
+        near = cal.disk(frame.shape[:2], (row["u"], row["v"]), 1.5 * row["radius_px"])
+        assert np.abs(frame - shot)[far].max() <= 1 and np.abs(frame - shot)[near].mean() > 3
+        assert np.abs(frame[..., ::-1] - learned.background())[near].max() <= 2
     assert np.abs(learned.background().astype(int) - sensor.background().astype(int)).max() <= 1
     # held-out presses (other places, depths) and probes the calibration never saw
     for probe, x, y, depth in [(f"sphere:r={BALL}", 2.5, -2.0, 0.6), ("sphere:r=4", -2.0, 1.0, 0.5),
@@ -96,3 +106,38 @@ def test_calibrate_bad_input_is_one_line(tmp_path, capsys):
                  "--out", str(tmp_path / "x.yaml")]) == 2
     assert "--base" in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_calibrate_recovers_a_shadow_tail(known, tmp_path):
+    """Frames whose dents cast a known red tail (a 'real' sensor: a learned model with shadow weights, the red
+    tail on one side as on taxim's R1.5): calibration recovers the tail on held-out presses, which the shading
+    of the normal alone cannot (the fitted model with its shadow term dropped is checked to miss it)."""
+    import dataclasses
+
+    from tacsim.sensors import optics as optics_mod, shadows
+
+    sensor, base, data, rows = known
+    presses = cal.load_presses(str(data))
+    fitted, _ = cal.calibrate(presses, str(base), BALL, depth_scales=(1.0,))
+    w = np.zeros((shadows.N_FEATURES, 3))
+    w[4, 0] = -25.0  # direction 4 (180 degrees), the shorter fall-off, red: grey levels per mm of dent
+    truth = dataclasses.replace(fitted.optics, learned=optics_mod.LearnedShading(fitted.optics.learned.coef, w))
+    fitted.set_optics(truth)
+    tailed = dataclasses.replace(presses, images=np.stack([
+        fitted.render(res, noise=False).astype(np.float32)
+        for res in cal.ball_presses(fitted, presses, BALL, range(len(rows)))[1.0]]))
+    again, _ = cal.calibrate(tailed, str(base), BALL, depth_scales=(1.0,))
+    assert np.abs(again.optics.learned.shadow[4, 0] - w[4, 0]) < 0.2 * abs(w[4, 0])
+    x, y, depth = 2.5, -2.0, 0.6  # a held-out press
+    res = press(fitted, probe_heightfield(fitted, f"sphere:r={BALL}", x, y), depth=depth)
+    target = fitted.render(res, noise=False).astype(float)
+    u, v = fitted.sensor_to_pixel(np.array([x, y, 0.0]))
+    r_px = np.sqrt(res.contact_area_mm2 / np.pi) / fitted.view.footprint_mm[int(v), int(u)]
+    ring = cal.disk(target.shape[:2], (u, v), 2.5 * r_px) & ~cal.disk(target.shape[:2], (u, v), r_px)
+    fitted.set_optics(dataclasses.replace(truth, learned=optics_mod.LearnedShading(fitted.optics.learned.coef)))
+    tail = np.abs(target[..., 0] - fitted.render(res, noise=False)[..., 0])[ring].max()  # the shadow's share
+    err = np.abs(again.render(press(again, res.probe_z, depth=depth), noise=False)[..., 0] - target[..., 0])[ring]
+    no_shadow = dataclasses.replace(again.optics, learned=optics_mod.LearnedShading(again.optics.learned.coef))
+    again.set_optics(no_shadow)
+    err0 = np.abs(again.render(press(again, res.probe_z, depth=depth), noise=False)[..., 0] - target[..., 0])[ring]
+    assert tail > 8 and err.max() < 0.25 * tail and err0.max() > 0.5 * tail, (tail, err.max(), err0.max())
