@@ -90,6 +90,19 @@ def upsample(a, stride, shape):
     return up[0, 0, : shape[0], : shape[1]].contiguous()
 
 
+def _upsample_window(a, window, stride, shape):
+    """upsample(a, stride, shape) for an `a` that is zero outside the window (i0, i1, j0, j1): only the window and
+    a one-block zero margin are interpolated (the same values; the rest of the grid is zero)."""
+    ny, nx = a.shape
+    i0, i1, j0, j1 = window
+    r0, r1, c0, c1 = max(i0 - 1, 0), min(i1 + 1, ny), max(j0 - 1, 0), min(j1 + 1, nx)
+    out = torch.zeros(shape, dtype=a.dtype, device=a.device)
+    fy, fx = min(stride * r1, shape[0]) - stride * r0, min(stride * c1, shape[1]) - stride * c0
+    part = upsample(a[r0:r1, c0:c1].contiguous(), stride, (fy, fx))
+    out[stride * r0: stride * r0 + fy, stride * c0: stride * c0 + fx] = part
+    return out
+
+
 def _no_contact(grid, probe_z, offset):
     z = torch.zeros_like(grid.surface_z)
     return PressResult(z, z.clone(), z.clone(), z.clone(), torch.zeros_like(z, dtype=torch.bool),
@@ -120,6 +133,8 @@ def press(sensor, probe_z, force=None, depth=None, shear=(0.0, 0.0), tol=DEFAULT
     normal-tangential coupling), "no_slip" (bonded from first touch) or "coulomb" (friction coefficient mu: stick
     and slip zones, gross slip when the shear exceeds mu x the normal force); default: the spec's
     mechanics.interface / mechanics.friction, else frictionless.
+    tol: relative pressure change per iteration at which the contact solve stops, and per re-solve at which the
+    normal-tangential alternation (no_slip, coulomb) stops.
     stride: solve the contact on stride x stride blocks (default: the spec's mechanics.solve_stride), ~4x
     faster per block size step. Blocks take the mean gap over them; the displacements are interpolated back
     to the grid and the gel then follows the probe's fine shape wherever it is in contact, so textures finer
@@ -153,7 +168,7 @@ def press(sensor, probe_z, force=None, depth=None, shear=(0.0, 0.0), tol=DEFAULT
     tang = None
     if iface.kind != "frictionless" or any(float(v) for v in shear) or twist_deg:
         shift = _probe_shift(sol, solver.dx, coarse_shape, shear, twist_deg)
-        sol, tang = solve_interface(solver, hc, sol, force, depth, shift, iface)
+        sol, tang = solve_interface(solver, hc, sol, force, depth, shift, iface, tol=tol)
     uz, ux, uy = (upsample(f, stride, h0.shape) for f in _fields(solver, sol, coarse_shape, tang, iface))
     pc = torch.zeros(coarse_shape, dtype=torch.float32, device=h0.device)
     i0, i1, j0, j1 = sol.window
@@ -168,7 +183,7 @@ def press(sensor, probe_z, force=None, depth=None, shear=(0.0, 0.0), tol=DEFAULT
         surf = torch.minimum(grid.surface_z - uz, final_probe)
         uz = torch.where(grid.gel_mask, grid.surface_z - surf, uz)
         touching = grid.gel_mask & (final_probe <= surf + 1e-4)
-        p = upsample(pc, stride, h0.shape).clamp(min=0) * touching
+        p = _upsample_window(pc, sol.window, stride, h0.shape).clamp(min=0) * touching
         total = float(p.double().sum())
         if total > 0:
             p = p * (sol.force / (total * grid.dx_mm ** 2))
@@ -220,11 +235,13 @@ def _shear_labels(res, sol, tang, dx, shape, stride, fine_shape):
     res.slip_state = "none" if n == 0 else ("stick" if res.stick_ratio >= 1.0 else
                                             "gross" if res.stick_ratio == 0.0 else "partial")
     i0, i1, j0, j1 = sol.window
+    fi0, fj0 = i0 * stride, j0 * stride  # each block's value to its cells: only the window's blocks are nonzero
+    fi1, fj1 = min(i1 * stride, fine_shape[0]), min(j1 * stride, fine_shape[1])
     full = []
     for a in (tang.qx, tang.qy, tang.stick.float()):
-        f = torch.zeros(shape, dtype=torch.float32, device=a.device)
-        f[i0:i1, j0:j1] = a
-        full.append(f.repeat_interleave(stride, 0).repeat_interleave(stride, 1)[: fine_shape[0], : fine_shape[1]])
+        f = torch.zeros(fine_shape, dtype=torch.float32, device=a.device)
+        f[fi0:fi1, fj0:fj1] = a.repeat_interleave(stride, 0).repeat_interleave(stride, 1)[: fi1 - fi0, : fj1 - fj0]
+        full.append(f)
     res.shear_x, res.shear_y = full[0], full[1]
     res.stick = (full[2] > 0.5) & res.contact
     res.iterations += tang.iterations
@@ -245,12 +262,13 @@ def _fields(solver, sol, shape, tang, iface):
     if tang is None:
         f = solver.conv.expand(full(sol.pressure), shape)
         return [f[k].contiguous() for k in ("n", "x", "y")]
-    # sum the three sources' contributions in Fourier space: three forward and three inverse FFTs in all
+    # sum the three sources' contributions in Fourier space: one batched forward and one inverse FFT of three
     coupled = iface.kind != "frictionless"
     names = ("n", "x", "y", "xx", "xy", "yy") + (("zx", "zy") if coupled else ())
     fshape, spec = solver.conv._spec(tuple(shape), tuple(shape), names)
-    P, QX, QY = (torch.fft.rfft2(full(a), s=fshape) for a in (sol.pressure, tang.qx, tang.qy))
+    P, QX, QY = torch.fft.rfft2(torch.stack([full(a) for a in (sol.pressure, tang.qx, tang.qy)]), s=fshape)
     UZ = P * spec["n"] + (QX * spec["zx"] + QY * spec["zy"] if coupled else 0)
     UX = P * spec["x"] + QX * spec["xx"] + QY * spec["xy"]
     UY = P * spec["y"] + QX * spec["xy"] + QY * spec["yy"]
-    return [torch.fft.irfft2(U, s=fshape)[: shape[0], : shape[1]].contiguous() for U in (UZ, UX, UY)]
+    u = torch.fft.irfft2(torch.stack([UZ, UX, UY]), s=fshape)[:, : shape[0], : shape[1]]
+    return [f.contiguous() for f in u]
