@@ -9,6 +9,7 @@ import math
 import numpy as np
 import torch
 import torch.nn.functional as F
+from timm.layers import Attention as TimmAttention
 from timm.layers import PatchEmbed
 from timm.models.vision_transformer import Block
 from torch import nn
@@ -122,9 +123,32 @@ def _init_vit_linear(module: nn.Module):
         nn.init.zeros_(module.bias)
 
 
+class Attention(TimmAttention):
+    """timm's ViT attention (same parameters, same function). Under bf16 autocast on a CPU it runs as explicit
+    matmuls + softmax: at these sizes (197 tokens, head width 32-64) torch's CPU flash kernel took ~2x as long
+    forward + backward (bench/bench_t3_train.py). Elsewhere (fp32, GPU) the fused kernel, unchanged."""
+
+    matmul_on_cpu_bf16 = True   # False: the fused kernel everywhere (for comparisons)
+
+    def forward(self, x: torch.Tensor, attn_mask=None, is_causal: bool = False) -> torch.Tensor:
+        if (not self.matmul_on_cpu_bf16 or attn_mask is not None or is_causal or x.device.type != "cpu"
+                or not _cpu_bf16_autocast()):
+            return super().forward(x, attn_mask=attn_mask, is_causal=is_causal)
+        b, n, _ = x.shape
+        q, k, v = self.qkv(x).reshape(b, n, 3, self.num_heads, self.head_dim).permute(2, 0, 3, 1, 4).unbind(0)
+        attn = (self.q_norm(q) * self.scale) @ self.k_norm(k).transpose(-2, -1)
+        x = self.attn_drop(attn.softmax(dim=-1)) @ v
+        return self.proj_drop(self.proj(self.norm(x.transpose(1, 2).reshape(b, n, self.attn_dim))))
+
+
+def _cpu_bf16_autocast() -> bool:
+    return torch.is_autocast_enabled("cpu") and torch.get_autocast_dtype("cpu") == torch.bfloat16
+
+
 def _blocks(width: int, heads: int, depth: int, eps: float) -> nn.ModuleList:
     norm = functools.partial(nn.LayerNorm, eps=eps)
-    return nn.ModuleList(Block(width, heads, MLP_RATIO, qkv_bias=True, norm_layer=norm) for _ in range(depth))
+    return nn.ModuleList(Block(width, heads, MLP_RATIO, qkv_bias=True, norm_layer=norm, attn_layer=Attention)
+                         for _ in range(depth))
 
 
 def _grid(img_size: int) -> int:
@@ -380,20 +404,29 @@ class T3(nn.Module):
         return torch.cat(parts, dim=1)
 
     def forward(self, x, encoder: str, decoder: str, mask_ratio: float = DEFAULT_MASK_RATIO,
-                generator: torch.Generator | None = None) -> dict:
-        """One sensor-task pair. x: [B,3,S,S], or (x1, x2) for pose decoders.
+                generator: torch.Generator | None = None, pairs: torch.Tensor | None = None) -> dict:
+        """One sensor-task pair. x: [B,3,S,S]; for pose decoders (x1, x2), or images [N,3,S,S] with pairs [2, B]
+        (pair b = images pairs[0, b] and pairs[1, b]: each image encoded once however many pairs it is in).
 
         cls/reg/pose -> {"pred"}; mae -> {"loss", "pred" [B,L,768] (per-patch normalised pixels when norm_pix),
         "mask" [B,L] (1 = hidden)}. generator: optional torch.Generator for the MAE masking draw."""
         head, spec = self._decoder(decoder)
         kind = spec["type"]
         if kind == "pose":
-            if not isinstance(x, (tuple, list)) or len(x) != 2:
-                raise UserError(f"decoder {decoder!r} is a pose decoder: it takes a pair of image batches (x1, x2)")
-            x1, x2 = x
             # both towers share encoder and trunk; one batched pass equals two separate ones (no batch-wise ops)
+            if pairs is not None:
+                if isinstance(x, (tuple, list)) or pairs.ndim != 2 or pairs.shape[0] != 2:
+                    raise UserError(f"decoder {decoder!r}: with pairs [2, B], x is one batch of images")
+                t = self.tokens(x, encoder)
+                return {"pred": head(t[pairs[0]], t[pairs[1]])}
+            if not isinstance(x, (tuple, list)) or len(x) != 2:
+                raise UserError(f"decoder {decoder!r} is a pose decoder: it takes a pair of image batches (x1, x2) "
+                                f"or images with pairs")
+            x1, x2 = x
             t = self.tokens(torch.cat([x1, x2], dim=0), encoder)
             return {"pred": head(t[: len(x1)], t[len(x1):])}
+        if pairs is not None:
+            raise UserError(f"decoder {decoder!r} ({kind}) takes no pairs")
         if isinstance(x, (tuple, list)):
             raise UserError(f"decoder {decoder!r} ({kind}) takes one image batch, got a pair")
         if kind == "mae":
