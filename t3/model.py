@@ -270,6 +270,11 @@ class PoseDecoder(nn.Module):
         b, n, d = patches.shape
         g = math.isqrt(n)
         fmap = patches.transpose(1, 2).reshape(b, d, g, g)
+        if fmap.device.type == "cpu" and torch.is_autocast_enabled("cpu"):
+            # the convolutions in fp32 on a CPU: oneDNN's bf16 convolution backward on these 14x14 / 7x7 maps took
+            # 2.5 s per step at 2 threads with OMP_WAIT_POLICY=PASSIVE (0.13 s with ACTIVE), fp32 0.23 s either way
+            with torch.autocast("cpu", enabled=False):
+                return self.branch_fc(self.avgpool(self.conv_layers(fmap.float())))
         return self.branch_fc(self.avgpool(self.conv_layers(fmap)))
 
     def forward(self, tokens1: torch.Tensor, tokens2: torch.Tensor) -> torch.Tensor:
