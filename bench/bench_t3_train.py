@@ -13,7 +13,9 @@ figures: the bf16 model-only step with torch's fused attention kernel vs explici
 Attention), each with glibc's default allocator and with freed memory kept (t3/cpu.py); on a loaded machine
 compare at 1 thread (2-thread steps swing with the load: OpenMP threads wait for descheduled peers).
 Floors (issue 8, this 2-core machine, 2 threads): bf16 classification >= 50 img/s, MAE >= 15 img/s, pose >= 25
-pairs/s, trainer >= 95% of the model-only step, the loader faster than the step."""
+pairs/s, trainer >= 95% of the model-only step, the loader faster than the step. The OpenMP wait policy matters
+at 2 threads: PASSIVE (idle threads sleep at once; the polite setting on a shared machine) measured ~30% slower
+than ACTIVE or unset for the bf16 classification step, so the header prints it."""
 import argparse
 import contextlib
 import json
@@ -182,8 +184,8 @@ def main():
     tmp = Path(tempfile.mkdtemp(prefix="bench_t3_"))
     os.environ.setdefault("TACSIM_CACHE", str(tmp / "cache"))
     write_tiny_dataset(tmp, n=max(256, 4 * args.batch))
-    print(f"T3-tiny training, batch {args.batch}, {args.img}x{args.img}, {args.threads} torch threads; "
-          f"start: {load_average()}", file=sys.stderr)
+    print(f"T3-tiny training, batch {args.batch}, {args.img}x{args.img}, {args.threads} torch threads, "
+          f"OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', '(unset)')}; start: {load_average()}")
     if args.compare:
         compare_table(tmp, args)
         return

@@ -4,6 +4,7 @@ The data path, top to bottom: `fota` (a split's shards -> indexed sample bytes, 
 (a sample's json -> target; pose-pair targets) -> `batches` (SplitData, whole-batch dataset, the one loader)
 -> `setup` (a config's datasets with their normalisation: DataSetup) -> `augment` (crops, flips, jitter,
 model input) -> `tasks` (the task registry; the one batch -> inputs -> loss path) -> `model`.
-Around it: `config` (the YAML schema), `sampler` (which dataset each batch comes from), `train` (the trainer),
+Around it: `config` (the YAML schema), `sampler` (which dataset each batch comes from; pose pairs by roll), `train`
+(the trainer), `cpu` (CPU training: freed memory kept),
 `evaluate` (val metrics, MAE grids), `checkpoint` (our format and the released layout), `cli` + `cmd_*`.
 """
