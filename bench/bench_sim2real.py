@@ -10,7 +10,9 @@ real test half:
                     (a 2 mm sphere at random places, depths spanning the fitted calibration depths)
   tacsim+randomize  the same with `--randomize`
   real              the real training half only (imported into the FoTa layout by `import_presses` below)
-  mixed             one config, both datasets (tacsim and real training half)
+  mixed             one config, both datasets (tacsim+randomize and the real training half; the real entry takes
+                    the synthetic one's image and target normalisation, `norm_from`, so one decoder sees one
+                    mapping from image to millimetres)
 beside two baselines: the mean of the real training labels, and the centroid of the blurred difference image
 (real - no-contact frame) mapped through the camera.
 
@@ -25,6 +27,7 @@ json has x_mm, y_mm (and u_px, v_px, radius_px), so it sits beside tacsim datase
 import argparse
 import json
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -96,8 +99,8 @@ def run(cmd, log):
     return time.time() - t
 
 
-def t3_config(name, out, datasets, steps, img_size, batch):
-    return {"run": {"name": name, "out_dir": str(out / "runs" / name), "seed": 0},
+def t3_config(name, out, datasets, steps, img_size, batch, seed):
+    return {"run": {"name": name, "out_dir": str(out / "runs" / name), "seed": seed},
             "model": {"size": "tiny", "img_size": img_size},
             "data": {"root": str(out), "batch_size": batch, "workers": 0, "datasets": datasets},
             # x, y labels: no geometric augmentation; mild colour jitter only (the paper's hue 0.3 and
@@ -119,7 +122,9 @@ def main(argv=None):
     ap.add_argument("--workers", type=int, default=2, help="tacsim generate workers")
     ap.add_argument("--arms", nargs="+", default=["tacsim", "tacsim+randomize", "real", "mixed"])
     ap.add_argument("--out", default="out/sim2real")
-    ap.add_argument("--reuse", action="store_true", help="keep tacsim datasets a previous run finished in --out")
+    ap.add_argument("--reuse", action="store_true",
+                    help="keep the calibration and the tacsim datasets a previous run finished in --out")
+    ap.add_argument("--seed", type=int, default=0, help="training seed (the data stay those of seed 0)")
     args = ap.parse_args(argv)
     if args.quick:
         args.frames, args.steps = 240, 150
@@ -134,9 +139,17 @@ def main(argv=None):
     train, test = list(range(0, n, 2)), list(range(1, n, 2))
 
     # 1. calibrate on the real training half; a smaller copy of the spec renders the training frames faster
-    sensor, report = cal.calibrate(presses, base, BALL_MM, train)
-    spec_path, _, _ = cal.write_spec(sensor, presses, cal.base_spec_path(base), out / "spec" / "calibrated.yaml",
-                                     report, name=f"{args.sensor}cal", pool_idx=train)
+    spec_path = out / "spec" / "calibrated.yaml"
+    if args.reuse and spec_path.with_suffix(".calib.npz").is_file():  # the fit is deterministic: keep it
+        from tacsim.sensors import load_sensor
+
+        sensor = load_sensor(str(spec_path))
+        with np.load(spec_path.with_suffix(".calib.npz")) as data:
+            report = json.loads(str(data["meta"]))
+    else:
+        sensor, report = cal.calibrate(presses, base, BALL_MM, train)
+        cal.write_spec(sensor, presses, cal.base_spec_path(base), spec_path, report, name=f"{args.sensor}cal",
+                       pool_idx=train)
     spec = yaml.safe_load(spec_path.read_text())
     spec["camera"]["resolution"] = [120, 160]
     spec["mechanics"]["dx_mm"] = 0.118
@@ -156,7 +169,7 @@ def main(argv=None):
     # 3. tacsim datasets (the calibrated spec; with and without --randomize)
     sim = {}
     for arm, extra in (("tacsim", []), ("tacsim+randomize", ["--randomize"])):
-        if arm not in args.arms and not ("mixed" in args.arms and arm == "tacsim"):
+        if arm not in args.arms and not ("mixed" in args.arms and arm == "tacsim+randomize"):
             continue
         root = out / ("sim_rand" if extra else "sim")
         done = (root / f"cnc_{spec['name']}" / "metadata.json").is_file()
@@ -171,11 +184,14 @@ def main(argv=None):
     # 4. train each arm, evaluate on the real test half (named like the training dataset whose normalisation
     #    the model learnt)
     arms = {"tacsim": [sim.get("tacsim")], "tacsim+randomize": [sim.get("tacsim+randomize")],
-            "real": [dict(real_ds, name="real")], "mixed": [sim.get("tacsim"), dict(real_ds, name="real")]}
+            "real": [dict(real_ds, name="real")],
+            # the randomised synthetic set (the better one) with the real frames, normalised alike (norm_from)
+            "mixed": [sim.get("tacsim+randomize"), dict(real_ds, name="real", norm_from="tacsim+randomize")]}
     results = {}
     for arm in args.arms:
-        cfg = t3_config(f"{arm.replace('+', '_')}_{args.steps}steps", out, arms[arm], args.steps, args.img_size,
-                        args.batch)
+        cfg = t3_config(f"{arm.replace('+', '_')}_{args.steps}steps_seed{args.seed}", out, arms[arm], args.steps,
+                        args.img_size, args.batch, args.seed)
+        shutil.rmtree(cfg["run"]["out_dir"], ignore_errors=True)  # this bench's own earlier run of the arm
         path = out / f"{arm.replace('+', '_')}.yaml"
         path.write_text(yaml.safe_dump(cfg, sort_keys=False))
         secs = run([sys.executable, "-m", "tacsim.t3.cli", "finetune", "--config", str(path)], out / f"{arm}.log")
@@ -196,7 +212,7 @@ def main(argv=None):
     mean_rmse = rmse(np.broadcast_to(xy[train].mean(axis=0), xy[test].shape), xy[test])
     cent_rmse = rmse(centroid_baseline(presses, sensor, test), xy[test])
     print(f"\nreal {args.sensor} test half: {len(test)} presses; {args.frames} tacsim frames per synthetic set, "
-          f"{args.steps} steps, T3-tiny {args.img_size}x{args.img_size}; total {time.time() - t0:.0f} s")
+          f"{args.steps} steps, training seed {args.seed}, T3-tiny {args.img_size}x{args.img_size}; total {time.time() - t0:.0f} s")
     print("| trained on | contact-location RMSE on real test (mm) | training time (s) |")
     print("|---|---|---|")
     for arm, (v, _, secs) in results.items():

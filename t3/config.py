@@ -73,6 +73,8 @@ class DatasetEntry(Schema):
     train_limit: Optional[int] = Field(None, ge=2, description="train on a seeded subset of this many samples")
     val_split: str = "val"
     image_stats: Optional[ImageStats] = None
+    norm_from: Optional[str] = Field(None, description="name of an earlier dataset entry of the same task whose "
+                                     "image and target normalisation this one uses")
     augment: Optional[dict] = None
 
 
@@ -197,6 +199,7 @@ class DatasetSpec:
     where: str             # dotted path for messages
     train_limit: int | None = None   # train on a seeded random subset of this many samples
     pairing: str | None = None       # pose tasks: "roll" | "random" (None for other tasks)
+    norm_from: str | None = None     # an earlier dataset of the same task whose normalisation this one uses
 
 
 @dataclass
@@ -331,6 +334,11 @@ def validate(raw: dict, command: str | None = None, source: str = "<dict>") -> C
             fail(f"{where}.pairing", f"only for pose tasks (task {task!r} is {dec['type']})")
         pairing = (e["pairing"] or "roll") if dec["type"] == "pose" else None
         stats = e["image_stats"]
+        if e["norm_from"] is not None and (e["norm_from"], task) not in names:
+            fail(f"{where}.norm_from", f"{e['norm_from']!r} is not an earlier dataset of task {task!r}; allowed: "
+                 f"{', '.join(repr(n) for n, t_ in names if t_ == task) or '(none)'}")
+        if e["norm_from"] is not None and stats is not None:
+            fail(f"{where}.norm_from", "give image_stats or norm_from, not both")
         aug = dict(cfg["augment"])
         if e["augment"] is not None:  # this dataset's overrides of the global augment section
             aug = check(Augment, {**aug, **e["augment"]}, f"{source}: {where}.augment").model_dump()
@@ -352,7 +360,7 @@ def validate(raw: dict, command: str | None = None, source: str = "<dict>") -> C
             names[key] = where
             datasets.append(DatasetSpec(name, folder, sensor, encoder, task, dec, label, e["weight"],
                                         e["pair_within"], e["train_split"], e["val_split"], stats, aug, where,
-                                        e["train_limit"], pairing))
+                                        e["train_limit"], pairing, e["norm_from"]))
 
     # --- phase rules ---
     if t["phase"] == "mae":

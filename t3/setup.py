@@ -42,7 +42,10 @@ class DataSetup:
             if ref is None:
                 raise UserError(f"{ds.where}.folder: {ds.path} has no {ds.val_split}/ split to evaluate")
             ref.check_labels(ds.decoder.get("out"))
-            if ds.image_stats is not None:
+            if ds.norm_from is not None:  # one sensor's data from two sources, normalised alike
+                ref_norm = self.image_norm[ds.norm_from]
+                mean, std, src = ref_norm["mean"], ref_norm["std"], f"dataset {ds.norm_from}"
+            elif ds.image_stats is not None:
                 mean, std, src = ds.image_stats["mean"], ds.image_stats["std"], "config"
             elif ds.name in known_images:
                 mean, std, src = known_images[ds.name]["mean"], known_images[ds.name]["std"], "checkpoint"
@@ -86,6 +89,8 @@ class DataSetup:
         encoder first). Its length must be the decoder's output size."""
         out = ds.decoder["out"]
         t = known.get((ds.name, ds.task))
+        if t is None and ds.norm_from is not None:
+            t = {**self.targets[(ds.norm_from, ds.task)], "from": f"dataset {ds.norm_from}"}
         if t is not None and len(t["mean"]) != out:
             raise UserError(f"checkpoint meta targets[{ds.name!r}][{ds.task!r}]: {len(t['mean'])} values, but "
                             f"decoder {ds.task!r} has {out} outputs")

@@ -134,10 +134,12 @@ def test_ctrl_c_with_workers_is_one_line_and_exit_130(small_spec, tmp_path):
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
                             start_new_session=True)
     children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children")
-    deadline = time.time() + 240  # until both workers exist (they may still be importing: the hardest moment)
-    while time.time() < deadline and proc.poll() is None and len(children.read_text().split()) < 2:
+    # generate caps --workers at the cores it may use; with one (`taskset -c 0`) it runs in-process: wait a little
+    workers = 2 if len(os.sched_getaffinity(0)) >= 2 else 0
+    deadline = time.time() + 240  # until the workers exist (they may still be importing: the hardest moment)
+    while time.time() < deadline and proc.poll() is None and len(children.read_text().split()) < workers:
         time.sleep(0.1)
-    time.sleep(1.0)
+    time.sleep(1.0 if workers else 8.0)
     os.killpg(proc.pid, signal.SIGINT)  # what a terminal's Ctrl-C does: the whole process group
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err

@@ -209,6 +209,28 @@ def test_target_norm_is_per_dataset_and_task(root, tmp_path):
     assert again["force_reg"]["rmse"] == pytest.approx(rows["force_reg"]["rmse"], rel=1e-5)
 
 
+def test_norm_from_shares_one_normalisation(root, tmp_path):
+    """norm_from: a second dataset of the same task uses the first one's image and target normalisation (one
+    decoder, one mapping), not its own; a name that is not an earlier dataset of the task is refused."""
+    from tacsim.errors import UserError
+    from tacsim.t3.setup import DataSetup
+
+    entries = [{"folder": "gantry_svelte", "name": "sim", "sensor": "svelte", "task": "force_reg", "label": "force"},
+               {"folder": "gantry_mini", "name": "other", "sensor": "svelte", "task": "force_reg", "label": "force"}]
+    raw = config(root, tmp_path / "n", entries, phase="finetune")
+    raw["model"]["decoders"] = {"force_reg": {"type": "reg", "out": 1}}
+    own = DataSetup(validate(raw), log=lambda m: None)
+    assert own.targets[("other", "force_reg")]["mean"] != own.targets[("sim", "force_reg")]["mean"]
+    raw["data"]["datasets"][1]["norm_from"] = "sim"
+    shared = DataSetup(validate(raw), log=lambda m: None)
+    assert shared.targets[("other", "force_reg")]["mean"] == own.targets[("sim", "force_reg")]["mean"]
+    assert shared.targets[("other", "force_reg")]["std"] == own.targets[("sim", "force_reg")]["std"]
+    assert shared.image_norm["other"]["mean"] == own.image_norm["sim"]["mean"] != own.image_norm["other"]["mean"]
+    raw["data"]["datasets"][1]["norm_from"] = "nosuch"
+    with pytest.raises(UserError, match=r"datasets\[1\]\.norm_from.*'nosuch' is not an earlier dataset"):
+        validate(raw)
+
+
 def test_multi_output_regression_label(root, tmp_path, capsys):
     """label {keys: [x_mm, y_mm], kind: reg}: a 2-output regressor (decoder inferred), RMSE in mm per key."""
     raw = config(root, tmp_path / "loc", [{"folder": "gantry_svelte", "sensor": "svelte", "task": "contact_xy",
