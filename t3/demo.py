@@ -106,7 +106,9 @@ def run_demo(data_root, out_dir, minutes_budget: float = 11.0, img_size: int = 6
     probe_dir = out / "timing"
     t_mae = _time_step(_base(probe_dir, "mae", data_root, mae_sets[:1], "mae", 10, img_size, batch_size, 1e-3, 0,
                              threads))
-    ft_batch = max(8, batch_size // 2)  # a pose sample is two images: half the batch, twice the steps
+    # half the batch, twice the steps: chosen when a pose pair cost two images (roll pairing now costs one);
+    # the demo's step budgets were measured with it
+    ft_batch = max(8, batch_size // 2)
     t_cls = _time_step(_base(probe_dir, "cls", data_root, cls_set, "finetune", 10, img_size, ft_batch, 1e-3, 0,
                              threads))
     budget_s = 60 * minutes_budget - (time.time() - t_start)

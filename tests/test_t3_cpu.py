@@ -1,38 +1,39 @@
 """t3/cpu.py: with keep_freed_memory() a freed large block stays in the process (no fresh page faults next
-step); with glibc's defaults it goes back to the kernel."""
+step); with glibc's defaults it goes back to the kernel. Measured in a fresh interpreter: the heap of a test
+process that already trained models may hold free memory a new block reuses, which would hide the effect."""
+import json
+import subprocess
 import sys
 
 import pytest
-import torch
 
+PROBE = r"""
+import json, torch
 from tacsim.t3.cpu import freed_memory_kept, keep_freed_memory
 
-
-def rss_mb() -> float:
+def rss_mb():
     with open("/proc/self/status") as f:
         for line in f:
             if line.startswith("VmRSS:"):
                 return int(line.split()[1]) / 1024
-    raise AssertionError("no VmRSS")
 
-
-def touch_and_free(mb: int = 96) -> float:
-    """RSS growth that remains after a touched, freed tensor of `mb` MiB."""
+def touch_and_free(mb=96):
     before = rss_mb()
     x = torch.ones(mb * 2**18)   # float32: mb MiB, every page written
     del x
     return rss_mb() - before
 
+out = {"off_ok": keep_freed_memory(False), "off_kept": freed_memory_kept(), "off": touch_and_free()}
+out.update(on_ok=keep_freed_memory(True), on_kept=freed_memory_kept(), on=touch_and_free(), again=touch_and_free())
+print(json.dumps(out))
+"""
+
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc mallopt")
 def test_freed_blocks_stay_only_when_kept():
-    try:
-        assert keep_freed_memory(False)
-        assert not freed_memory_kept()
-        assert touch_and_free() < 16          # unmapped on free
-        assert keep_freed_memory(True) and freed_memory_kept()
-        kept = touch_and_free()
-        assert kept > 64                      # still mapped: the next step reuses it without page faults
-        assert touch_and_free() < 16          # ...and it is reused, not grown again
-    finally:
-        keep_freed_memory(False)
+    r = subprocess.run([sys.executable, "-c", PROBE], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    m = json.loads(r.stdout.strip().splitlines()[-1])
+    assert m["off_ok"] and not m["off_kept"] and m["off"] < 16   # unmapped on free
+    assert m["on_ok"] and m["on_kept"] and m["on"] > 64         # still mapped: the next step reuses it
+    assert m["again"] < 16                                      # ...and it is reused, not grown again
