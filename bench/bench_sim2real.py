@@ -12,7 +12,7 @@ real test half:
   real              the real training half only (imported into the FoTa layout by `import_presses` below)
   mixed             one config, both datasets (tacsim+randomize and the real training half; the real entry takes
                     the synthetic one's image and target normalisation, `norm_from`, so one decoder sees one
-                    mapping from image to millimetres)
+                    mapping from image to millimetres; half the batches from each, --weighting equal)
 beside two baselines: the mean of the real training labels, and the centroid of the blurred difference image
 (real - no-contact frame) mapped through the camera.
 
@@ -125,6 +125,9 @@ def main(argv=None):
     ap.add_argument("--reuse", action="store_true",
                     help="keep the calibration and the tacsim datasets a previous run finished in --out")
     ap.add_argument("--seed", type=int, default=0, help="training seed (the data stay those of seed 0)")
+    ap.add_argument("--weighting", choices=["sqrt", "equal"], default="equal",
+                    help="how often a batch comes from each dataset of the mixed arm (t3's data.weighting; with "
+                         "the paper's sqrt the 24 real presses get 14%% of the batches)")
     args = ap.parse_args(argv)
     if args.quick:
         args.frames, args.steps = 240, 150
@@ -191,6 +194,7 @@ def main(argv=None):
     for arm in args.arms:
         cfg = t3_config(f"{arm.replace('+', '_')}_{args.steps}steps_seed{args.seed}", out, arms[arm], args.steps,
                         args.img_size, args.batch, args.seed)
+        cfg["data"]["weighting"] = args.weighting
         shutil.rmtree(cfg["run"]["out_dir"], ignore_errors=True)  # this bench's own earlier run of the arm
         path = out / f"{arm.replace('+', '_')}.yaml"
         path.write_text(yaml.safe_dump(cfg, sort_keys=False))

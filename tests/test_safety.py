@@ -128,16 +128,28 @@ def test_out_that_is_a_file_is_one_line(tmp_path, capsys):
 
 def test_ctrl_c_with_workers_is_one_line_and_exit_130(small_spec, tmp_path):
     path = small_spec
-    cmd = [sys.executable, "-m", "tacsim", "generate", "--sensor", str(path), "-n", "2000", "--workers", "2",
+    cmd = [sys.executable, "-m", "tacsim", "generate", "--sensor", str(path), "-n", "20000", "--workers", "2",
            "--out", str(tmp_path / "out")]
     env = dict(os.environ, OMP_NUM_THREADS="1")
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
                             start_new_session=True)
-    children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children")
+
+    def children():
+        """Processes whose parent is generate (any of its threads may have started them)."""
+        out = []
+        for stat in Path("/proc").glob("[0-9]*/stat"):
+            try:
+                fields = stat.read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == proc.pid:
+                out.append(stat.parent.name)
+        return out
+
     # generate caps --workers at the cores it may use; with one (`taskset -c 0`) it runs in-process: wait a little
     workers = 2 if len(os.sched_getaffinity(0)) >= 2 else 0
     deadline = time.time() + 240  # until the workers exist (they may still be importing: the hardest moment)
-    while time.time() < deadline and proc.poll() is None and len(children.read_text().split()) < workers:
+    while time.time() < deadline and proc.poll() is None and len(children()) < workers:
         time.sleep(0.1)
     time.sleep(1.0 if workers else 8.0)
     os.killpg(proc.pid, signal.SIGINT)  # what a terminal's Ctrl-C does: the whole process group
