@@ -1,11 +1,13 @@
 """Issue 10, safety: private Franka URDF (11), names that become paths (12), no writing through links (13), one
 run per dataset folder (14), --workers capped (15), one line for OS errors (16), Ctrl-C with workers (19)."""
 import os
+import re
 import signal
 import stat
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -133,27 +135,23 @@ def test_ctrl_c_with_workers_is_one_line_and_exit_130(small_spec, tmp_path):
     env = dict(os.environ, OMP_NUM_THREADS="1")
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
                             start_new_session=True)
+    # Ctrl-C once the workers have finished a chunk (so they are surely running): its progress line says so
+    lines, started = [], threading.Event()
 
-    def children():
-        """Processes whose parent is generate (any of its threads may have started them)."""
-        out = []
-        for stat in Path("/proc").glob("[0-9]*/stat"):
-            try:
-                fields = stat.read_text().rsplit(")", 1)[1].split()
-            except OSError:
-                continue
-            if int(fields[1]) == proc.pid:
-                out.append(stat.parent.name)
-        return out
+    def read_stderr():
+        for line in proc.stderr:
+            lines.append(line)
+            if re.search(r"\b[1-9]\d*/\d+ chunk", line):
+                started.set()
 
-    # generate caps --workers at the cores it may use; with one (`taskset -c 0`) it runs in-process: wait a little
-    workers = 2 if len(os.sched_getaffinity(0)) >= 2 else 0
-    deadline = time.time() + 240  # until the workers exist (they may still be importing: the hardest moment)
-    while time.time() < deadline and proc.poll() is None and len(children()) < workers:
-        time.sleep(0.1)
-    time.sleep(1.0 if workers else 8.0)
+    reader = threading.Thread(target=read_stderr, daemon=True)
+    reader.start()
+    assert started.wait(240), "".join(lines)
+    time.sleep(0.5)
     os.killpg(proc.pid, signal.SIGINT)  # what a terminal's Ctrl-C does: the whole process group
-    out, err = proc.communicate(timeout=120)
+    proc.wait(timeout=120)
+    reader.join(timeout=30)
+    err = "".join(lines)
     assert proc.returncode == 130, err
     assert "Traceback" not in err and "KeyboardInterrupt" not in err
     assert err.strip().splitlines()[-1].startswith("interrupted")
