@@ -133,8 +133,10 @@ def test_ctrl_c_with_workers_is_one_line_and_exit_130(small_spec, tmp_path):
     cmd = [sys.executable, "-m", "tacsim", "generate", "--sensor", str(path), "-n", "20000", "--workers", "2",
            "--out", str(tmp_path / "out")]
     env = dict(os.environ, OMP_NUM_THREADS="1")
+    # the child gets SIGINT's default action, as from a terminal: an ignored SIGINT is inherited through exec, and
+    # a test run may have left it ignored in this process (Python then never raises KeyboardInterrupt)
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
-                            start_new_session=True)
+                            start_new_session=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     # Ctrl-C once the workers have finished a chunk (so they are surely running): its progress line says so
     lines, started = [], threading.Event()
 
