@@ -216,7 +216,8 @@ def main(argv=None):
     mean_rmse = rmse(np.broadcast_to(xy[train].mean(axis=0), xy[test].shape), xy[test])
     cent_rmse = rmse(centroid_baseline(presses, sensor, test), xy[test])
     print(f"\nreal {args.sensor} test half: {len(test)} presses; {args.frames} tacsim frames per synthetic set, "
-          f"{args.steps} steps, training seed {args.seed}, T3-tiny {args.img_size}x{args.img_size}; total {time.time() - t0:.0f} s")
+          f"{args.steps} steps, training seed {args.seed}, T3-tiny {args.img_size}x{args.img_size}; "
+          f"total {time.time() - t0:.0f} s")
     print("| trained on | contact-location RMSE on real test (mm) | training time (s) |")
     print("|---|---|---|")
     for arm, (v, _, secs) in results.items():

@@ -7,8 +7,8 @@ global depth scale); the camera sees the deformed membrane normal n at every pix
 (`optics.LearnedShading`: a polynomial in the normal's x, y components times a polynomial in the image position)
 is then a ridge least-squares fit of  real - frame  against  F(n_deformed) - F(n_undeformed)  plus the in-gel
 shadow features of the displacement (sensors/shadows.py: the light a dent blocks) over the pixels near the
-contacts and their shadow tails. The depth scale is chosen among a few candidates by the residual on the same presses, so press
-depth and shading are fitted together; the gel's curvature enters through n_undeformed (the base spec's gel
+contacts and their shadow tails. The depth scale is chosen among a few candidates by the residual on the same
+presses, so press depth and shading are fitted together; the gel's curvature enters through n_undeformed (the base spec's gel
 shape). Output: a spec (the base spec with the learned model, the real frame as background, the press frames with
 their contacts blended out as its `randomize.background_pool`) and a calibration file beside it, usable as
 `--sensor PATH` everywhere.
@@ -260,18 +260,17 @@ def background_estimate(presses, idx, clear=BACKGROUND_CLEAR):
     return (total / count[..., None]).astype(np.float32)
 
 
-def background_pool(presses, idx, clear=BACKGROUND_CLEAR):
-    """Each press frame of `idx` with its contact (within `clear` contact radii, feathered) replaced by the
-    background estimate: real no-contact-like frames that keep what changes from frame to frame on a real
-    sensor (illumination drift, the gel settling), for `--randomize` to draw from."""
+def background_pool(presses, idx, background, clear=BACKGROUND_CLEAR):
+    """Each press frame of `idx` with its contact (within `clear` contact radii, feathered) replaced by
+    `background` (the estimate the fit used): real no-contact-like frames that keep what changes from frame to
+    frame on a real sensor (illumination drift, the gel settling), for `--randomize` to draw from."""
     import cv2
 
-    mean = background_estimate(presses, idx, clear)
     out = []
     for k in idx:
         keep = (~disk(presses.frame.shape[:2], presses.centres[k], clear * presses.radii[k])).astype(np.float32)
         keep = cv2.GaussianBlur(keep, (0, 0), 0.5 * presses.radii[k])[..., None] * keep[..., None]
-        out.append(keep * presses.images[k] + (1 - keep) * mean)
+        out.append(keep * presses.images[k] + (1 - keep) * background)
     return out
 
 
@@ -362,12 +361,13 @@ def write_spec(sensor, presses, base_path, out_path, report, name=None, pool_idx
     spec["optics"]["calibration"] = calib.name
     spec["optics"]["vignetting"] = 0.0  # the real frame and the learned model hold it
     optics_mod.save_learned(calib, sensor.optics.learned, report)
-    _write_png(bg, sensor._frame.cpu().numpy())  # the background estimate the fit used
+    background = sensor._frame.cpu().numpy()  # the background estimate the fit used
+    _write_png(bg, background)
     if pool_idx:
         folder = Path(f"{stem}.backgrounds")
         folder.mkdir(exist_ok=True)
         names = []
-        for k, frame in zip(pool_idx, background_pool(presses, pool_idx)):
+        for k, frame in zip(pool_idx, background_pool(presses, pool_idx, background)):
             names.append(f"{folder.name}/press_{k:03d}.png")
             _write_png(out.parent / names[-1], frame)
         spec["randomize"] = dict(spec.get("randomize") or {}, background_pool=names)

@@ -22,6 +22,7 @@ import numpy as np
 import taichi as ti
 
 from tacsim.io import decode_jpeg, encode_jpeg
+from tacsim.sensors import shadows
 
 # Channels of the packed surface field [ny, nx, 7] and of the per-pixel view map [H, W, 8].
 N_SURF = 7      # normal x, y, z (out of the gel), uz, ux, uy, deformed height
@@ -191,8 +192,6 @@ class LearnedShading:
     shadow: np.ndarray = None   # [shadows.N_FEATURES, 3] grey levels per mm of displacement (None: zeros)
 
     def __post_init__(self):
-        from tacsim.sensors import shadows
-
         if self.shadow is None:
             self.shadow = np.zeros((shadows.N_FEATURES, 3))
 
@@ -210,8 +209,6 @@ def load_learned(path):
     """The LearnedShading of a calibration file (`tacsim calibrate`); a bad file is a UserError naming it."""
     from tacsim.errors import UserError
 
-    from tacsim.sensors import shadows
-
     try:
         with np.load(path, allow_pickle=False) as data:
             coef = np.asarray(data["coef"], dtype=np.float64)
@@ -221,7 +218,7 @@ def load_learned(path):
             shadow_terms = data["shadow_terms"].tolist() if "shadow_terms" in data else None
     except (OSError, ValueError, KeyError) as e:
         raise UserError(f"{path}: not a tacsim calibration file ({e})") from None
-    if shadow is not None and (shadow_terms != [shadows.DIRECTIONS, *shadows.LENGTHS_MM]
+    if shadow is not None and (shadow_terms != shadows.TERMS
                                or shadow.shape != (shadows.N_FEATURES, 3) or not np.isfinite(shadow).all()):
         raise UserError(f"{path}: its shadow term ({shadow_terms}, {shadow.shape}) differs from this tacsim's "
                         f"({shadows.DIRECTIONS} directions, lengths {shadows.LENGTHS_MM} mm); rerun tacsim calibrate")
@@ -237,10 +234,8 @@ def save_learned(path, learned, meta):
     """Write a calibration file: coefficients, the polynomial terms, and `meta` (JSON text) about the fit."""
     import json
 
-    from tacsim.sensors import shadows
-
     np.savez(path, coef=learned.coef, normal_terms=np.array(NORMAL_TERMS), position_terms=np.array(POSITION_TERMS),
-             shadow_coef=learned.shadow, shadow_terms=np.array([shadows.DIRECTIONS, *shadows.LENGTHS_MM]),
+             shadow_coef=learned.shadow, shadow_terms=np.array(shadows.TERMS),
              meta=np.array(json.dumps(meta)))
 
 

@@ -22,6 +22,7 @@ DIRECTIONS = 8                 # in-plane directions, every 45 degrees
 LENGTHS_MM = (0.4, 1.2)        # fall-off lengths of the blocked light
 REACH = 4.0                    # kernels end at REACH fall-off lengths (exp(-4) = 2% left)
 N_FEATURES = DIRECTIONS * len(LENGTHS_MM)
+TERMS = [DIRECTIONS, *LENGTHS_MM]  # what a calibration file records of this layout
 
 
 def _line_kernel(dx, angle, length, radius):
