@@ -48,10 +48,9 @@ scales:
     size_pretrained: false        # ... from scratch only (an MAE of the other size too when true)
     resolution_probe: [64, 96]    # cls_cnc from scratch at these input sizes (is it learnable?)
     workers: 1
+    background: median            # data.background of every run (none = the paper's raw input)
   default:
-    # sized from the README's idle-machine step rates (T3-tiny, bf16, scaled from 224 to 96 px): about 10 min of
-    # data, 10 min of pre-training, 28 min for the 27 main fine-tunes, ~40 min for the rest; an estimate, not
-    # yet measured end to end (the shared dev machine was 5x loaded)
+    # measured end to end on the idle 2-core machine (2026-12-17): 69 min (4 min of data, 49 t3 runs)
     gantry_frames: 1500
     franka_frames: 300
     img_size: 96
@@ -59,10 +58,10 @@ scales:
     batch_size: 32
     lr: 1.0e-3
     mae_steps: 500
-    multitask_steps: 400
-    finetune_steps: 150
+    multitask_steps: 1200          # 400 left cls_cnc at chance in phase II (67 steps per dataset; measured)
+    finetune_steps: 200
     seeds: [0, 1, 2]
-    side_seeds: 2
+    side_seeds: 1
     label_counts: [100, 500]
     mask_sweep: [0.25, 0.5, 0.8, 0.9]
     sweep_mae_steps: 150
@@ -71,6 +70,7 @@ scales:
     size_pretrained: false
     resolution_probe: [64, 96, 128]
     workers: 1
+    background: median
   gpu:
     gantry_frames: 10000
     franka_frames: 2000
@@ -91,3 +91,4 @@ scales:
     size_pretrained: true
     resolution_probe: [112, 224]
     workers: 6
+    background: median

@@ -29,7 +29,9 @@ def mean_std(rows) -> str:
         return "-"
     pct = metric_of(rows[0])[2]
     m = statistics.mean(v)
-    sd = statistics.stdev(v) if len(v) > 1 else 0.0
+    if len(v) == 1:    # one seed: no spread to show
+        return f"{100 * m:.1f}%" if pct else f"{m:.2f}"
+    sd = statistics.stdev(v)
     return f"{100 * m:.1f} ± {100 * sd:.1f}%" if pct else f"{m:.2f} ± {sd:.2f}"
 
 
@@ -106,7 +108,7 @@ def write_report(ex, parts: dict):
     arms = ["scratch", "mae", "mae_mt"]
     L = []
     L.append(f"# T3 on tacsim data: the paper's experiments — scale `{ex.scale}`\n")
-    missing = [k for k in ("main", "resolution", "labels", "mask", "zero_shot", "sizes", "attention") if k not in parts]
+    missing = [k for k in ("main", "resolution", "background", "labels", "mask", "zero_shot", "sizes", "attention") if k not in parts]
     if missing:
         L.append(f"**Partial report**: not run yet: {', '.join(missing)} (the run was interrupted or is in progress).\n")
     if ex.scale == "quick":
@@ -127,7 +129,9 @@ def write_report(ex, parts: dict):
              f"side on {d['franka']['sensor']} ({', '.join(d['franka']['tools'])}); 80/20 train/val by sequence")
     L.append(f"- model T3-{s['size']} at {s['img_size']}×{s['img_size']} px, batch {s['batch_size']}, AdamW lr "
              f"{s['lr']}, bf16; MAE {s['mae_steps']} steps (mask 0.8), multi-task {s['multitask_steps']} steps, "
-             f"fine-tuning {s['finetune_steps']} steps; seeds {s['seeds']}; evaluation on the whole val split")
+             f"fine-tuning {s['finetune_steps']} steps; seeds {s['seeds']}; evaluation on the whole val split; "
+             f"input background: {s['background']} (median: each dataset's median frame subtracted, "
+             f"`data.background`)")
     L.append(f"- every run's config: `{ex.out}/configs/<run>.yaml` (rerun one with `t3 finetune --config ...`)\n")
 
     # main table
@@ -166,7 +170,18 @@ def write_report(ex, parts: dict):
         L.append("| input px | top-1 | train loss (last 5 logged) | wall s |")
         L.append("|---|---|---|---|")
         for img, rows in sorted(res.items()):
-            L.append(f"| {img} | {100 * rows[0]['top1']:.1f}% | {_last_loss(ex, img, pairs[0])} | {_wall(ex, img, pairs[0])} |")
+            run = _run_name(ex, img, pairs[0])
+            L.append(f"| {img} | {100 * rows[0]['top1']:.1f}% | {_last_loss(ex, run)} | {_wall(ex, run)} |")
+        L.append("")
+
+    if parts.get("background"):
+        L.append("## What subtracting the background frame does\n")
+        L.append(f"`cls_cnc` on {pairs[0]} from scratch, seed 0, {s['finetune_steps']} steps, "
+                 f"{s['img_size']} px, with and without `data.background: median`:\n")
+        L.append("| data.background | top-1 | train loss (last 5 logged) | wall s |")
+        L.append("|---|---|---|---|")
+        for mode, (run, rows) in parts["background"].items():
+            L.append(f"| {mode} | {100 * rows[0]['top1']:.1f}% | {_last_loss(ex, run)} | {_wall(ex, run)} |")
         L.append("")
 
     # label counts
@@ -230,8 +245,11 @@ def write_report(ex, parts: dict):
     # attention
     if "attention" in parts:
         L.append("## Attention maps (`t3 attention`, multi-task checkpoint)\n")
-        L.append("Each panel: the val image | attention rollout through the sensor's encoder | through encoder + "
-                 "trunk (red = most attended; normalised per image).\n")
+        L.append("Each panel: the val image as the model sees it"
+                 + (" (its background frame subtracted: grey = no change, the colours are the print)"
+                    if s["background"] != "none" else "")
+                 + " | attention rollout through the sensor's encoder | through encoder + trunk (red = most "
+                 "attended; normalised per image).\n")
         for png in parts["attention"]:
             L.append(f"![{png.stem}]({rel(png)})")
         L.append("")
@@ -265,15 +283,15 @@ def _run_name(ex, img: int, pair: str) -> str:
     return f"ft_{pair}_scratch_s0" if img == ex.s["img_size"] else f"res_{pair}_{img}px"
 
 
-def _last_loss(ex, img: int, pair: str) -> str:
+def _last_loss(ex, run: str) -> str:
     import csv
 
-    path = ex.out / "runs" / _run_name(ex, img, pair) / "metrics.csv"
+    path = ex.out / "runs" / run / "metrics.csv"
     with open(path, newline="") as f:
         v = [float(r["value"]) for r in csv.DictReader(f) if r["split"] == "train" and r["metric"] == "loss"
              and not r["dataset"]]
     return f"{statistics.mean(v[-5:]):.3f}" if v else "-"
 
 
-def _wall(ex, img: int, pair: str) -> str:
-    return f"{ex.results[_run_name(ex, img, pair)]['wall_s']:.0f}"
+def _wall(ex, run: str) -> str:
+    return f"{ex.results[run]['wall_s']:.0f}"

@@ -9,7 +9,8 @@
    seed; label-count curves; the masking sweep (MAE at each ratio, then the same fine-tune); tiny vs small;
 4. zero-shot transfer with `t3 eval` (the left-out sensor through a pre-trained encoder, model.sensor_map)
    against the dataset mean and few-shot fine-tuning; attention maps with `t3 attention`;
-5. experiments/REPORT.md with the tables and PNG plots (experiments/figures/).
+5. experiments/REPORT.md with the tables and PNG plots (experiments/figures/); the quick and GPU scales write
+   REPORT_quick.md / REPORT_gpu.md (figures in REPORT_quick_figures/, REPORT_gpu_figures/).
 Every run's config is written to OUT/configs/<run>.yaml (rerun one by hand with `t3 finetune --config ...`);
 a run whose eval.json exists is not run again, so an interrupted `make experiments` continues where it stopped.
 """
@@ -43,7 +44,7 @@ class Experiments:
         self.plan, self.scale, self.s = plan, scale, plan["scales"][scale]
         self.out, self.report_path = out, report
         self.data = out / "data"
-        self.figures = report.parent / "figures"
+        self.figures = report.parent / ("figures" if report.name == "REPORT.md" else f"{report.stem}_figures")
         self.timings: dict[str, float] = {}
         self.results: dict[str, dict] = {}
 
@@ -72,13 +73,15 @@ class Experiments:
     # -- configs and runs ------------------------------------------------------------------------------------
     def config(self, name: str, datasets: list, phase: str, steps: int, seed: int = 0, init: str | None = None,
                size: str | None = None, mask_ratio: float = 0.8, sensor_map: dict | None = None,
-               init_parts: list | None = None) -> Path:
+               init_parts: list | None = None, background: str | None = None) -> Path:
         s = self.s
         raw = {"run": {"name": name, "out_dir": str(self.out / "runs" / name), "seed": seed},
                "model": {"size": size or s["size"], "img_size": s["img_size"], "init": init,
                          "sensor_map": sensor_map or {}},
+               # every tacsim frame is the same illumination pattern plus a print that moves pixels by ~0.1 std:
+               # with the median frame subtracted the ViT leaves chance on cls_cnc (experiments/REPORT.md)
                "data": {"root": str(self.data), "datasets": datasets, "batch_size": s["batch_size"],
-                        "workers": s["workers"]},
+                        "workers": s["workers"], "background": background or s["background"]},
                # every probe print stays in view (no crops; pose never has them) and colour is kept: tacsim's
                # images code the surface normal in colour, and the paper's hue jitter (0.3) scrambles it (the
                # demo's pose head stayed at the baseline with it; measured)
@@ -157,11 +160,11 @@ class Experiments:
         return p1, p2
 
     def finetune(self, name: str, pair: dict, seed: int, init: str | None, size: str | None = None,
-                 limit: int | None = None, sensor_map: dict | None = None) -> dict:
+                 limit: int | None = None, sensor_map: dict | None = None, background: str | None = None) -> dict:
         extra = {"train_limit": limit} if limit else {}
         cfg = self.config(name, [self.dataset(pair, **extra)], "finetune", self.s["finetune_steps"], seed=seed,
                           init=init, size=size, sensor_map=sensor_map,
-                          init_parts=["encoders", "trunk", "decoders"] if init else None)
+                          init_parts=["encoders", "trunk", "decoders"] if init else None, background=background)
         return self.run("finetune", name, cfg)[0]
 
     def main_arms(self, p1: str, p2: str):
@@ -224,6 +227,15 @@ class Experiments:
                 self.s["img_size"] = main
         return out
 
+    def background(self):
+        """cls_cnc from scratch with and without the background frame subtracted (the main arm's seed-0 run is
+        the one with it). -> {mode: (run name, eval rows)}."""
+        pair, mode = self.plan["held_out"][0], self.s["background"]
+        if mode == "none":
+            return {}
+        runs = {mode: f"ft_{pair['name']}_scratch_s0", "none": f"bg_{pair['name']}_none_s0"}
+        return {m: (run, [self.finetune(run, pair, 0, None, background=m)]) for m, run in runs.items()}
+
     def zero_shot(self, p2: str):
         d = self.plan["data"]
         z, enc = d["zero_shot"], d["zero_shot_encoder"]
@@ -255,8 +267,10 @@ class Experiments:
                 for m in jpgs:
                     (img_dir / m.name).write_bytes(tf.extractfile(m).read())
             out = self.figures / f"attention_{sensor}"
-            if t3_main(["attention", "--checkpoint", self.final(p2), "--sensor", sensor, str(img_dir),
-                        "--out", str(out)]) != 0:
+            argv = ["attention", "--checkpoint", self.final(p2), "--sensor", sensor, str(img_dir), "--out", str(out)]
+            if self.s["background"] != "none":
+                argv += ["--background", str(self.data / f"cnc_{sensor}" / "background.png")]
+            if t3_main(argv) != 0:
                 raise SystemExit("t3 attention failed")
             shown += sorted(out.glob("*.png"))
         return shown
@@ -270,7 +284,8 @@ class Experiments:
         p1, p2 = self.pretraining()
         self.timings["pre-training I + II"] = time.time() - t
         self.timings["total"] = time.time() - t0
-        for key, fn in (("main", lambda: self.main_arms(p1, p2)), ("resolution", self.resolution), ("labels", lambda: self.label_curve(p2)),
+        for key, fn in (("main", lambda: self.main_arms(p1, p2)), ("resolution", self.resolution),
+                        ("background", self.background), ("labels", lambda: self.label_curve(p2)),
                         ("mask", self.mask_sweep), ("zero_shot", lambda: self.zero_shot(p2)),
                         ("sizes", lambda: self.sizes(p1) if self.s["small"] else {}),
                         ("attention", lambda: self.attention(p2))):
@@ -297,13 +312,18 @@ def main(argv=None):
                    default="quick" if os.environ.get("QUICK", "0") not in ("", "0") else "default")
     p.add_argument("--plan", default=str(HERE / "plan.yaml"))
     p.add_argument("--out", default=None, help="working folder (default: out/experiments/<scale>)")
-    p.add_argument("--report", default=str(HERE / "REPORT.md"))
+    p.add_argument("--report", default=None, help="default: experiments/REPORT.md for the default scale, "
+                                                  "experiments/REPORT_<scale>.md for the others")
     args = p.parse_args(argv)
     plan = yaml.safe_load(Path(args.plan).read_text())
     out = Path(args.out or f"out/experiments/{args.scale}")
     out.mkdir(parents=True, exist_ok=True)
     os.environ.setdefault("TACSIM_CACHE", str(out / "cache"))
-    Experiments(plan, args.scale, out, Path(args.report)).all()
+    # before torch loads: spinning OpenMP threads starve the loader worker on 2 cores (bench_t3_train)
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    # a quick or GPU pass never overwrites the committed default report and its figures
+    report = Path(args.report or HERE / ("REPORT.md" if args.scale == "default" else f"REPORT_{args.scale}.md"))
+    Experiments(plan, args.scale, out, report).all()
     return 0
 
 

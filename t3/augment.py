@@ -69,32 +69,59 @@ def random_box(h: int, w: int, geo: Geometry, rng: np.random.Generator):
     return (h - bh) / 2, (w - bw) / 2, bh, bw
 
 
-def load_view(buf: bytes, size_hint, geo: Geometry, rng: np.random.Generator):
-    """Decode + crop + resize one image to uint8 [S, S, 3] RGB (None when it does not decode).
-    size_hint: the dataset's (H, W), used to pick a reduced JPEG decode scale; the real size is rechecked."""
+@dataclass(frozen=True)
+class ViewBox:
+    """Where one view comes from: a box (y0, x0, bh, bw) in pixels of the dataset's (H, W), and its flips."""
+    box: tuple
+    flip_h: bool = False
+    flip_v: bool = False
+
+
+def view_box(size_hint, geo: Geometry, rng: np.random.Generator) -> ViewBox:
     h, w = size_hint
     box = random_box(h, w, geo, rng) if geo.random_crop else centre_box(h, w, geo.img_size)
     flip_h = geo.hflip > 0 and rng.random() < geo.hflip
     flip_v = geo.vflip > 0 and rng.random() < geo.vflip
+    return ViewBox(box, flip_h, flip_v)
+
+
+def cut_view(img: np.ndarray, size_hint, view: ViewBox, img_size: int) -> np.ndarray:
+    """Crop view's box out of img (any resolution of the dataset's (H, W): a reduced JPEG decode, or a float
+    background frame), resize it to img_size x img_size and flip it."""
+    h, w = size_hint
+    sy, sx = img.shape[0] / h, img.shape[1] / w      # exact also when the hint was off
+    y0, x0, bh, bw = view.box[0] * sy, view.box[1] * sx, view.box[2] * sy, view.box[3] * sx
+    r0, c0 = int(math.floor(y0)), int(math.floor(x0))
+    r1, c1 = max(r0 + 1, int(math.ceil(y0 + bh))), max(c0 + 1, int(math.ceil(x0 + bw)))
+    crop = img[r0:min(r1, img.shape[0]), c0:min(c1, img.shape[1])]
+    s = img_size
+    interp = cv2.INTER_AREA if min(crop.shape[:2]) > s else cv2.INTER_LINEAR
+    out = cv2.resize(crop, (s, s), interpolation=interp)
+    if view.flip_h:
+        out = out[:, ::-1]
+    if view.flip_v:
+        out = out[::-1]
+    return np.ascontiguousarray(out)
+
+
+def load_view(buf: bytes, size_hint, geo: Geometry, rng: np.random.Generator | None = None,
+              view: ViewBox | None = None):
+    """Decode + crop + resize one image to uint8 [S, S, 3] RGB (None when it does not decode); the view is
+    drawn from rng unless given. size_hint: the dataset's (H, W), used to pick a reduced JPEG decode scale."""
+    view = view or view_box(size_hint, geo, rng)
     reduce = 1
-    while reduce < 8 and min(box[2], box[3]) / (reduce * 2) >= geo.img_size:
+    while reduce < 8 and min(view.box[2], view.box[3]) / (reduce * 2) >= geo.img_size:
         reduce *= 2
     img = decode_image(buf, reduce)
     if img is None:
         return None
-    sy, sx = img.shape[0] / h, img.shape[1] / w      # exact also when the hint was off
-    y0, x0, bh, bw = box[0] * sy, box[1] * sx, box[2] * sy, box[3] * sx
-    r0, c0 = int(math.floor(y0)), int(math.floor(x0))
-    r1, c1 = max(r0 + 1, int(math.ceil(y0 + bh))), max(c0 + 1, int(math.ceil(x0 + bw)))
-    crop = img[r0:min(r1, img.shape[0]), c0:min(c1, img.shape[1])]
-    s = geo.img_size
-    interp = cv2.INTER_AREA if min(crop.shape[:2]) > s else cv2.INTER_LINEAR
-    out = cv2.resize(crop, (s, s), interpolation=interp)
-    if flip_h:
-        out = out[:, ::-1]
-    if flip_v:
-        out = out[::-1]
-    return np.ascontiguousarray(out)
+    return cut_view(img, size_hint, view, geo.img_size)
+
+
+def subtract_background(img: np.ndarray, background: np.ndarray) -> np.ndarray:
+    """uint8 view minus the float background frame's same view, coded as uint8 around 128 (one grey level
+    per step as the image; differences beyond +-127 clip): what the model sees with `data.background`."""
+    return np.clip(np.rint(img.astype(np.float32) - background + 128.0), 0, 255).astype(np.uint8)
 
 
 # ----------------------------------------------------------------------------------------------

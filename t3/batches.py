@@ -124,6 +124,22 @@ class LoaderEntry:
     size_hint: tuple                 # (H, W) of the dataset's images
     target_mean: list | None = None  # target normalisation (reg/pose)
     target_std: list | None = None
+    background: np.ndarray | None = None   # float32 [H, W, 3] frame subtracted from every image (data.background)
+
+    def load(self, i: int, rng: np.random.Generator, jitter=None, k: int = 0):
+        """Sample i as the model's uint8 [S, S, 3] view (None when its image does not decode): crop/resize/flip,
+        the loader's colour jitter (image k of the batch's factors), then the background's same view subtracted."""
+        from tacsim.t3.augment import cut_view, jitter_uint8, load_view, subtract_background, view_box
+
+        view = view_box(self.size_hint, self.geometry, rng)
+        img = load_view(self.split.reader.image_bytes(i), self.size_hint, self.geometry, view=view)
+        if img is None:
+            return None
+        if self.jitter_on_loader and jitter is not None:
+            img = jitter_uint8(img, jitter, k)
+        if self.background is not None:
+            img = subtract_background(img, cut_view(self.background, self.size_hint, view, self.geometry.img_size))
+        return img
 
 
 def image_size_of(split: SplitData) -> tuple:
@@ -144,22 +160,15 @@ class BatchDataset:
     def __init__(self, entries: list[LoaderEntry]):
         self.entries = entries
 
-    def _view(self, e: LoaderEntry, i: int, rng, corrupt: list):
-        from tacsim.t3.augment import load_view
-
-        img = load_view(e.split.reader.image_bytes(i), e.size_hint, e.geometry, rng)
-        if img is None:
-            corrupt.append(e.split.reader.where(i))
-        return img
-
-    def _load(self, e: LoaderEntry, i: int, rng, corrupt: list, same_group: bool):
+    def _load(self, e: LoaderEntry, i: int, rng, corrupt: list, same_group: bool, jitter, k: int):
         """(image, sample) of sample i; a corrupt image is replaced by another sample (of i's pairing group
         when same_group) and reported."""
         split = e.split
         for _ in range(self.MAX_REPLACE):
-            img = self._view(e, i, rng, corrupt)
+            img = e.load(i, rng, jitter, k)
             if img is not None:
                 return img, i
+            corrupt.append(e.split.reader.where(i))
             i = split.partner(i, rng) if same_group else int(split.pairable[rng.integers(len(split.pairable))])
         raise UserError(f"dataset {split.name}: {self.MAX_REPLACE} corrupt images in a row "
                         f"(last: {corrupt[-1]}); check the dataset with `tacsim check`")
@@ -167,7 +176,7 @@ class BatchDataset:
     def __getitem__(self, spec):
         import torch
 
-        from tacsim.t3.augment import jitter_uint8, sample_jitter
+        from tacsim.t3.augment import sample_jitter
 
         e = self.entries[spec.dataset]
         rng = np.random.default_rng(list(spec.aug_seed))
@@ -183,9 +192,7 @@ class BatchDataset:
         imgs, labels = [], []
         try:
             for k, s in enumerate(samples):
-                img, s = self._load(e, s, rng, corrupt, same_group=pose)
-                if e.jitter_on_loader:
-                    img = jitter_uint8(img, jitter, k)
+                img, s = self._load(e, s, rng, corrupt, pose, jitter, k)
                 imgs.append(img)
                 labels.append(e.split.label_of(s))
             if pose:

@@ -1,7 +1,8 @@
 """`t3 encode`: embed tactile images with a checkpoint's encoder + trunk, for a downstream policy.
 
 Images are preprocessed as the paper's evaluation: resize the short side to 256/224 of the model's input size,
-centre crop, per-channel normalisation with the checkpoint's per-dataset mean/std (ImageNet's when it has none).
+centre crop, per-channel normalisation with the checkpoint's per-dataset mean/std (ImageNet's when it has none);
+for a checkpoint trained with data.background: median, the --background frame is subtracted first.
 Writes OUT (.npy, float32 [N, D] for cls/mean, [N, 2D] for both: cls first) and OUT's `.paths.txt` (row order)."""
 import os
 from pathlib import Path
@@ -13,6 +14,7 @@ from torchvision import transforms
 from tacsim.progress import tqdm
 
 from tacsim.errors import UserError
+from tacsim.t3.augment import subtract_background
 from tacsim.t3.checkpoint import load_any
 from tacsim.t3.model import POOLS, SIZES
 
@@ -31,9 +33,16 @@ def add_arguments(p, name):
     p.add_argument("--batch-size", type=int, default=32)
     p.add_argument("--dataset", help="which of the checkpoint's per-dataset mean/std to use (default: the "
                                      "entries for --sensor, averaged when several)")
+    add_background_argument(p)
     p.add_argument("--size", choices=list(SIZES), help="original layout only: the size of the weights")
     p.add_argument("--device", choices=["auto", "cpu", "cuda"], default=os.environ.get("TACSIM_ARCH", "auto"),
                    help="where to run (default: $TACSIM_ARCH, else auto)")
+
+
+def add_background_argument(p):
+    p.add_argument("--background", help="the sensor's no-contact frame (e.g. a tacsim dataset's background.png), "
+                                        "subtracted from every image; needed by checkpoints trained with "
+                                        "data.background: median")
 
 
 def collect_images(items) -> list[Path]:
@@ -53,7 +62,8 @@ def collect_images(items) -> list[Path]:
 
 
 def image_norm_for(meta: dict, sensor: str, dataset: str | None = None):
-    """(mean, std, where from) for a sensor, from meta["image_norm"] = {dataset: {"sensor", "mean", "std"}}."""
+    """(mean, std, where from, background mode) for a sensor, from meta["image_norm"] = {dataset: {"sensor",
+    "mean", "std"[, "background"]}}."""
     table = meta.get("image_norm") or {}
     if not isinstance(table, dict):
         raise UserError("checkpoint meta 'image_norm' must map dataset names to {sensor, mean, std}")
@@ -70,10 +80,40 @@ def image_norm_for(meta: dict, sensor: str, dataset: str | None = None):
     else:
         chosen = sorted(k for k, e in table.items() if e.get("sensor") == sensor)
     if not chosen:
-        return IMAGENET_MEAN, IMAGENET_STD, "ImageNet mean/std (the checkpoint has none for this sensor)"
+        return IMAGENET_MEAN, IMAGENET_STD, "ImageNet mean/std (the checkpoint has none for this sensor)", "none"
+    modes = {table[k].get("background", "none") for k in chosen}
+    if len(modes) > 1:
+        raise UserError(f"checkpoint image_norm entries {', '.join(chosen)} of sensor {sensor!r} differ in "
+                        f"background; pick one with --dataset")
     mean = tuple(float(np.mean([table[k]["mean"][c] for k in chosen])) for c in range(3))
     std = tuple(float(np.mean([table[k]["std"][c] for k in chosen])) for c in range(3))
-    return mean, std, ("mean/std of " + ", ".join(chosen) + (" (averaged)" if len(chosen) > 1 else ""))
+    return mean, std, ("mean/std of " + ", ".join(chosen) + (" (averaged)" if len(chosen) > 1 else "")), modes.pop()
+
+
+def background_for(mode: str, path: str | None) -> np.ndarray | None:
+    """The float32 frame to subtract (--background), checked against how the checkpoint was trained."""
+    if mode == "none":
+        if path is not None:
+            raise UserError(f"--background {path}: this checkpoint was trained on images without a background "
+                            f"subtracted; leave --background out")
+        return None
+    if path is None:
+        raise UserError(f"this checkpoint was trained with data.background: {mode} (a frame subtracted from every "
+                        f"image); give --background FILE, the sensor's no-contact frame (a tacsim dataset's "
+                        f"background.png)")
+    return np.asarray(_load_image(Path(path)), np.float32)
+
+
+def load_input(path: Path, background: np.ndarray | None) -> Image.Image:
+    """An image file as the model's input image: with a background frame, the difference as training made it."""
+    img = _load_image(path)
+    if background is None:
+        return img
+    arr = np.asarray(img)
+    if arr.shape != background.shape:
+        raise UserError(f"{path}: {arr.shape[1]}x{arr.shape[0]} px, but --background is "
+                        f"{background.shape[1]}x{background.shape[0]} px; they must be the same size")
+    return Image.fromarray(subtract_background(arr, background))
 
 
 def preprocess(img_size: int, mean, std):
@@ -110,14 +150,15 @@ def run(args):
     for note in report.get("notes", []):
         print(f"note: {note}")
     encoder = model.encoder_name(args.sensor)
-    mean, std, source = image_norm_for(meta, args.sensor, args.dataset)
+    mean, std, source, mode = image_norm_for(meta, args.sensor, args.dataset)
+    background = background_for(mode, args.background)
     transform = preprocess(model.img_size, mean, std)
     print(f"encoding {len(paths)} images with encoder {encoder!r} ({model.size}, {model.img_size}px, "
           f"pool {args.pool}); normalisation: {source}")
     chunks = []
     with torch.inference_mode(), tqdm(total=len(paths), unit="img", desc="encode") as bar:
         for start in range(0, len(paths), args.batch_size):
-            batch = torch.stack([transform(_load_image(p)) for p in paths[start:start + args.batch_size]])
+            batch = torch.stack([transform(load_input(p, background)) for p in paths[start:start + args.batch_size]])
             chunks.append(model.embed(batch.to(device), encoder, pool=args.pool).float().cpu().numpy())
             bar.update(len(batch))
     emb = np.concatenate(chunks, axis=0).astype(np.float32)

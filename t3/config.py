@@ -25,6 +25,7 @@ from tacsim.t3.sampler import PAIRINGS, WEIGHTINGS
 from tacsim.t3.tasks import LABEL_KINDS, MAE_TASK, TASKS, default_label, known_decoder
 
 PHASES = ("mae", "multitask", "finetune")
+BACKGROUNDS = ("none", "median")
 PARTS = ("encoders", "trunk", "decoders")
 
 
@@ -75,6 +76,7 @@ class DatasetEntry(Schema):
     image_stats: Optional[ImageStats] = None
     norm_from: Optional[str] = Field(None, description="name of an earlier dataset entry of the same task whose "
                                      "image and target normalisation this one uses")
+    background: Optional[Literal[BACKGROUNDS]] = Field(None, description="this dataset's data.background")
     augment: Optional[dict] = None
 
 
@@ -102,6 +104,9 @@ class DataSection(Schema):
     workers: int = Field(2, ge=0)
     prefetch: int = Field(2, ge=1)
     image_stats_samples: int = Field(100, ge=1)
+    background: Literal[BACKGROUNDS] = Field("none", description=(
+        "median: subtract the split's per-pixel median frame from every image before normalising (the fixed "
+        "illumination pattern of a tactile sensor otherwise swamps a probe print); none: the paper's input"))
 
 
 class TrainSection(Schema):
@@ -200,6 +205,7 @@ class DatasetSpec:
     train_limit: int | None = None   # train on a seeded random subset of this many samples
     pairing: str | None = None       # pose tasks: "roll" | "random" (None for other tasks)
     norm_from: str | None = None     # an earlier dataset of the same task whose normalisation this one uses
+    background: str = "none"         # "median": the split's median frame is subtracted (data.background)
 
 
 @dataclass
@@ -339,6 +345,7 @@ def validate(raw: dict, command: str | None = None, source: str = "<dict>") -> C
                  f"{', '.join(repr(n) for n, t_ in names if t_ == task) or '(none)'}")
         if e["norm_from"] is not None and stats is not None:
             fail(f"{where}.norm_from", "give image_stats or norm_from, not both")
+        background = e["background"] or d["background"]
         aug = dict(cfg["augment"])
         if e["augment"] is not None:  # this dataset's overrides of the global augment section
             aug = check(Augment, {**aug, **e["augment"]}, f"{source}: {where}.augment").model_dump()
@@ -360,7 +367,7 @@ def validate(raw: dict, command: str | None = None, source: str = "<dict>") -> C
             names[key] = where
             datasets.append(DatasetSpec(name, folder, sensor, encoder, task, dec, label, e["weight"],
                                         e["pair_within"], e["train_split"], e["val_split"], stats, aug, where,
-                                        e["train_limit"], pairing, e["norm_from"]))
+                                        e["train_limit"], pairing, e["norm_from"], background))
 
     # --- phase rules ---
     if t["phase"] == "mae":

@@ -47,7 +47,9 @@ def _base(out: Path, name: str, data_root: Path, datasets, phase: str, steps: in
           workers: int, threads: int | None):
     return {"run": {"name": name, "out_dir": str(out / name), "seed": 0},
             "model": {"size": "tiny", "img_size": img},
-            "data": {"root": str(data_root), "datasets": datasets, "batch_size": batch, "workers": workers},
+            # each dataset's median frame subtracted: the fixed illumination pattern otherwise swamps the print
+            "data": {"root": str(data_root), "datasets": datasets, "batch_size": batch, "workers": workers,
+                     "background": "median"},
             "augment": {"crop_scale": [0.5, 1.0]},
             "train": {"phase": phase, "steps": steps, "lr": lr, "warmup_steps": max(1, steps // 20),
                       "weight_decay": 0.05, "checkpoint_every": 0, "eval_every": 0, "eval_batches": None,

@@ -184,10 +184,18 @@ def decode_image(buf: bytes, reduce: int = 1) -> np.ndarray | None:
     return decode_jpeg(buf, reduce)
 
 
-def image_stats(index: SplitIndex, n: int = 100):
+def _sample_rows(index: SplitIndex, n: int) -> np.ndarray:
+    return np.linspace(0, len(index) - 1, min(n, len(index))).astype(int)
+
+
+def image_stats(index: SplitIndex, n: int = 100, background: np.ndarray | None = None):
     """Per-channel mean/std (RGB, 0-1 scale) over n evenly spread decodable images of a split, the same
-    computation as a tacsim dataset's img_norm; cached beside the split's index (same fingerprint)."""
-    key = hashlib.sha1(f"{index.split_dir.resolve()}|{_fingerprint(index.shards)}|{n}".encode())
+    computation as a tacsim dataset's img_norm; with a background frame, of the images the model sees (the
+    frame subtracted, augment.subtract_background). Cached beside the split's index (same fingerprint)."""
+    from tacsim.t3.augment import subtract_background
+
+    tag = "" if background is None else hashlib.sha1(np.ascontiguousarray(background).tobytes()).hexdigest()
+    key = hashlib.sha1(f"{index.split_dir.resolve()}|{_fingerprint(index.shards)}|{n}|{tag}".encode())
     path = cache_dir() / f"stats-{key.hexdigest()}.json"
     if path.exists():
         try:
@@ -197,11 +205,19 @@ def image_stats(index: SplitIndex, n: int = 100):
             pass
     reader = SampleReader(index)
     acc = np.zeros((3, 3))
-    for i in np.linspace(0, len(index) - 1, min(n, len(index))).astype(int):
-        try:
-            acc += image_moments(reader.image_bytes(int(i)))
-        except OSError:
-            continue   # an undecodable image is skipped here (and reported by the loader)
+    for i in _sample_rows(index, n):
+        buf = reader.image_bytes(int(i))
+        if background is None:
+            try:
+                acc += image_moments(buf)
+            except OSError:
+                pass   # an undecodable image is skipped here (and reported by the loader)
+            continue
+        img = decode_image(buf)
+        if img is None or img.shape != background.shape:
+            continue
+        px = subtract_background(img, background).reshape(-1, 3).astype(np.float64) / 255.0
+        acc += np.array([[len(px)] * 3, px.sum(0), (px * px).sum(0)])
     if acc[0, 0] == 0:
         raise UserError(f"{index.split_dir}: none of the sampled images decode")
     mean, std = moments_to_stats(acc)
@@ -212,6 +228,32 @@ def image_stats(index: SplitIndex, n: int = 100):
     except OSError:
         pass
     return mean, std
+
+
+def background_frame(index: SplitIndex, n: int = 100) -> np.ndarray:
+    """The split's background: per-pixel median of n evenly spread images, float32 [H, W, 3] (0-255). A probe
+    print covers each pixel in few frames, so the median is the sensor's no-contact look, with the split's
+    average illumination; the same rule for tacsim and real FoTa data. Cached beside the split's index."""
+    key = hashlib.sha1(f"{index.split_dir.resolve()}|{_fingerprint(index.shards)}|{n}|median".encode())
+    path = cache_dir() / f"background-{key.hexdigest()}.npy"
+    if path.exists():
+        try:
+            return np.load(path)
+        except (OSError, ValueError):
+            pass
+    reader = SampleReader(index)
+    imgs = [decode_image(reader.image_bytes(int(i))) for i in _sample_rows(index, n)]
+    imgs = [im for im in imgs if im is not None]
+    if not imgs:
+        raise UserError(f"{index.split_dir}: none of the sampled images decode")
+    shape = max({im.shape for im in imgs}, key=[im.shape for im in imgs].count)   # the common size
+    frame = np.median(np.stack([im for im in imgs if im.shape == shape]), axis=0).astype(np.float32)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write(path, lambda f: np.save(f, frame))
+    except OSError:
+        pass
+    return frame
 
 
 def tacsim_image_stats(dataset_dir: Path):

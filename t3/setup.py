@@ -11,7 +11,7 @@ from tacsim.errors import UserError
 from tacsim.t3.augment import Geometry
 from tacsim.t3.batches import LoaderEntry, SplitData, fit_target_norm, image_size_of
 from tacsim.t3.config import Config
-from tacsim.t3.fota import image_stats, tacsim_image_stats
+from tacsim.t3.fota import background_frame, image_stats, index_split, tacsim_image_stats
 
 
 class DataSetup:
@@ -42,27 +42,40 @@ class DataSetup:
             if ref is None:
                 raise UserError(f"{ds.where}.folder: {ds.path} has no {ds.val_split}/ split to evaluate")
             ref.check_labels(ds.decoder.get("out"))
+            size_hint = image_size_of(ref)
+            background = self._background(ds, ref, size_hint, d["image_stats_samples"])
             if ds.norm_from is not None:  # one sensor's data from two sources, normalised alike
                 ref_norm = self.image_norm[ds.norm_from]
+                if ref_norm["background"] != ds.background:
+                    raise UserError(f"{ds.where}.background: {ds.background!r}, but norm_from dataset "
+                                    f"{ds.norm_from!r} has {ref_norm['background']!r}; they must match")
                 mean, std, src = ref_norm["mean"], ref_norm["std"], f"dataset {ds.norm_from}"
             elif ds.image_stats is not None:
                 mean, std, src = ds.image_stats["mean"], ds.image_stats["std"], "config"
             elif ds.name in known_images:
-                mean, std, src = known_images[ds.name]["mean"], known_images[ds.name]["std"], "checkpoint"
+                known = known_images[ds.name]
+                if known.get("background", "none") != ds.background:
+                    raise UserError(f"{ds.where}.background: {ds.background!r}, but the checkpoint normalised "
+                                    f"dataset {ds.name!r} with background {known.get('background', 'none')!r}; "
+                                    f"set data.background to match")
+                mean, std, src = known["mean"], known["std"], "checkpoint"
             else:
-                stats = tacsim_image_stats(ds.path)
+                stats = tacsim_image_stats(ds.path) if background is None else None
                 src = "tacsim metadata"
                 if stats is None:
-                    stats = image_stats(ref.index, d["image_stats_samples"])
+                    stats = image_stats(ref.index, d["image_stats_samples"], background)
                     src = f"{min(d['image_stats_samples'], ref.n)} images"
                 mean, std = stats
-            self.image_norm[ds.name] = {"sensor": ds.sensor, "mean": list(mean), "std": list(std)}
+            if background is not None:
+                src += ", median frame subtracted"
+            self.image_norm[ds.name] = {"sensor": ds.sensor, "mean": list(mean), "std": list(std),
+                                        "background": ds.background}
             t = {}
             if ds.label.kind in ("reg", "pose3", "pose6"):
                 t = self._target_norm(ds, known_targets, tr, cfg.run["seed"])
                 self.targets[(ds.name, ds.task)] = t
-            size_hint = image_size_of(ref)
-            jitter_on_loader = aug_jitter_on_loader(ds.augment, device_type)
+            # jitter acts on the image before its background is subtracted: in the loader
+            jitter_on_loader = aug_jitter_on_loader(ds.augment, device_type) or background is not None
             pose = ds.decoder["type"] == "pose"
             train_geo = Geometry(img, random_crop=ds.augment["random_crop"] and not pose,
                                  crop_scale=tuple(ds.augment["crop_scale"]),
@@ -70,9 +83,10 @@ class DataSetup:
                                  vflip=0.5 if ds.augment["flips"] and not pose else 0.0)
             if tr is not None:
                 self.train.append(LoaderEntry(tr, train_geo, ds.augment["jitter"], jitter_on_loader, size_hint,
-                                              t.get("mean"), t.get("std")))
+                                              t.get("mean"), t.get("std"), background))
             self.val.append(None if va is None else
-                            LoaderEntry(va, Geometry(img), None, True, size_hint, t.get("mean"), t.get("std")))
+                            LoaderEntry(va, Geometry(img), None, True, size_hint, t.get("mean"), t.get("std"),
+                                        background))
             self.info.append({"dataset": ds.name, "sensor": ds.sensor, "encoder": ds.encoder, "task": ds.task,
                               "label": ds.label.name, "train_size": tr.n if tr else None,
                               "val_size": va.n if va else None, "image_size": list(size_hint),
@@ -82,6 +96,23 @@ class DataSetup:
             log(f"dataset {ds.name}: sensor {ds.sensor} -> encoder {ds.encoder}, task {ds.task}, "
                 f"{', '.join(x for x in (n_tr, n_va) if x)}, images {size_hint[0]}x{size_hint[1]} (HxW), "
                 f"mean/std from {src}")
+
+    @staticmethod
+    def _background(ds, ref, size_hint, n: int):
+        """The frame subtracted from the dataset's images (None for background none): the median of its train
+        split even when only evaluating, so training and `t3 eval` subtract the same frame; a dataset with no
+        train split (evaluation only) uses the split it is evaluated on."""
+        if ds.background == "none":
+            return None
+        train_dir = ds.path / ds.train_split
+        index = ref.index
+        if ref.index.split_dir != train_dir and train_dir.is_dir() and read_count(train_dir) != 0:
+            index = index_split(train_dir)
+        frame = background_frame(index, n)
+        if tuple(frame.shape[:2]) != tuple(size_hint):
+            raise UserError(f"dataset {ds.name}: its {ds.train_split}/ images are {frame.shape[1]}x{frame.shape[0]}"
+                            f" px but its {ref.index.split_dir.name}/ images differ; background median needs one size")
+        return frame
 
     def _target_norm(self, ds, known: dict, tr, seed: int) -> dict:
         """Target mean/std of (dataset, task): from the checkpoint, else fitted on the train split; when only

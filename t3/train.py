@@ -409,7 +409,7 @@ class Trainer:
         if self.tb is None:
             return
         from tacsim.t3.attention import attention_panels
-        from tacsim.t3.augment import Geometry, load_view, to_model_input
+        from tacsim.t3.augment import to_model_input
 
         for png in sorted((self.run_dir / "recon").glob(f"step_{step:07d}_*.png")):
             img = cv2.cvtColor(cv2.imread(str(png)), cv2.COLOR_BGR2RGB)
@@ -422,8 +422,7 @@ class Trainer:
                 continue
             done.add(ds.name)
             rng = np.random.default_rng(0)
-            views = [load_view(entry.split.reader.image_bytes(i), entry.size_hint, Geometry(self.cfg.model["img_size"]), rng)
-                     for i in range(min(n, entry.split.n))]
+            views = [entry.load(i, rng) for i in range(min(n, entry.split.n))]   # val entries: evaluation geometry
             views = [v for v in views if v is not None]
             if not views:
                 continue
