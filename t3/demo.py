@@ -79,9 +79,9 @@ def _time_step(raw: dict, n: int = 3) -> float:
     return (time.perf_counter() - t0) / n
 
 
-# The fine-tuning task. The probe classifier (cls_cnc) was measured to stay at chance (loss ln 6) for the few
-# hundred steps a CPU demo affords, from scratch and from a short MAE; the pose head learns within them
-# (200 steps on svelte: val RMSE 10.6 mm against the 16.2 mm dataset-mean baseline).
+# The fine-tuning task: the pose head learns within the few hundred steps a CPU demo affords (2.15 mm against a
+# 16.3 mm dataset mean on svelte, measured); the probe classifier (cls_cnc) learns more slowly even with the
+# background frame subtracted (cls_wedge ~50% after 200 steps at 96 px, experiments/REPORT.md).
 DEMO_TASK = {"task": "pose_estimation_3d", "pair_within": "obj_idx"}
 
 

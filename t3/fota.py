@@ -16,7 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from tacsim.dataset.shards import image_moments, list_shards, moments_to_stats, read_count, split_key
+from tacsim.dataset.shards import (image_moments, list_shards, moments_to_stats, pixel_moments, read_count,
+                                   split_key)
 from tacsim.errors import UserError
 from tacsim.io import atomic_write, decode_jpeg
 
@@ -216,8 +217,7 @@ def image_stats(index: SplitIndex, n: int = 100, background: np.ndarray | None =
         img = decode_image(buf)
         if img is None or img.shape != background.shape:
             continue
-        px = subtract_background(img, background).reshape(-1, 3).astype(np.float64) / 255.0
-        acc += np.array([[len(px)] * 3, px.sum(0), (px * px).sum(0)])
+        acc += pixel_moments(subtract_background(img, background))
     if acc[0, 0] == 0:
         raise UserError(f"{index.split_dir}: none of the sampled images decode")
     mean, std = moments_to_stats(acc)

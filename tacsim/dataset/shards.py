@@ -131,7 +131,12 @@ def image_moments(jpg):
     dataset's img_norm is moments_to_stats of their sum."""
     from PIL import Image
 
-    px = np.asarray(Image.open(io.BytesIO(jpg)).convert("RGB"), dtype=np.float64).reshape(-1, 3) / 255.0
+    return pixel_moments(np.asarray(Image.open(io.BytesIO(jpg)).convert("RGB")))
+
+
+def pixel_moments(rgb: np.ndarray):
+    """image_moments of decoded uint8 RGB pixels [..., 3]."""
+    px = rgb.reshape(-1, 3).astype(np.float64) / 255.0
     return np.array([[len(px)] * 3, px.sum(0), (px * px).sum(0)])
 
 
