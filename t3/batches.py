@@ -3,7 +3,7 @@ map-style dataset whose items are whole batches, served by one DataLoader for ev
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
@@ -125,11 +125,12 @@ class LoaderEntry:
     target_mean: list | None = None  # target normalisation (reg/pose)
     target_std: list | None = None
     background: np.ndarray | None = None   # float32 [H, W, 3] frame subtracted from every image (data.background)
+    _fixed_background_view: np.ndarray | None = field(default=None, init=False, repr=False)
 
     def load(self, i: int, rng: np.random.Generator, jitter=None, k: int = 0):
         """Sample i as the model's uint8 [S, S, 3] view (None when its image does not decode): crop/resize/flip,
         the loader's colour jitter (image k of the batch's factors), then the background's same view subtracted."""
-        from tacsim.t3.augment import cut_view, jitter_uint8, load_view, subtract_background, view_box
+        from tacsim.t3.augment import jitter_uint8, load_view, subtract_background, view_box
 
         view = view_box(self.size_hint, self.geometry, rng)
         img = load_view(self.split.reader.image_bytes(i), self.size_hint, self.geometry, view=view)
@@ -138,8 +139,22 @@ class LoaderEntry:
         if self.jitter_on_loader and jitter is not None:
             img = jitter_uint8(img, jitter, k)
         if self.background is not None:
-            img = subtract_background(img, cut_view(self.background, self.size_hint, view, self.geometry.img_size))
+            img = subtract_background(img, self._background_view(view))
         return img
+
+    def _background_view(self, view):
+        """The background frame cut like the image; computed once when every view is the same (evaluation, pose,
+        training without crops or flips)."""
+        from tacsim.t3.augment import cut_view
+
+        geo = self.geometry
+        fixed = not geo.random_crop and not geo.hflip and not geo.vflip
+        if fixed and self._fixed_background_view is not None:
+            return self._fixed_background_view
+        out = cut_view(self.background, self.size_hint, view, geo.img_size)
+        if fixed:
+            self._fixed_background_view = out
+        return out
 
 
 def image_size_of(split: SplitData) -> tuple:

@@ -11,6 +11,7 @@ import hashlib
 import json
 import os
 import tarfile
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -246,7 +247,7 @@ def background_frame(index: SplitIndex, n: int = 100) -> np.ndarray:
     imgs = [im for im in imgs if im is not None]
     if not imgs:
         raise UserError(f"{index.split_dir}: none of the sampled images decode")
-    shape = max({im.shape for im in imgs}, key=[im.shape for im in imgs].count)   # the common size
+    shape = Counter(im.shape for im in imgs).most_common(1)[0][0]   # the common size
     frame = np.median(np.stack([im for im in imgs if im.shape == shape]), axis=0).astype(np.float32)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -54,10 +54,10 @@ class DataSetup:
                 mean, std, src = ds.image_stats["mean"], ds.image_stats["std"], "config"
             elif ds.name in known_images:
                 known = known_images[ds.name]
-                if known.get("background", "none") != ds.background:
+                known_bg = known.get("background", "none")   # older checkpoints: none
+                if known_bg != ds.background:
                     raise UserError(f"{ds.where}.background: {ds.background!r}, but the checkpoint normalised "
-                                    f"dataset {ds.name!r} with background {known.get('background', 'none')!r}; "
-                                    f"set data.background to match")
+                                    f"dataset {ds.name!r} with background {known_bg!r}; set data.background to match")
                 mean, std, src = known["mean"], known["std"], "checkpoint"
             else:
                 stats = tacsim_image_stats(ds.path) if background is None else None
