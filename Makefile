@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test install bench clean experiments
+.PHONY: demo test install bench clean experiments pretrain
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -27,6 +27,13 @@ test: $(STAMP)
 # 2 cores; python experiments/run.py --scale gpu for paper-like sizes).
 experiments: $(STAMP)
 	$(BIN)/python experiments/run.py $(if $(filter-out 0,$(QUICK)),--scale quick,)
+
+# The tacsim-pretrained T3-tiny (configs/pretrain/): data, phase I (print-weighted MAE), phase II (simulation
+# labels) -> runs/tacsim_phase1/final, runs/tacsim_phase2/final. Resumes where it stopped (~40 min on 2 cores).
+pretrain: $(STAMP)
+	test -f out/pretrain/data/index.json || $(BIN)/tacsim generate --plan configs/pretrain/data_plan.yaml --out out/pretrain/data --workers 2
+	OMP_WAIT_POLICY=PASSIVE $(BIN)/t3 pretrain --config configs/pretrain/phase1_mae.yaml $(if $(wildcard runs/tacsim_phase1/checkpoints),--resume,)
+	OMP_WAIT_POLICY=PASSIVE $(BIN)/t3 pretrain --config configs/pretrain/phase2_multitask.yaml $(if $(wildcard runs/tacsim_phase2/checkpoints),--resume,)
 
 bench: $(STAMP)
 	for b in bench/*.py; do $(BIN)/python $$b || exit 1; done

@@ -36,54 +36,11 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from tacsim.dataset.real_presses import centroid_baseline, import_presses, labels_mm  # noqa: F401 (tests)
+
 SETS = {"r15": ("taxim:gelsight", "gelsight_r15"), "mini": ("taxim:gelsight_mini", "mini_nomarkers")}
 BALL_MM = 2.0
 JITTER = {"brightness": 0.1, "contrast": 0.1, "saturation": 0.1, "hue": 0.02}
-
-
-def labels_mm(sensor, centres):
-    pts, _ = sensor.pixel_to_sensor(centres[:, 0], centres[:, 1])
-    return pts[:, :2]
-
-
-def import_presses(presses, sensor, out_root, name, train_idx, val_idx, image_size=None):
-    """Real press frames -> a FoTa-layout dataset OUT/<name>/{train,val} (labels x_mm, y_mm in the sensor frame)."""
-    import cv2
-
-    from tacsim.io import encode_jpeg
-    from tacsim.dataset.shards import DatasetWriter
-
-    xy = labels_mm(sensor, presses.centres)
-    writer = DatasetWriter(out_root, name, {"tool": "bench_sim2real.import_presses", "source": presses.source},
-                           overwrite=True)
-    samples = []
-    for split, idx in (("train", train_idx), ("val", val_idx)):
-        for k in idx:
-            img = np.clip(np.round(presses.images[k]), 0, 255).astype(np.uint8)
-            if image_size is not None:
-                img = cv2.resize(img, (image_size[1], image_size[0]), interpolation=cv2.INTER_AREA)
-            lab = {"x_mm": float(xy[k, 0]), "y_mm": float(xy[k, 1]), "u_px": float(presses.centres[k, 0]),
-                   "v_px": float(presses.centres[k, 1]), "radius_px": float(presses.radii[k]),
-                   "sensor": sensor.name, "press": k, "real": True}
-            samples.append((f"real_{k:04d}", split, encode_jpeg(img, 95), lab))
-    writer.write_chunk(0, samples)
-    writer.finalize(extra_meta={"sensor": sensor.name, "label_schema": {
-        "family": "real_presses", "required": ["x_mm", "y_mm"],
-        "keys": {"x_mm": {"type": "number"}, "y_mm": {"type": "number"}}}}, progress=False)
-    return xy
-
-
-def centroid_baseline(presses, sensor, idx):
-    """Centroid of the blurred |real - no-contact| image (its top 2%), mapped to mm."""
-    import cv2
-
-    out = []
-    for k in idx:
-        diff = cv2.GaussianBlur(np.abs(presses.images[k] - presses.frame).sum(axis=2), (0, 0), 4)
-        w = np.clip(diff - np.percentile(diff, 98), 0, None)
-        v, u = np.mgrid[0:diff.shape[0], 0:diff.shape[1]]
-        out.append(((w * u).sum() / w.sum(), (w * v).sum() / w.sum()))
-    return labels_mm(sensor, np.array(out))
 
 
 def rmse(pred, true):

@@ -7,5 +7,5 @@ CONFIG_DIR = Path(__file__).parent
 
 
 def list_configs():
-    """Names (file stems) of the shipped configs."""
-    return sorted(p.stem for p in CONFIG_DIR.glob("*.yaml"))
+    """Names of the shipped configs: file stems, and `pretrain/<stem>` for the pre-training recipe's files."""
+    return sorted(p.relative_to(CONFIG_DIR).with_suffix("").as_posix() for p in CONFIG_DIR.rglob("*.yaml"))

@@ -18,8 +18,22 @@ held_out:
   - {name: pose3_svelte, folder: cnc_svelte, sensor: svelte, task: pose_estimation_3d, pair_within: obj_idx}
   - {name: pose6_mini, folder: "*_Mini_Mini_*", sensor: mini, task: pose_estimation_6d_mini, pair_within: trajectory}
 
-# pre-training II (multi-task): the other sensor-task pairs
+# pre-training I: the MAE objective (t3/model.py). loss print: each masked patch weighs its own print (the
+# difference images are mostly flat: the paper's per-patch-normalised loss spends itself on camera noise there);
+# masking print: half of each print's patches stay visible (at 64-96 px a print of a few patches is otherwise
+# hidden whole by 80 % masking, and the model learns to predict the flat level). paper / random: the paper's.
+mae_loss: print
+mae_masking: print
+
+# pre-training II (multi-task): the other sensor-task pairs, and labels only a simulator gives for free
+# (contact location and radius, normal force) on every pre-training sensor
 multitask:
+  - {folder: cnc_mini, sensor: mini, task: contact_xyr}
+  - {folder: cnc_densetact, sensor: densetact, task: contact_xyr}
+  - {folder: cnc_svelte, sensor: svelte, task: contact_xyr}
+  - {folder: cnc_wedge, sensor: wedge, task: contact_xyr}
+  - {folder: cnc_mini, sensor: mini, task: force}
+  - {folder: cnc_wedge, sensor: wedge, task: force}
   - {folder: cnc_mini, sensor: mini, task: cls_cnc}
   - {folder: cnc_densetact, sensor: densetact, task: cls_cnc}
   - {folder: cnc_svelte, sensor: svelte, task: cls_cnc}

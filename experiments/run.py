@@ -91,6 +91,10 @@ class Experiments:
                          "eval_batches": None, "log_every": 5, "precision": "bf16", "recon_images": 8}}
         if init_parts:
             raw["model"]["init_parts"] = init_parts
+        if phase == "mae":   # the plan's phase I objective (t3/model.py mae_loss, MAE_MASKINGS)
+            raw["model"]["decoders"] = {"mae_recon_single": {
+                "type": "mae", "loss": self.plan.get("mae_loss", "paper"), "masking": self.plan.get("mae_masking",
+                                                                                                   "random")}}
         path = self.out / "configs" / f"{name}.yaml"
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(yaml.safe_dump(raw, sort_keys=False))

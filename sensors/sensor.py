@@ -212,6 +212,12 @@ class Sensor:
         points, valid = self.camera.cast(self.spec["gel"], np.asarray(u, float), np.asarray(v, float))
         return points, valid
 
+    def grid_to_pixels(self, field):
+        """A field on the mechanics grid ([ny, nx] numpy) as the camera sees it: float32 [H, W] numpy, bilinear at
+        each pixel's gel point, 0 where a pixel sees no gel (the image-space view of `--fields-view image`)."""
+        t = torch.as_tensor(np.asarray(field, np.float32), device=self.device)[None]
+        return shadows.to_pixels(t, self._view)[..., 0].cpu().numpy().astype(np.float32)
+
     def sensor_to_pixel(self, points):
         """Sensor-frame points [..., 3] -> pixel coordinates (u, v)."""
         return self.camera.project(points)

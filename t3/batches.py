@@ -66,6 +66,23 @@ class SplitData:
             raise UserError(f"dataset {self.name}: {what} in {self.reader.where(i)} "
                             f"(label function {self.label.name} reads {list(self.label.keys)})")
 
+    def field_of(self, i: int, meta: dict | None = None) -> np.ndarray:
+        """A dense label's map of sample i: its `--fields` member as float32 [H, W] (tacsim.dataset.fields)."""
+        from tacsim.dataset.fields import decode
+
+        meta = self.labels(i) if meta is None else meta
+        name = self.label_of(i, meta)
+        info = meta["fields"][name]
+        ext = f"{name}.npy" if info.get("format") == "npy" else f"{name}.png"
+        raw = self.reader.member_bytes(i, ext)
+        if raw is None:
+            raise UserError(f"dataset {self.name}: {self.reader.where(i)} has no {ext} member (its json lists "
+                            f"field {name!r})")
+        try:
+            return decode({ext: raw}, {"fields": {name: info}})[name]
+        except (OSError, ValueError, KeyError) as e:
+            raise UserError(f"dataset {self.name}: {self.reader.where(i)}: field {ext} does not decode ({e})")
+
     def partner(self, i: int, rng: np.random.Generator) -> int:
         """A different sample of the same dataset (and group) to pair with sample i; never i itself."""
         if self.groups is not None:
@@ -96,6 +113,10 @@ def fit_target_norm(split: SplitData, n: int = 2000, seed: int = 0):
     """Mean/std of the training targets (pose pairs or regression values) from up to n train samples."""
     rng = np.random.default_rng(seed)
     kind = split.label.kind
+    if kind == "dense":   # one mean/std over the pixels of up to 64 maps
+        picks = rng.choice(split.n, size=min(64, split.n), replace=False)
+        v = np.concatenate([split.field_of(int(i)).ravel() for i in picks]).astype(np.float64)
+        return [float(v.mean())], [float(v.std()) if v.std() > 1e-12 else 1.0]
     values = []
     picks = rng.choice(split.pairable, size=min(n, len(split.pairable)), replace=False)
     for i in picks:
@@ -127,20 +148,33 @@ class LoaderEntry:
     background: np.ndarray | None = None   # float32 [H, W, 3] frame subtracted from every image (data.background)
     _fixed_background_view: np.ndarray | None = field(default=None, init=False, repr=False)
 
-    def load(self, i: int, rng: np.random.Generator, jitter=None, k: int = 0):
+    def load(self, i: int, rng: np.random.Generator, jitter=None, k: int = 0, want_view: bool = False):
         """Sample i as the model's uint8 [S, S, 3] view (None when its image does not decode): crop/resize/flip,
-        the loader's colour jitter (image k of the batch's factors), then the background's same view subtracted."""
+        the loader's colour jitter (image k of the batch's factors), then the background's same view subtracted.
+        want_view: (image, the ViewBox it was cut with), so a dense target can be cut alike."""
         from tacsim.t3.augment import jitter_uint8, load_view, subtract_background, view_box
 
         view = view_box(self.size_hint, self.geometry, rng)
         img = load_view(self.split.reader.image_bytes(i), self.size_hint, self.geometry, view=view)
         if img is None:
-            return None
+            return (None, view) if want_view else None
         if self.jitter_on_loader and jitter is not None:
             img = jitter_uint8(img, jitter, k)
         if self.background is not None:
             img = subtract_background(img, self._background_view(view))
-        return img
+        return (img, view) if want_view else img
+
+    def dense_target(self, i: int, view) -> np.ndarray:
+        """Sample i's dense map cut with its image's view: float32 [S, S], normalised like the other targets."""
+        from tacsim.t3.augment import cut_view
+
+        f = self.split.field_of(i)
+        if tuple(f.shape) != tuple(self.size_hint):
+            raise UserError(f"dataset {self.split.name}: {self.split.reader.where(i)}: its field is "
+                            f"{f.shape[0]}x{f.shape[1]}, the images {self.size_hint[0]}x{self.size_hint[1]}: a dense "
+                            f"target needs the image view (tacsim generate --fields-view image)")
+        f = cut_view(f, self.size_hint, view, self.geometry.img_size)
+        return ((f - self.target_mean[0]) / self.target_std[0]).astype(np.float32)
 
     def _background_view(self, view):
         """The background frame cut like the image; computed once when every view is the same (evaluation, pose,
@@ -180,9 +214,9 @@ class BatchDataset:
         when same_group) and reported."""
         split = e.split
         for _ in range(self.MAX_REPLACE):
-            img = e.load(i, rng, jitter, k)
+            img, view = e.load(i, rng, jitter, k, want_view=True)
             if img is not None:
-                return img, i
+                return img, i, view
             corrupt.append(e.split.reader.where(i))
             i = split.partner(i, rng) if same_group else int(split.pairable[rng.integers(len(split.pairable))])
         raise UserError(f"dataset {split.name}: {self.MAX_REPLACE} corrupt images in a row "
@@ -205,11 +239,12 @@ class BatchDataset:
         jitter = sample_jitter(len(samples), e.jitter, rng)
         corrupt: list = []
         imgs, labels = [], []
+        dense = e.split.label.kind == "dense"
         try:
             for k, s in enumerate(samples):
-                img, s = self._load(e, s, rng, corrupt, pose, jitter, k)
+                img, s, view = self._load(e, s, rng, corrupt, pose, jitter, k)
                 imgs.append(img)
-                labels.append(e.split.label_of(s))
+                labels.append(e.dense_target(s, view) if dense else e.split.label_of(s))
             if pose:
                 first = [slot[int(i)] for i in spec.indices]
                 second = [slot[int(j)] for j in spec.partners]
@@ -226,6 +261,8 @@ class BatchDataset:
         kind = e.split.label.kind
         if kind == "cls":
             out["target"] = torch.as_tensor(labels, dtype=torch.long)
+        elif kind == "dense":
+            out["target"] = torch.from_numpy(np.stack(labels))
         elif kind in ("reg", "pose3", "pose6"):
             y = np.asarray(labels, np.float64).reshape(n, -1)
             if e.target_mean is not None:

@@ -35,6 +35,7 @@ def run(args):
     try:
         out.mkdir(parents=True, exist_ok=True)
         for n, t in zip(names, targets):
+            t.parent.mkdir(parents=True, exist_ok=True)   # pretrain/<name>
             atomic_write(t, (CONFIG_DIR / f"{n}.yaml").read_bytes())
             print(t)
     except OSError as e:

@@ -33,6 +33,8 @@ def _pair(item, lo_hi_doc):
     return Annotated[list[item], Field(min_length=2, max_length=2, description=lo_hi_doc)]
 
 
+NORM_FROM_INIT = "init"   # norm_from: the init checkpoint's normalisation of the same task and encoder
+
 class Jitter(Schema):
     """ColorJitter ranges; the defaults are the paper's."""
     brightness: float = Field(0.4, ge=0.0, le=10.0)
@@ -75,7 +77,8 @@ class DatasetEntry(Schema):
     val_split: str = "val"
     image_stats: Optional[ImageStats] = None
     norm_from: Optional[str] = Field(None, description="name of an earlier dataset entry of the same task whose "
-                                     "image and target normalisation this one uses")
+                                     "image and target normalisation this one uses; init: those of the init "
+                                     "checkpoint's dataset of the same task and encoder")
     background: Optional[Literal[BACKGROUNDS]] = Field(None, description="this dataset's data.background")
     augment: Optional[dict] = None
 
@@ -307,11 +310,11 @@ def validate(raw: dict, command: str | None = None, source: str = "<dict>") -> C
         if dec is None and isinstance(e["label"], dict):
             # a regression label names its outputs: the decoder follows from it
             lab = get_label_fn(f"{where}.label", e["label"])
-            if lab.kind == "reg":
-                dec = {"type": "reg", "out": lab.out}
+            if lab.kind in ("reg", "dense"):   # one value per key / per pixel
+                dec = {"type": lab.kind, "out": lab.out}
         if dec is None:
             fail(f"{where}.task", f"{task!r} has no decoder; declare it as model.decoders.{task}: "
-                            f"{{type: cls|reg|pose|mae, out: N}} (known tasks: {sorted(TASKS)} "
+                            f"{{type: cls|reg|pose|dense|mae, out: N}} (known tasks: {sorted(TASKS)} "
                             f"and pose_estimation_6d_<sensor>)")
         decoders.setdefault(task, dec)
         label_spec = e["label"] if e["label"] is not None else default_label(task)
@@ -340,7 +343,9 @@ def validate(raw: dict, command: str | None = None, source: str = "<dict>") -> C
             fail(f"{where}.pairing", f"only for pose tasks (task {task!r} is {dec['type']})")
         pairing = (e["pairing"] or "roll") if dec["type"] == "pose" else None
         stats = e["image_stats"]
-        if e["norm_from"] is not None and (e["norm_from"], task) not in names:
+        if e["norm_from"] == NORM_FROM_INIT and not m["init"]:
+            fail(f"{where}.norm_from", "init takes the normalisation of model.init's checkpoint: set model.init")
+        if e["norm_from"] not in (None, NORM_FROM_INIT) and (e["norm_from"], task) not in names:
             fail(f"{where}.norm_from", f"{e['norm_from']!r} is not an earlier dataset of task {task!r}; allowed: "
                  f"{', '.join(repr(n) for n, t_ in names if t_ == task) or '(none)'}")
         if e["norm_from"] is not None and stats is not None:

@@ -46,3 +46,32 @@ def keep_freed_memory(on: bool = True) -> bool:
 
 def freed_memory_kept() -> bool:
     return _state["kept"]
+
+
+# ----------------------------------------------------------------------------------------------
+# bf16: only where the hardware has it
+# ----------------------------------------------------------------------------------------------
+BF16_CPU_FLAGS = ("avx512_bf16", "amx_bf16")   # x86 (/proc/cpuinfo); aarch64 lists "bf16"
+
+
+def cpu_has_native_bf16() -> bool:
+    """Whether this CPU computes bf16 matmuls natively (AVX512-BF16 or AMX on x86, the bf16 extension on arm).
+    Without it torch emulates bf16: measured ~80x slower than fp32 for a 1024^2 matmul on an AVX2-only EPYC."""
+    import platform
+
+    try:
+        text = open("/proc/cpuinfo").read()
+    except OSError:
+        return platform.machine().lower() in ("arm64",)   # Apple silicon has bf16; elsewhere assume not
+    flags = set()
+    for line in text.splitlines():
+        if line.startswith(("flags", "Features")):
+            flags.update(line.split(":", 1)[-1].split())
+    return any(f in flags for f in BF16_CPU_FLAGS) or "bf16" in flags
+
+
+def resolve_precision(precision: str, device_type: str) -> str:
+    """The precision a run really uses: bf16 autocast on a GPU or a CPU with native bf16, else fp32."""
+    if precision == "bf16" and device_type == "cpu" and not cpu_has_native_bf16():
+        return "fp32"
+    return precision

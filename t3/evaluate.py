@@ -20,8 +20,9 @@ import torch.nn.functional as F
 from tacsim.errors import UserError
 from tacsim.t3.augment import denormalise
 from tacsim.t3.batches import BatchDataset, make_loader
+from tacsim.t3.cpu import resolve_precision
 from tacsim.t3.labels import d6_to_matrix, geodesic_deg
-from tacsim.t3.model import mae_reconstruction
+from tacsim.t3.model import mae_patch_errors, mae_reconstruction, patchify
 from tacsim.t3.sampler import eval_specs
 from tacsim.t3.tasks import forward_loss, n_samples
 
@@ -67,9 +68,9 @@ def evaluate(model, cfg, data, device, precision: str = "bf16", max_batches: int
     loader = make_loader(BatchDataset(sub), specs, cfg.data["workers"] if workers is None else workers,
                          cfg.data["prefetch"])
     mr = cfg.train["mask_ratio"] if mask_ratio is None else mask_ratio
-    acc = {d: {"loss": 0.0, "n": 0, "top1": 0, "top5": 0, "pred": [], "true": []} for d in range(len(sub))}
+    acc = {d: {"loss": 0.0, "n": 0, "top1": 0, "top5": 0, "pred": [], "true": [], "sums": {}} for d in range(len(sub))}
     recon_done = set()
-    autocast = (torch.autocast(device.type, dtype=torch.bfloat16) if precision == "bf16"
+    autocast = (torch.autocast(device.type, dtype=torch.bfloat16) if resolve_precision(precision, device.type) == "bf16"
                 else contextlib.nullcontext())
     gen = torch.Generator(device=device)
     for batch in loader:
@@ -86,14 +87,26 @@ def evaluate(model, cfg, data, device, precision: str = "bf16", max_batches: int
         a["n"] += n
         a["loss"] += float(loss) * n          # the batch's mean loss (the training objective)
         if kind == "mae":
+            spec = model.decoder_specs[ds.task]
+            for k, (err, ref) in mae_patch_errors(x, out["pred"], out["mask"], spec["norm_pix"],
+                                                  spec.get("loss", "paper")).items():
+                e0, r0 = a["sums"].get(k, (0.0, 0.0))
+                a["sums"][k] = (e0 + err, r0 + ref)
             if recon_dir is not None and recon_images and d not in recon_done:
                 save_recon_grid(x[:recon_images].float(), out["pred"][:recon_images], out["mask"][:recon_images],
                                 norm["mean"], norm["std"],
                                 Path(recon_dir) / f"{recon_tag}_{ds.name.replace('/', '_')}.png",
-                                model.decoder_specs[ds.task].get("norm_pix", True))
+                                spec["norm_pix"], spec.get("loss", "paper"))
                 recon_done.add(d)
             continue
         pred = out["pred"].float()
+        if kind == "dense":   # squared errors in the field's unit, and those of predicting its mean
+            std = data.target_norm(ds)["std"][0]
+            true = patchify(y[:, None].float())
+            for k, v in (("sse", ((pred - true) ** 2).sum()), ("base", (true ** 2).sum())):
+                a["sums"][k] = a["sums"].get(k, 0.0) + float(v) * std ** 2
+            a["sums"]["pixels"] = a["sums"].get("pixels", 0) + true.numel()
+            continue
         if kind == "cls":
             k = min(5, pred.shape[1])
             topk = pred.topk(k, dim=1).indices
@@ -107,7 +120,14 @@ def evaluate(model, cfg, data, device, precision: str = "bf16", max_batches: int
         kind, label_kind = ds.decoder["type"], ds.label.kind
         row = {"dataset": ds.name, "task": ds.task, "sensor": ds.sensor, "encoder": ds.encoder, "n": a["n"],
                "loss": a["loss"] / max(1, a["n"])}
-        if kind == "cls":
+        if kind == "mae":
+            # reconstruction error where the prints are and where the gel is flat (model.mae_patch_errors)
+            for k, (err, ref) in a["sums"].items():
+                row[k] = err / ref if ref > 0 else float("nan")
+        elif kind == "dense" and a["sums"]:
+            row["rmse"] = math.sqrt(a["sums"]["sse"] / a["sums"]["pixels"])
+            row["baseline_rmse"] = math.sqrt(a["sums"]["base"] / a["sums"]["pixels"])
+        elif kind == "cls":
             row["top1"] = a["top1"] / max(1, a["n"])
             row["top5"] = a["top5"] / max(1, a["n"])
         elif kind in ("reg", "pose") and a["pred"]:
@@ -146,9 +166,9 @@ def evaluate(model, cfg, data, device, precision: str = "bf16", max_batches: int
     return rows
 
 
-def save_recon_grid(x, pred, mask, mean, std, path: Path, norm_pix: bool = True):
+def save_recon_grid(x, pred, mask, mean, std, path: Path, norm_pix: bool = True, loss: str = "paper"):
     """PNG grid: one row per image: original | masked input | reconstruction (visible patches kept)."""
-    recon = mae_reconstruction(x, pred, mask, norm_pix=norm_pix)
+    recon = mae_reconstruction(x, pred, mask, norm_pix=norm_pix, loss=loss)
     p = x.shape[-1] // int(round(math.sqrt(mask.shape[1])))
     g = int(round(math.sqrt(mask.shape[1])))
     m = mask.float().reshape(-1, 1, g, g)
@@ -162,6 +182,22 @@ def save_recon_grid(x, pred, mask, mean, std, path: Path, norm_pix: bool = True)
     path.parent.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(path), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
     return path
+
+
+def not_learnt(rows, decoder_specs) -> list[str]:
+    """'dataset task: metric vs baseline' for each row no better than its baseline: the mean predictor's
+    RMSE (reg, pose, dense) or chance (cls, 1/classes)."""
+    out = []
+    for r in rows:
+        for metric in ("rmse", "rmse_mm"):
+            if metric in r and f"baseline_{metric}" in r and r[metric] >= r[f"baseline_{metric}"]:
+                base = r[f"baseline_{metric}"]
+                out.append(f"{r['dataset']} {r['task']}: {metric} {r[metric]:.4g} vs baseline {base:.4g}")
+        if "top1" in r:
+            chance = 1.0 / decoder_specs.get(r["task"], {}).get("out", 1)
+            if r["top1"] <= chance:
+                out.append(f"{r['dataset']} {r['task']}: top1 {r['top1']:.1%} vs chance {chance:.1%}")
+    return out
 
 
 def _fmt(v, pct=False):

@@ -12,7 +12,7 @@ import json
 import os
 import tarfile
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -47,6 +47,8 @@ class SplitIndex:
     json_off: np.ndarray     # int64 [n], -1 when the sample has no json
     json_len: np.ndarray     # int64 [n]
     count_txt: int | None = None
+    # other members (dense fields: "uz.npy", ...): {ext: (offsets int64 [n] (-1 = absent), lengths int64 [n])}
+    extras: dict = field(default_factory=dict)
 
     def __len__(self):
         return len(self.shard)
@@ -55,7 +57,8 @@ class SplitIndex:
         """The index of a subset of the samples (rows in order), e.g. the first labels of a label-count curve."""
         rows = np.asarray(rows, np.int64)
         return SplitIndex(self.split_dir, self.shards, self.shard[rows], self.img_off[rows], self.img_len[rows],
-                          self.json_off[rows], self.json_len[rows], len(rows))
+                          self.json_off[rows], self.json_len[rows], len(rows),
+                          {k: (o[rows], n[rows]) for k, (o, n) in self.extras.items()})
 
 
 def _fingerprint(shards: list[Path]) -> str:
@@ -71,7 +74,7 @@ def cache_dir() -> Path:
 
 
 def _index_tar(path: Path):
-    rows = []           # (img_off, img_len, json_off, json_len)
+    rows = []           # (img_off, img_len, json_off, json_len, {ext: (off, len)})
     current_key, current = None, None
     try:
         with tarfile.open(path, "r:") as tf:
@@ -84,11 +87,13 @@ def _index_tar(path: Path):
                 if key != current_key:
                     if current is not None and current[0] >= 0:
                         rows.append(current)
-                    current_key, current = key, [-1, 0, -1, 0]
+                    current_key, current = key, [-1, 0, -1, 0, {}]
                 if ext in IMAGE_EXTS and current[0] < 0:
                     current[0], current[1] = m.offset_data, m.size
                 elif ext == "json":
                     current[2], current[3] = m.offset_data, m.size
+                elif ext.endswith((".npy", ".png")):   # a dense field beside the image (tacsim.dataset.fields)
+                    current[4][ext] = (m.offset_data, m.size)
         if current is not None and current[0] >= 0:
             rows.append(current)
     except (tarfile.TarError, OSError) as e:
@@ -106,25 +111,36 @@ def index_split(split_dir: Path, use_cache: bool = True) -> SplitIndex:
         try:
             z = np.load(cache, allow_pickle=False)
             if str(z["fingerprint"]) == fp:
+                extras = {str(k): (z["extra_off"][:, j], z["extra_len"][:, j]) for j, k in enumerate(z["extra_names"])}
                 return SplitIndex(split_dir, shards, z["shard"], z["img_off"], z["img_len"], z["json_off"],
-                                  z["json_len"], read_count(split_dir))
+                                  z["json_len"], read_count(split_dir), extras)
         except (OSError, KeyError, ValueError):
             pass  # a stale or broken cache is rebuilt
-    cols = [[], [], [], [], []]
+    cols, extra_rows = [[], [], [], [], []], []
     for s, path in enumerate(shards):
         for row in _index_tar(path):
             cols[0].append(s)
-            for c, v in zip(cols[1:], row):
+            for c, v in zip(cols[1:], row[:4]):
                 c.append(v)
+            extra_rows.append(row[4])
+    names = sorted({k for r in extra_rows for k in r})
+    off = np.full((len(extra_rows), len(names)), -1, np.int64)
+    size = np.zeros((len(extra_rows), len(names)), np.int64)
+    for i, r in enumerate(extra_rows):
+        for j, k in enumerate(names):
+            if k in r:
+                off[i, j], size[i, j] = r[k]
     idx = SplitIndex(split_dir, shards, np.asarray(cols[0], np.int32), *(np.asarray(c, np.int64) for c in cols[1:]),
-                     count_txt=read_count(split_dir))
+                     count_txt=read_count(split_dir), extras={k: (off[:, j], size[:, j]) for j, k in enumerate(names)})
     if len(idx) == 0:
         raise UserError(f"{split_dir}: the shards hold no samples with an image")
     if use_cache:
         try:
             cache.parent.mkdir(parents=True, exist_ok=True)
             atomic_write(cache, lambda f: np.savez(f, fingerprint=fp, shard=idx.shard, img_off=idx.img_off,
-                                                   img_len=idx.img_len, json_off=idx.json_off, json_len=idx.json_len))
+                                                   img_len=idx.img_len, json_off=idx.json_off, json_len=idx.json_len,
+                                                   extra_names=np.asarray(names, dtype=str), extra_off=off,
+                                                   extra_len=size))
         except OSError:
             pass  # a read-only home only costs re-indexing
     return idx
@@ -153,6 +169,14 @@ class SampleReader:
     def image_bytes(self, i: int) -> bytes:
         ix = self.index
         return os.pread(self._fd(int(ix.shard[i])), int(ix.img_len[i]), int(ix.img_off[i]))
+
+    def member_bytes(self, i: int, ext: str) -> bytes | None:
+        """Sample i's member `<key>.<ext>` (e.g. "uz.npy"), None when the sample has none."""
+        ix = self.index
+        if ext not in ix.extras or ix.extras[ext][0][i] < 0:
+            return None
+        off, size = ix.extras[ext]
+        return os.pread(self._fd(int(ix.shard[i])), int(size[i]), int(off[i]))
 
     def labels(self, i: int) -> dict:
         ix = self.index

@@ -99,6 +99,14 @@ def _pose_quat(m):
     return p
 
 
+def _radius(m):
+    if "contact_radius_mm" in m:
+        return _num(m, "contact_radius_mm")
+    if "contact_area_mm2" not in m:
+        raise MissingLabel("contact_radius_mm", "missing (and no contact_area_mm2 to derive it from)")
+    return math.sqrt(max(_num(m, "contact_area_mm2"), 0.0) / math.pi)
+
+
 LABELS = {
     "none": LabelFn("none", "none", None, (), lambda m: 0),
     "obj_idx": LabelFn("obj_idx", "cls", None, ("obj_idx",), lambda m: _int(m, "obj_idx")),
@@ -117,20 +125,42 @@ LABELS = {
     "force": LabelFn("force", "reg", 1, ("force_N",), lambda m: [_num(m, "force_N")]),
     "contact_area": LabelFn("contact_area", "reg", 1, ("contact_area_mm2",), lambda m: [_num(m, "contact_area_mm2")]),
     "depth": LabelFn("depth", "reg", 1, ("depth_mm",), lambda m: [_num(m, "depth_mm")]),
+    # contact location and radius: the real presses' labels (x_mm, y_mm, contact_radius_mm); a tacsim gantry
+    # sample's radius is that of a disc of its contact area
+    "contact_xyr": LabelFn("contact_xyr", "reg", 3, ("x_mm", "y_mm", "contact_radius_mm"),
+                           lambda m: [_num(m, "x_mm"), _num(m, "y_mm"), _radius(m)]),
 }
 LABEL_ALIASES = {"cnc_cls": "obj_idx", "cnc_pose": "xyz", "panda_pose": "pose_quat", "mae": "none"}
 
 
+def _field_of(name):
+    def f(m):
+        if name not in (m.get("fields") or {}):
+            raise MissingLabel("fields", f"has no field {name!r} (generate with --fields {name} --fields-view image)")
+        return name
+    return f
+
+
 def generic_label(where: str, spec: dict) -> LabelFn:
     """`{key: K, kind: cls|reg, classes: [...]}`: a label read from one json key (classes map strings to ids);
-    `{keys: [K1, K2, ...], kind: reg}`: a regression with one output per key (e.g. contact location x_mm, y_mm)."""
-    allowed = {"key", "keys", "kind", "classes"}
+    `{keys: [K1, K2, ...], kind: reg}`: a regression with one output per key (e.g. contact location x_mm, y_mm);
+    `{field: F, kind: dense}`: a dense map, the sample's `--fields` entry F in image space (the loader reads it)."""
+    allowed = {"key", "keys", "kind", "classes", "field"}
     unknown = set(spec) - allowed
     if unknown:
         raise UserError(f"{where}.{sorted(unknown)[0]}: unknown key; allowed: {sorted(allowed)}")
+    if "field" in spec:
+        from tacsim.dataset.fields import FIELDS
+
+        name = spec["field"]
+        if set(spec) - {"field", "kind"} or spec.get("kind", "dense") != "dense":
+            raise UserError(f"{where}: a field label is {{field: <name>, kind: dense}} only")
+        if name not in FIELDS:
+            raise UserError(f"{where}.field: {name!r}; allowed: {', '.join(FIELDS)}")
+        return LabelFn(f"field:{name}", "dense", 1, ("fields",), _field_of(name))
     kind = spec.get("kind", "cls" if "keys" not in spec else "reg")
     if kind not in ("cls", "reg"):
-        raise UserError(f"{where}.kind: {kind!r}; allowed: cls, reg")
+        raise UserError(f"{where}.kind: {kind!r}; allowed: cls, reg (dense with field:)")
     if "keys" in spec:
         keys = spec["keys"]
         if "key" in spec:

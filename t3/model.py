@@ -29,12 +29,16 @@ MLP_HIDDEN = (256, 128, 64)  # classification / regression heads
 POSE_HIDDEN = (256, 64)  # pose head after the two towers
 DROPOUT = 0.1
 DEFAULT_MASK_RATIO = 0.8  # the best of the paper's mask-ratio sweep
+MAE_LOSSES = ("paper", "print")   # mae_loss: the paper's (norm_pix) objective, or one weighted by the print
+MAE_MASKINGS = ("random", "print")   # MAE masking: the paper's uniform draw, or half of each print kept first
+PRINT_FLAT_WEIGHT = 0.1   # print loss: a flat patch's weight, as a share of its image's mean print energy
+CONTACT_ENERGY = 9.0      # mae_patch_errors: a contact patch's energy over the image's noise floor (3 sigma)
 
 # The original encoders used LayerNorm eps 1e-6 (ViTEncoder), the trunk and MAE decoder torch's default 1e-5.
 ENCODER_LN_EPS = 1e-6
 TRUNK_LN_EPS = 1e-5
 
-DECODER_TYPES = ("mae", "cls", "reg", "pose")
+DECODER_TYPES = ("mae", "cls", "reg", "pose", "dense")
 POOLS = ("cls", "mean", "both")
 MASK_RATIO_RANGE = (0.0, 1.0)   # allowed: lo <= mask_ratio < hi (the config checks the same rule)
 
@@ -97,15 +101,34 @@ def _norm_pix_target(imgs: torch.Tensor, patch: int = PATCH):
     return (target - mean) / std, mean, std
 
 
+def print_target(imgs: torch.Tensor, patch: int = PATCH):
+    """Print targets (MAE loss `print`): each patch minus its image's per-channel median, the image's flat level
+    (with data.background the no-contact look; a print covers a small share of any image). [B, L, P*P*3] and
+    the median [B, 3]."""
+    b, c = imgs.shape[:2]
+    x = imgs.float()
+    med = x.reshape(b, c, -1).median(dim=-1).values
+    return patchify(x - med[:, :, None, None], patch), med
+
+
+def print_energy(target: torch.Tensor) -> torch.Tensor:
+    """Per-patch mean square of a print target [B, L, N] -> [B, L]: the error of predicting the flat level."""
+    return (target.float() ** 2).mean(dim=-1)
+
+
 def mae_reconstruction(imgs: torch.Tensor, pred: torch.Tensor, mask: torch.Tensor, norm_pix: bool = True,
-                       patch: int = PATCH) -> torch.Tensor:
+                       patch: int = PATCH, loss: str = "paper") -> torch.Tensor:
     """Images [B,3,S,S] with the masked patches replaced by the MAE prediction (visible ones kept).
 
     With norm_pix the predictions live in per-patch normalised space; they are mapped back with the true patches'
-    mean/std, as the MAE paper does for its figures. Same normalisation as the input `imgs`."""
+    mean/std, as the MAE paper does for its figures; with loss `print` they are offsets from the image's median.
+    Same normalisation as the input `imgs`."""
     target = patchify(imgs.float(), patch)
     pred = pred.float()
-    if norm_pix:
+    if loss == "print":
+        med = print_target(imgs, patch)[1]
+        pred = pred + med.repeat(1, patch * patch)[:, None, :]   # patch pixels are (row, col, channel)
+    elif norm_pix:
         _, mean, std = _norm_pix_target(imgs, patch)
         pred = pred * std + mean
     m = mask.unsqueeze(-1).to(pred.dtype)
@@ -178,15 +201,17 @@ class Encoder(nn.Module):
             nn.init.xavier_uniform_(w.view(w.shape[0], -1))
             nn.init.normal_(self.cls_token, std=0.02)
 
-    def forward(self, x: torch.Tensor, mask_ratio: float | None = None, generator: torch.Generator | None = None):
-        """[B,3,S,S] -> tokens [B, 1+L, D]; with mask_ratio, only the kept patches: (tokens, mask [B,L], ids_restore)."""
+    def forward(self, x: torch.Tensor, mask_ratio: float | None = None, generator: torch.Generator | None = None,
+                keep_first: torch.Tensor | None = None):
+        """[B,3,S,S] -> tokens [B, 1+L, D]; with mask_ratio, only the kept patches: (tokens, mask [B,L], ids_restore).
+        keep_first [B, L] bool: patches kept before the random draw fills the rest (`random_masking`)."""
         if x.ndim != 4 or x.shape[1] != 3 or x.shape[2] != self.img_size or x.shape[3] != self.img_size:
             raise UserError(f"encoder input has shape {tuple(x.shape)}; this model takes [B, 3, {self.img_size}, "
                             f"{self.img_size}] images")
         tokens = self.patch_embed(x) + self.pos_embed[:, 1:]
         mask = ids_restore = None
         if mask_ratio is not None:
-            tokens, mask, ids_restore = random_masking(tokens, mask_ratio, generator)
+            tokens, mask, ids_restore = random_masking(tokens, mask_ratio, generator, keep_first)
         cls = (self.cls_token + self.pos_embed[:, :1]).expand(tokens.shape[0], -1, -1)
         tokens = torch.cat([cls, tokens], dim=1)
         for block in self.blocks:
@@ -194,14 +219,19 @@ class Encoder(nn.Module):
         return tokens if mask_ratio is None else (tokens, mask, ids_restore)
 
 
-def random_masking(tokens: torch.Tensor, mask_ratio: float, generator: torch.Generator | None = None):
-    """Keep a random (1 - mask_ratio) share of each sample's patch tokens. mask: 1 = hidden, 0 = kept."""
+def random_masking(tokens: torch.Tensor, mask_ratio: float, generator: torch.Generator | None = None,
+                   keep_first: torch.Tensor | None = None):
+    """Keep a random (1 - mask_ratio) share of each sample's patch tokens. mask: 1 = hidden, 0 = kept.
+    keep_first [B, L] bool: these patches go first (in random order among themselves), the draw fills the rest."""
     if not MASK_RATIO_RANGE[0] <= float(mask_ratio) < MASK_RATIO_RANGE[1]:
         raise UserError(f"mask_ratio={mask_ratio!r}: allowed values are 0 <= mask_ratio < 1 (paper default 0.8)")
     b, n, d = tokens.shape
     keep = max(1, int(n * (1 - mask_ratio)))
     noise = torch.rand(b, n, generator=generator, device=generator.device if generator is not None else tokens.device)
-    order = torch.argsort(noise.to(tokens.device), dim=1)  # ascending noise: the first `keep` are kept
+    noise = noise.to(tokens.device)
+    if keep_first is not None:
+        noise = noise - keep_first.to(noise.dtype)     # noise is in [0, 1): every marked patch sorts first
+    order = torch.argsort(noise, dim=1)  # ascending noise: the first `keep` are kept
     ids_restore = torch.argsort(order, dim=1)
     kept = torch.gather(tokens, 1, order[:, :keep, None].expand(-1, -1, d))
     mask = torch.ones(b, n, device=tokens.device)
@@ -282,6 +312,18 @@ class PoseDecoder(nn.Module):
         return self.output_fc(torch.cat([self.branch(tokens1), self.branch(tokens2)], dim=1))
 
 
+class DenseDecoder(nn.Module):
+    """A light per-patch head for dense simulation targets (a field such as the indentation uz, in image space):
+    one Linear per patch token to its patch's P x P x out values. pred [B, L, P*P*out] (patchify's layout)."""
+
+    def __init__(self, width: int, out: int):
+        super().__init__()
+        self.pred = nn.Linear(width, PATCH * PATCH * out)
+
+    def forward(self, tokens: torch.Tensor) -> torch.Tensor:
+        return self.pred(tokens[:, 1:])
+
+
 class MAEDecoder(nn.Module):
     """MAE reconstruction decoder: ViT 512 wide, 8 blocks, 16 heads, fixed sin-cos positions, per-patch pixels out."""
 
@@ -313,17 +355,80 @@ class MAEDecoder(nn.Module):
         return self.decoder_pred(self.decoder_norm(x))[:, 1:]
 
 
-def mae_loss(imgs: torch.Tensor, pred: torch.Tensor, mask: torch.Tensor, norm_pix: bool = True) -> torch.Tensor:
-    """Mean squared error over the masked patches; targets normalised per patch when norm_pix (MAE norm_pix_loss)."""
+def contact_patches(imgs: torch.Tensor) -> torch.Tensor:
+    """[B, L] bool: patches whose print energy is over CONTACT_ENERGY times the image's 25th-percentile patch (its
+    noise floor) -- where the print is."""
+    energy = print_energy(print_target(imgs)[0])
+    floor = torch.quantile(energy, 0.25, dim=1, keepdim=True)
+    return energy > CONTACT_ENERGY * floor.clamp(min=1e-12)
+
+
+def print_keep_first(imgs: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+    """MAE masking `print`: a random half of each image's contact patches, marked to be kept. With 80 % of a
+    64 px image's 16 patches hidden, a print of 2-4 patches is usually hidden whole and unpredictable from the
+    rest: the model then learns to predict the flat level. Seeing part of every print, it learns to complete it."""
+    contact = contact_patches(imgs)
+    coin = torch.rand(contact.shape, generator=generator,
+                      device=generator.device if generator is not None else imgs.device).to(imgs.device)
+    return contact & (coin < 0.5)
+
+
+def mae_loss(imgs: torch.Tensor, pred: torch.Tensor, mask: torch.Tensor, norm_pix: bool = True,
+             loss: str = "paper") -> torch.Tensor:
+    """The MAE objective over the masked patches.
+
+    paper: mean squared error, targets normalised per patch when norm_pix (MAE norm_pix_loss). On a difference
+    image a flat patch's normalised target is unit-variance camera noise, so most of that loss is noise.
+    print: targets are offsets from the image's flat level (`print_target`, never normalised per patch); each
+    masked patch weighs its own print energy e plus PRINT_FLAT_WEIGHT times the image's mean energy (flat
+    patches still learn to stay flat), and the sum is divided by the same weights times e: 1.0 = predicting the
+    flat level everywhere, 0 = perfect. A patch's weight grows with its print, so the prints dominate."""
+    if loss == "print":
+        target, _ = print_target(imgs)
+        energy = print_energy(target)
+        w = (energy + PRINT_FLAT_WEIGHT * energy.mean(dim=1, keepdim=True)) * mask
+        err = ((pred.float() - target) ** 2).mean(dim=-1)
+        return (w * err).sum() / (w * energy).sum().clamp(min=1e-12)
     target = _norm_pix_target(imgs)[0] if norm_pix else patchify(imgs.float())
     per_patch = ((pred.float() - target) ** 2).mean(dim=-1)
     return (per_patch * mask).sum() / mask.sum().clamp(min=1)
 
 
+def mae_patch_errors(imgs: torch.Tensor, pred: torch.Tensor, mask: torch.Tensor, norm_pix: bool = True,
+                     loss: str = "paper") -> dict:
+    """Where a reconstruction is good: {contact, flat} x {objective, pixels} sums over the masked patches, so
+    batches add up ({name: (error, reference)}; the ratio is the metric).
+
+    A contact patch's print energy (`print_energy` of the image's print targets) is over CONTACT_ENERGY times
+    the image's 25th-percentile patch (its noise floor); the others are flat. objective: the decoder's own
+    target space (per patch: squared error against the energy of predicting its trivial value -- 1 per patch
+    for norm_pix, e for print). pixels: the reconstruction (`mae_reconstruction`; norm_pix is given each
+    patch's true mean and std, as MAE's figures are) against the print energy: 1.0 = no better than flat."""
+    energy = print_energy(print_target(imgs)[0])
+    contact = contact_patches(imgs).float() * mask
+    flat = mask * (contact == 0)
+    if loss == "print":
+        target, ref = print_target(imgs)[0], energy
+    elif norm_pix:
+        target, ref = _norm_pix_target(imgs)[0], torch.ones_like(energy)
+    else:
+        target = patchify(imgs.float())
+        ref = print_energy(target)
+    err = ((pred.float() - target) ** 2).mean(dim=-1)
+    recon = patchify(mae_reconstruction(imgs, pred, mask, norm_pix, loss=loss))
+    pix = ((recon - patchify(imgs.float())) ** 2).mean(dim=-1)
+    out = {}
+    for name, m in (("contact", contact), ("flat", flat)):
+        out[f"objective_{name}"] = (float((err * m).sum()), float((ref * m).sum()))
+        out[f"pixels_{name}"] = (float((pix * m).sum()), float((energy * m).sum()))
+    return out
+
+
 # ----------------------------------------------------------------------------------------------------------
 # decoder specs
 # ----------------------------------------------------------------------------------------------------------
-_SPEC_KEYS = {"mae": {"type", "norm_pix"}, "cls": {"type", "out"}, "reg": {"type", "out"}, "pose": {"type", "out"}}
+_SPEC_KEYS = {"mae": {"type", "norm_pix", "loss", "masking"}, "dense": {"type", "out"}, "cls": {"type", "out"},
+              "reg": {"type", "out"}, "pose": {"type", "out"}}
 
 
 def check_decoder_spec(name: str, spec) -> dict:
@@ -338,10 +443,21 @@ def check_decoder_spec(name: str, spec) -> dict:
     if extra:
         raise UserError(f"{where}: unknown key(s) {sorted(extra)} for type {kind!r}; allowed: {sorted(_SPEC_KEYS[kind])}")
     if kind == "mae":
-        norm_pix = spec.get("norm_pix", True)
+        loss = spec.get("loss", "paper")
+        if loss not in MAE_LOSSES:
+            raise UserError(f"{where}: loss {loss!r} is unknown; allowed: {', '.join(MAE_LOSSES)}")
+        norm_pix = spec.get("norm_pix", loss == "paper")
         if not isinstance(norm_pix, bool):
             raise UserError(f"{where}: norm_pix must be true or false, got {norm_pix!r}")
-        return {"type": "mae", "norm_pix": norm_pix}
+        masking = spec.get("masking", "random")
+        if masking not in MAE_MASKINGS:
+            raise UserError(f"{where}: masking {masking!r} is unknown; allowed: {', '.join(MAE_MASKINGS)}")
+        extra = {"masking": masking} if masking != "random" else {}   # the released weights' spec stays as it was
+        if loss == "print":
+            if norm_pix:
+                raise UserError(f"{where}: loss print never normalises per patch; drop norm_pix (or loss: paper)")
+            return {"type": "mae", "norm_pix": False, "loss": "print", **extra}
+        return {"type": "mae", "norm_pix": norm_pix, **extra}
     out = spec.get("out")
     if isinstance(out, bool) or not isinstance(out, int) or out < 1:
         raise UserError(f"{where}: 'out' (number of outputs) must be a positive integer, got {out!r}")
@@ -356,6 +472,8 @@ def _make_decoder(spec: dict, width: int, img_size: int) -> nn.Module:
         return MAEDecoder(width, img_size, spec["norm_pix"])
     if kind == "pose":
         return PoseDecoder(width, spec["out"])
+    if kind == "dense":
+        return DenseDecoder(width, spec["out"])
     return MLPDecoder(width, spec["out"], pool="cls" if kind == "cls" else "mean")
 
 
@@ -436,9 +554,12 @@ class T3(nn.Module):
             raise UserError(f"decoder {decoder!r} ({kind}) takes one image batch, got a pair")
         if kind == "mae":
             enc = self.encoders[self.encoder_name(encoder)]
-            kept, mask, ids_restore = enc(x, mask_ratio=mask_ratio, generator=generator)
+            keep_first = (print_keep_first(x, generator) if spec.get("masking", "random") == "print" and mask_ratio
+                          else None)
+            kept, mask, ids_restore = enc(x, mask_ratio=mask_ratio, generator=generator, keep_first=keep_first)
             pred = head(self.trunk(kept), ids_restore)
-            return {"loss": mae_loss(x, pred, mask, spec["norm_pix"]), "pred": pred, "mask": mask}
+            return {"loss": mae_loss(x, pred, mask, spec["norm_pix"], spec.get("loss", "paper")), "pred": pred,
+                    "mask": mask}
         return {"pred": head(self.tokens(x, encoder))}
 
 

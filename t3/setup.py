@@ -10,7 +10,7 @@ from tacsim.dataset.shards import read_count
 from tacsim.errors import UserError
 from tacsim.t3.augment import Geometry
 from tacsim.t3.batches import LoaderEntry, SplitData, fit_target_norm, image_size_of
-from tacsim.t3.config import Config
+from tacsim.t3.config import NORM_FROM_INIT, Config
 from tacsim.t3.fota import background_frame, image_stats, index_split, tacsim_image_stats
 
 
@@ -44,7 +44,15 @@ class DataSetup:
             ref.check_labels(ds.decoder.get("out"))
             size_hint = image_size_of(ref)
             background = self._background(ds, ref, size_hint, d["image_stats_samples"])
-            if ds.norm_from is not None:  # one sensor's data from two sources, normalised alike
+            if ds.norm_from == NORM_FROM_INIT:   # the pre-trained head's mapping (few labels: keep it)
+                name = init_dataset(ds, known_images, known_targets)
+                mean, std, src = known_images[name]["mean"], known_images[name]["std"], f"checkpoint ({name})"
+                if known_images[name].get("background", "none") != ds.background:
+                    raise UserError(f"{ds.where}.background: {ds.background!r}, but the checkpoint normalised "
+                                    f"{name!r} with background {known_images[name].get('background', 'none')!r}")
+                if known_targets.get((name, ds.task)):
+                    known_targets[(ds.name, ds.task)] = {**known_targets[(name, ds.task)], "from": src}
+            elif ds.norm_from is not None:  # one sensor's data from two sources, normalised alike
                 ref_norm = self.image_norm[ds.norm_from]
                 if ref_norm["background"] != ds.background:
                     raise UserError(f"{ds.where}.background: {ds.background!r}, but norm_from dataset "
@@ -71,7 +79,7 @@ class DataSetup:
             self.image_norm[ds.name] = {"sensor": ds.sensor, "mean": list(mean), "std": list(std),
                                         "background": ds.background}
             t = {}
-            if ds.label.kind in ("reg", "pose3", "pose6"):
+            if ds.label.kind in ("reg", "pose3", "pose6", "dense"):
                 t = self._target_norm(ds, known_targets, tr, cfg.run["seed"])
                 self.targets[(ds.name, ds.task)] = t
             # jitter acts on the image before its background is subtracted: in the loader
@@ -120,7 +128,7 @@ class DataSetup:
         encoder first). Its length must be the decoder's output size."""
         out = ds.decoder["out"]
         t = known.get((ds.name, ds.task))
-        if t is None and ds.norm_from is not None:
+        if t is None and ds.norm_from not in (None, NORM_FROM_INIT):
             t = {**self.targets[(ds.norm_from, ds.task)], "from": f"dataset {ds.norm_from}"}
         if t is not None and len(t["mean"]) != out:
             raise UserError(f"checkpoint meta targets[{ds.name!r}][{ds.task!r}]: {len(t['mean'])} values, but "
@@ -151,6 +159,20 @@ class DataSetup:
         for (name, task), t in self.targets.items():
             targets.setdefault(name, {})[task] = t
         return {"image_norm": self.image_norm, "targets": targets, "datasets": self.info}
+
+
+def init_dataset(ds, images: dict, targets: dict) -> str:
+    """The init checkpoint's dataset whose normalisation `norm_from: init` takes: of the same task (same encoder
+    first) when the task has targets, else any of the same encoder."""
+    same_task = [n for (n, task) in targets if task == ds.task and n in images]
+    pick = ([n for n in same_task if images[n].get("sensor") == ds.sensor or targets[(n, ds.task)].get("encoder")
+             == ds.encoder] or same_task)
+    if not pick and ds.decoder["type"] in ("cls", "mae"):
+        pick = [n for n, e in images.items() if e.get("sensor") == ds.sensor]
+    if not pick:
+        raise UserError(f"{ds.where}.norm_from: init, but model.init's checkpoint has no dataset of task "
+                        f"{ds.task!r} (encoder {ds.encoder!r}) to take the normalisation from")
+    return pick[0]
 
 
 def target_table(stored: dict) -> dict:

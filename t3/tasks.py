@@ -13,11 +13,13 @@ from dataclasses import dataclass
 import torch.nn.functional as F
 
 from tacsim.t3.augment import to_model_input
+from tacsim.t3.model import patchify
 
 MAE_TASK = "mae_recon_single"
 # which label kinds each decoder type trains on
-LABEL_KINDS = {"mae": ("none",), "cls": ("cls",), "reg": ("reg",), "pose": ("pose3", "pose6")}
-METRICS = {"mae": ("loss",), "cls": ("top1", "top5"), "reg": ("rmse",), "pose": ("rmse_mm", "rmse_deg")}
+LABEL_KINDS = {"mae": ("none",), "cls": ("cls",), "reg": ("reg",), "pose": ("pose3", "pose6"), "dense": ("dense",)}
+METRICS = {"mae": ("loss",), "cls": ("top1", "top5"), "reg": ("rmse",), "pose": ("rmse_mm", "rmse_deg"),
+           "dense": ("rmse",)}
 
 
 @dataclass(frozen=True)
@@ -40,6 +42,10 @@ TASKS = {
     "cls_yuan18_smoothness": Task({"type": "cls", "out": 5}, "yuan18_smoothness"),
     "cls_yuan18_fuzziness": Task({"type": "cls", "out": 4}, "yuan18_fuzziness"),
     "cls_objectfolder": Task({"type": "cls", "out": 100}, "objectfolder_material"),
+    # tacsim: contact location and radius (x_mm, y_mm, contact_radius_mm), phase II's task and the real presses'
+    "contact_xyr": Task({"type": "reg", "out": 3}, "contact_xyr"),
+    "force": Task({"type": "reg", "out": 1}, "force"),       # normal force (N)
+    "depth": Task({"type": "reg", "out": 1}, "depth"),       # indentation depth (mm)
 }
 
 
@@ -69,6 +75,8 @@ def loss(kind: str, out: dict, target):
     pred = out["pred"].float()
     if kind == "cls":
         return F.cross_entropy(pred, target)
+    if kind == "dense":   # target [B, S, S] (normalised) -> patches [B, L, P*P], the decoder's layout
+        return F.mse_loss(pred, patchify(target[:, None]))
     return F.mse_loss(pred, target)
 
 

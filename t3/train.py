@@ -37,7 +37,7 @@ from tacsim.t3 import checkpoint as ckpt
 from tacsim.t3 import tasks
 from tacsim.t3.batches import BatchDataset, make_loader
 from tacsim.t3.config import Config
-from tacsim.t3.cpu import keep_freed_memory
+from tacsim.t3.cpu import keep_freed_memory, resolve_precision
 from tacsim.t3.model import build_t3
 from tacsim.t3.plots import loss_curve
 from tacsim.t3.setup import DataSetup
@@ -170,6 +170,10 @@ class Trainer:
             torch.set_num_threads(t["threads"] or default_threads(self.dist.local_world))
             keep_freed_memory()   # no page faults on each step's large activations (t3/cpu.py)
         self.run_dir = cfg.out_dir
+        self.precision = resolve_precision(t["precision"], self.device.type)
+        if self.precision != t["precision"]:
+            self.log("note: this CPU has no native bf16 (AVX512-BF16/AMX): training in fp32 (emulated bf16 is "
+                     "~80x slower)")
         self.total_steps = t["steps"]
         self.corrupt: list[str] = []
         self._check_run_dir(resume)
@@ -308,7 +312,7 @@ class Trainer:
         return module
 
     def _autocast(self):
-        if self.cfg.train["precision"] == "bf16":
+        if self.precision == "bf16":
             return torch.autocast(self.device.type, dtype=torch.bfloat16)
         return contextlib.nullcontext()
 
@@ -386,11 +390,11 @@ class Trainer:
 
     # -- evaluation ---------------------------------------------------------------------------------
     def evaluate(self, step: int, final: bool = False):
-        from tacsim.t3.evaluate import evaluate, format_table
+        from tacsim.t3.evaluate import evaluate, format_table, not_learnt
 
         if not self.dist.main:
             return None
-        rows = evaluate(self.model, self.cfg, self.data, self.device, precision=self.cfg.train["precision"],
+        rows = evaluate(self.model, self.cfg, self.data, self.device, precision=self.precision,
                         max_batches=self.cfg.train["eval_batches"],
                         recon_dir=self.run_dir / "recon", recon_tag=f"step_{step:07d}",
                         recon_images=self.cfg.train["recon_images"])
@@ -400,6 +404,9 @@ class Trainer:
                     self.record(step, "val", r["dataset"], r["task"], k, float(v))
         if final:
             self.log(format_table(rows, title=f"evaluation at step {step} (val splits)"))
+            idle = not_learnt(rows, self.model.decoder_specs)
+            if idle:   # multi-task runs: a task that learnt nothing must not hide in the average
+                self.log("warning: no better than the baseline at the end (val): " + "; ".join(idle))
         self._log_images(step)
         return rows
 

@@ -16,6 +16,7 @@ from tacsim.errors import UserError
 
 FIELDS = ("uz", "pressure", "ux", "uy")
 FORMATS = ("npy", "png16")
+VIEWS = ("grid", "image")
 
 
 def parse_fields(text):
@@ -29,21 +30,24 @@ def parse_fields(text):
     return names
 
 
-def arrays(res, names, grid_shape):
-    """{name: float32 [ny, nx] numpy} of a PressResult (None: no contact, zeros)."""
+def arrays(res, names, grid_shape, to_image=None):
+    """{name: float32 [ny, nx] numpy} of a PressResult (None: no contact, zeros); with to_image (a Sensor's
+    grid_to_pixels) each field as the camera sees it, [H, W] (0 where a pixel sees no gel)."""
     out = {}
     for n in names:
         if res is None:
             out[n] = np.zeros(grid_shape, np.float32)
         else:
             out[n] = getattr(res, n).detach().float().cpu().numpy().astype(np.float32)
+        if to_image is not None:
+            out[n] = to_image(out[n])
     return out
 
 
-def encode(res, names, fmt, grid_shape):
+def encode(res, names, fmt, grid_shape, to_image=None):
     """({'<field>.npy' | '<field>.png': bytes}, json info {field: {...}}) for one sample."""
     entries, info = {}, {}
-    for n, a in arrays(res, names, grid_shape).items():
+    for n, a in arrays(res, names, grid_shape, to_image).items():
         if fmt == "npy":
             buf = io.BytesIO()
             np.save(buf, a, allow_pickle=False)

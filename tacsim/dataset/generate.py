@@ -43,6 +43,9 @@ def add_arguments(p):
     p.add_argument("--overwrite", action="store_true", help="replace a finished dataset with the same name")
     p.add_argument("--fields", metavar="F1,F2", help="dense ground truth per sample beside the .jpg: any of uz, "
                    "pressure, ux, uy (mechanics grid; tacsim.dataset.fields)")
+    p.add_argument("--fields-view", choices=("grid", "image"), default="grid",
+                   help="where --fields are sampled: the mechanics grid, or every camera pixel (the image's own "
+                        "H x W: a dense target aligned with the frame, as t3's dense decoders read it)")
     p.add_argument("--fields-format", choices=("npy", "png16"), default="npy",
                    help="npy: float32 .npy entries; png16: 16-bit PNG, offset and scale in the json")
     p.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS",

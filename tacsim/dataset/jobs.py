@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 from tacsim import __version__
-from tacsim.dataset.fields import FORMATS, parse_fields
+from tacsim.dataset.fields import FORMATS, VIEWS, parse_fields
 from tacsim.dataset.fields import encode as encode_fields
 from tacsim.errors import UserError
 from tacsim.io import encode_jpeg
@@ -51,6 +51,7 @@ class GenerateParams:
     # dense ground truth beside each image (tacsim.dataset.fields)
     fields: tuple = ()
     fields_format: str = "npy"
+    fields_view: str = "grid"        # grid: the mechanics grid; image: sampled at every camera pixel (fields.VIEWS)
 
     @classmethod
     def from_args(cls, args, sensor):
@@ -67,7 +68,7 @@ class GenerateParams:
                    shear=args.shear, friction=args.friction, randomize=args.randomize,
                    tools=tuple(args.tools), init_poses=tuple(args.init_poses), steps=args.steps,
                    grip_force=args.grip_force, fields=parse_fields(args.fields) if args.fields else (),
-                   fields_format=args.fields_format)
+                   fields_format=args.fields_format, fields_view=args.fields_view)
 
     def replace(self, **changes):
         return dataclasses.replace(self, **changes)
@@ -95,6 +96,8 @@ class GenerateParams:
             raise UserError(f"--jpeg-quality {self.jpeg_quality}: must be 1..100")
         if self.fields_format not in FORMATS:
             raise UserError(f"--fields-format {self.fields_format!r}: allowed {', '.join(FORMATS)}")
+        if self.fields_view not in VIEWS:
+            raise UserError(f"--fields-view {self.fields_view!r}: allowed {', '.join(VIEWS)}")
         if self.shard_size is not None and not 1 <= self.shard_size <= 10000:
             raise UserError(f"--shard-size {self.shard_size}: must be 1..10000 (FoTa shards hold at most 10,000)")
 
@@ -112,13 +115,17 @@ def with_fields(params, sensor, res, labels):
     """(labels, extras) with the press's dense fields when params.fields asks for them."""
     if not params.fields:
         return labels, {}
-    extras, info = encode_fields(res, params.fields, params.fields_format, (sensor.grid.ny, sensor.grid.nx))
+    to_image = sensor.grid_to_pixels if params.fields_view == "image" else None
+    extras, info = encode_fields(res, params.fields, params.fields_format, (sensor.grid.ny, sensor.grid.nx), to_image)
     return dict(labels, fields=info), extras
 
 
 def fields_meta(params):
     """The generation meta's record of the fields (absent without --fields, so older runs keep their bytes)."""
-    return {"fields": list(params.fields), "fields_format": params.fields_format} if params.fields else {}
+    if not params.fields:
+        return {}
+    view = {"fields_view": "image"} if params.fields_view == "image" else {}   # grid runs keep their bytes
+    return {"fields": list(params.fields), "fields_format": params.fields_format, **view}
 
 
 class Job(abc.ABC):
@@ -353,10 +360,11 @@ def init_worker(params: GenerateParams):
 
 
 def worker_job(params: GenerateParams) -> Job:
-    if params not in _worker:
+    key = repr(params)   # overrides may hold lists (--set camera.resolution=[120,160]): not hashable
+    if key not in _worker:
         _worker.clear()
-        _worker[params] = make_job(params)
-    return _worker[params]
+        _worker[key] = make_job(params)
+    return _worker[key]
 
 
 def run_chunk_in_worker(params: GenerateParams, chunk_id):

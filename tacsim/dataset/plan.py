@@ -59,7 +59,10 @@ class PlanEntry(Schema):
     grip_force: Optional[Number] = None
     fields: Optional[list[Literal["uz", "pressure", "ux", "uy"]]] = Field(default=None, min_length=1)
     fields_format: Optional[Literal["npy", "png16"]] = None
+    fields_view: Optional[Literal["grid", "image"]] = None
     folder: Optional[str] = Field(default=None, description="subfolder of OUT for this entry's datasets")
+    set: Optional[dict[str, Union[Number, str, bool, list]]] = Field(
+        default=None, description="spec overrides for every sensor of the entry, as --set KEY=VALUE")
 
 
 class Plan(Schema):
@@ -82,11 +85,13 @@ def expand(plan, plan_path, out):
         folder = Path(out) / safe_name(e.folder, f"entries[{i}].folder") if e.folder else Path(out)
         common = {k: getattr(e, k) for k in ("val_fraction", "jpeg_quality", "shard_size", "approach_frames",
                                             "no_contact", "rotate", "steps", "grip_force", "fields_format",
-                                            "shear", "friction", "randomize")
+                                            "fields_view", "shear", "friction", "randomize")
                   if getattr(e, k) is not None}
         for k in ("force_range", "depth_range", "tools", "init_poses", "fields"):
             if getattr(e, k) is not None:
                 common[k] = tuple(getattr(e, k))
+        if e.set:
+            common["overrides"] = tuple(e.set.items())
         for sensor, protocol, probes, frames in itertools.product(e.sensors, e.protocols, e.probe_sets, e.frames):
             if protocol == "franka" and probes != e.probe_sets[0]:
                 continue  # probe sets are a gantry axis: one franka job per sensor and frame count

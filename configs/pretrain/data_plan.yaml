@@ -1,0 +1,50 @@
+# The data of the tacsim-pretrained T3-tiny (`make pretrain`): `tacsim generate --plan` of this file.
+# Five sensors (the two whose real presses ship with taxim, GelSight R1.5 and Mini, and three FoTa sensors),
+# randomised per press sequence, with the indentation uz sampled at every pixel (phase II's dense target):
+# the six gantry probes (folder gantry/), spheres of three radii (spheres/), and the Franka protocol (franka/).
+# Frames are rendered at a quarter of the sensors' pixels on a coarser mechanics grid: T3 sees 64x64 crops.
+seed: 0
+entries:
+  - sensors: [gelsight_r15, mini_nomarkers, wedge]        # 4:3 landscape cameras
+    probe_sets: [6]
+    frames: [400]
+    randomize: true
+    fields: [uz]
+    fields_view: image
+    fields_format: png16
+    set: {camera.resolution: [120, 160], mechanics.dx_mm: 0.118}
+    folder: gantry
+  - sensors: [gelsight_r15, mini_nomarkers, wedge]
+    probe_sets: [[sphere:r=1.5, sphere:r=2, sphere:r=3]]
+    frames: [400]
+    randomize: true
+    fields: [uz]
+    fields_view: image
+    fields_format: png16
+    set: {camera.resolution: [120, 160], mechanics.dx_mm: 0.118}
+    folder: spheres
+  - sensors: [svelte, digit]                              # portrait cameras
+    probe_sets: [6]
+    frames: [400]
+    randomize: true
+    fields: [uz]
+    fields_view: image
+    fields_format: png16
+    set: {camera.resolution: [160, 120], mechanics.dx_mm: 0.14}
+    folder: gantry
+  - sensors: [svelte, digit]
+    probe_sets: [[sphere:r=1.5, sphere:r=2, sphere:r=3]]
+    frames: [400]
+    randomize: true
+    fields: [uz]
+    fields_view: image
+    fields_format: png16
+    set: {camera.resolution: [160, 120], mechanics.dx_mm: 0.14}
+    folder: spheres
+  - sensors: [mini_nomarkers, wedge]                      # the Franka protocol: 6D pose between fingertips
+    protocols: [franka]
+    tools: [screwdriver]
+    frames: [200]
+    steps: 20
+    set: {camera.resolution: [120, 160], mechanics.dx_mm: 0.118}
+    folder: franka
