@@ -32,7 +32,7 @@ DEFAULT_MASK_RATIO = 0.8  # the best of the paper's mask-ratio sweep
 MAE_LOSSES = ("paper", "print")   # mae_loss: the paper's (norm_pix) objective, or one weighted by the print
 MAE_MASKINGS = ("random", "print")   # MAE masking: the paper's uniform draw, or half of each print kept first
 PRINT_FLAT_WEIGHT = 0.1   # print loss: a flat patch's weight, as a share of its image's mean print energy
-CONTACT_ENERGY = 9.0      # mae_patch_errors: a contact patch's energy over the image's noise floor (3 sigma)
+CONTACT_ENERGY = 9.0      # contact_patches: a print patch's energy over the image's noise floor (3 sigma)
 
 # The original encoders used LayerNorm eps 1e-6 (ViTEncoder), the trunk and MAE decoder torch's default 1e-5.
 ENCODER_LN_EPS = 1e-6
