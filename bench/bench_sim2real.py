@@ -37,10 +37,9 @@ import numpy as np
 import yaml
 
 from tacsim.dataset.real_presses import centroid_baseline, import_presses, labels_mm  # noqa: F401 (tests)
+from tacsim.t3.transfer import JITTER, SETS  # taxim's two press sets and the mild jitter of these frames
 
-SETS = {"r15": ("taxim:gelsight", "gelsight_r15"), "mini": ("taxim:gelsight_mini", "mini_nomarkers")}
 BALL_MM = 2.0
-JITTER = {"brightness": 0.1, "contrast": 0.1, "saturation": 0.1, "hue": 0.02}
 
 
 def rmse(pred, true):

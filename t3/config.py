@@ -35,6 +35,7 @@ def _pair(item, lo_hi_doc):
 
 NORM_FROM_INIT = "init"   # norm_from: the init checkpoint's normalisation of the same task and encoder
 
+
 class Jitter(Schema):
     """ColorJitter ranges; the defaults are the paper's."""
     brightness: float = Field(0.4, ge=0.0, le=10.0)

@@ -355,10 +355,9 @@ class MAEDecoder(nn.Module):
         return self.decoder_pred(self.decoder_norm(x))[:, 1:]
 
 
-def contact_patches(imgs: torch.Tensor) -> torch.Tensor:
-    """[B, L] bool: patches whose print energy is over CONTACT_ENERGY times the image's 25th-percentile patch (its
-    noise floor) -- where the print is."""
-    energy = print_energy(print_target(imgs)[0])
+def contact_patches(energy: torch.Tensor) -> torch.Tensor:
+    """[B, L] bool from the patches' print energy (`print_energy`): over CONTACT_ENERGY times the image's
+    25th-percentile patch (its noise floor) -- where the print is."""
     floor = torch.quantile(energy, 0.25, dim=1, keepdim=True)
     return energy > CONTACT_ENERGY * floor.clamp(min=1e-12)
 
@@ -367,7 +366,7 @@ def print_keep_first(imgs: torch.Tensor, generator: torch.Generator | None = Non
     """MAE masking `print`: a random half of each image's contact patches, marked to be kept. With 80 % of a
     64 px image's 16 patches hidden, a print of 2-4 patches is usually hidden whole and unpredictable from the
     rest: the model then learns to predict the flat level. Seeing part of every print, it learns to complete it."""
-    contact = contact_patches(imgs)
+    contact = contact_patches(print_energy(print_target(imgs)[0]))
     coin = torch.rand(contact.shape, generator=generator,
                       device=generator.device if generator is not None else imgs.device).to(imgs.device)
     return contact & (coin < 0.5)
@@ -404,11 +403,12 @@ def mae_patch_errors(imgs: torch.Tensor, pred: torch.Tensor, mask: torch.Tensor,
     target space (per patch: squared error against the energy of predicting its trivial value -- 1 per patch
     for norm_pix, e for print). pixels: the reconstruction (`mae_reconstruction`; norm_pix is given each
     patch's true mean and std, as MAE's figures are) against the print energy: 1.0 = no better than flat."""
-    energy = print_energy(print_target(imgs)[0])
-    contact = contact_patches(imgs).float() * mask
+    printed = print_target(imgs)[0]
+    energy = print_energy(printed)
+    contact = contact_patches(energy).float() * mask
     flat = mask * (contact == 0)
     if loss == "print":
-        target, ref = print_target(imgs)[0], energy
+        target, ref = printed, energy
     elif norm_pix:
         target, ref = _norm_pix_target(imgs)[0], torch.ones_like(energy)
     else:

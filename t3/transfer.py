@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 SETS = {"r15": ("taxim:gelsight", "gelsight_r15"), "mini": ("taxim:gelsight_mini", "mini_nomarkers")}
+# mild colour jitter: the paper's (hue 0.3, brightness/contrast 0.4) swamps these low-contrast frames
 JITTER = {"brightness": 0.1, "contrast": 0.1, "saturation": 0.1, "hue": 0.02}
 ARMS = ("scratch", "phase1", "phase2")
 TASK = "contact_xyr"

@@ -359,8 +359,13 @@ def init_worker(params: GenerateParams):
     return worker_job(params)
 
 
+def worker_key(params: GenerateParams) -> str:
+    """The key of a worker's job: overrides may hold lists (--set camera.resolution=[120,160]), not hashable."""
+    return repr(params)
+
+
 def worker_job(params: GenerateParams) -> Job:
-    key = repr(params)   # overrides may hold lists (--set camera.resolution=[120,160]): not hashable
+    key = worker_key(params)
     if key not in _worker:
         _worker.clear()
         _worker[key] = make_job(params)

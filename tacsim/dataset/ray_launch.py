@@ -38,9 +38,9 @@ def connect(address, workers):
 
 
 def _run_chunk(params, chunk_id):
-    from tacsim.dataset.jobs import _worker, init_worker, run_chunk_in_worker
+    from tacsim.dataset.jobs import _worker, init_worker, run_chunk_in_worker, worker_key
 
-    if repr(params) not in _worker:   # jobs.worker_job's key
+    if worker_key(params) not in _worker:
         init_worker(params)  # first chunk in this worker process: Taichi, one thread, the job
     return run_chunk_in_worker(params, chunk_id)
 
