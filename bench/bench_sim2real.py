@@ -37,7 +37,7 @@ import numpy as np
 import yaml
 
 from tacsim.dataset.real_presses import centroid_baseline, import_presses, labels_mm  # noqa: F401 (tests)
-from tacsim.t3.transfer import JITTER, SETS  # taxim's two press sets and the mild jitter of these frames
+from tacsim.t3.studies.transfer import JITTER, SETS  # taxim's two press sets and the mild jitter of these frames
 
 BALL_MM = 2.0
 

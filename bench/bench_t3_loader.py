@@ -28,11 +28,11 @@ def main():
     ap.add_argument("--batches", type=int, default=12)
     ap.add_argument("--n", type=int, default=512)
     args = ap.parse_args()
-    from tacsim.t3 import augment as A
-    from tacsim.t3.batches import BatchDataset, LoaderEntry, SplitData, make_loader
-    from tacsim.t3.fota import decode_image
-    from tacsim.t3.labels import LABELS
-    from tacsim.t3.sampler import MixtureSampler
+    from tacsim.t3.data import augment as A
+    from tacsim.t3.data.batches import BatchDataset, LoaderEntry, SplitData, make_loader
+    from tacsim.t3.data.images import decode_image
+    from tacsim.t3.data.labels import LABELS
+    from tacsim.t3.data.sampler import MixtureSampler
 
     tmp = Path(tempfile.mkdtemp(prefix="bench_t3_loader_"))
     os.environ.setdefault("TACSIM_CACHE", str(tmp / "cache"))

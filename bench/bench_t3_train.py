@@ -10,7 +10,7 @@ the trainer fed by its loader. Batch 32, 224x224.
 Every timed variant runs one step per round, round-robin (after 2 warm-up steps), so load spikes on a shared
 machine hit all alike; best (median) of --rounds. --compare instead measures the CPU choices behind these
 figures: the bf16 model-only step with torch's fused attention kernel vs explicit matmuls (t3/model.py
-Attention), each with glibc's default allocator and with freed memory kept (t3/cpu.py); on a loaded machine
+Attention), each with glibc's default allocator and with freed memory kept (t3/train/cpu.py); on a loaded machine
 compare at 1 thread (2-thread steps swing with the load: OpenMP threads wait for descheduled peers).
 Floors (issue 8, this 2-core machine, 2 threads): bf16 classification >= 50 img/s, MAE >= 15 img/s, pose >= 25
 pairs/s, trainer >= 95% of the model-only step, the loader faster than the step. The OpenMP wait policy matters
@@ -101,14 +101,14 @@ def make_trainer(tmp: Path, task: str, pairing, precision: str, args, workers: i
 
 def loader_batch(trainer):
     """One real batch of the trainer's own loader path (decode, crop, flips, jitter; pose: pairs)."""
-    from tacsim.t3.batches import BatchDataset
+    from tacsim.t3.data.batches import BatchDataset
 
     return BatchDataset(trainer.data.train)[trainer.sampler.next_spec()]
 
 
 def step_fns(trainer, task: str, precision: str, batch: dict):
     """(model-only step, trainer step) on the same batch."""
-    from tacsim.t3 import tasks
+    from tacsim.t3.data import tasks
 
     model = trainer.model
     opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=1e-4, fused=True)
@@ -137,7 +137,7 @@ def step_fns(trainer, task: str, precision: str, batch: dict):
 
 def compare_table(tmp: Path, args):
     """bf16 model-only steps: fused attention vs explicit matmuls, glibc's allocator vs freed memory kept."""
-    from tacsim.t3.cpu import keep_freed_memory
+    from tacsim.t3.train.cpu import keep_freed_memory
     from tacsim.t3.model import Attention
 
     steps, times = {}, {}
@@ -178,7 +178,7 @@ def main():
     ap.add_argument("--compare", action="store_true", help="only the attention/allocator comparison")
     ap.add_argument("--loader-steps", type=int, default=6, help="steps of the trainer fed by its loader")
     args = ap.parse_args()
-    from tacsim.t3.batches import BatchDataset, make_loader
+    from tacsim.t3.data.batches import BatchDataset, make_loader
 
     precisions = args.precisions.split(",")
     tmp = Path(tempfile.mkdtemp(prefix="bench_t3_"))

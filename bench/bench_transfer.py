@@ -27,7 +27,7 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")   # before torch loads (2 co
 
 import numpy as np  # noqa: E402
 
-from tacsim.t3.transfer import ARMS, SETS, cell_config, import_real, mean_baseline, run_cell  # noqa: E402
+from tacsim.t3.studies.transfer import ARMS, SETS, cell_config, import_real, mean_baseline, run_cell  # noqa: E402
 
 def fmt(values):
     v = np.asarray(values, float)

@@ -1,11 +1,22 @@
 """experiments/REPORT.md from the runs of experiments/run.py: tables (mean ± std over seeds) and PNG plots."""
 from __future__ import annotations
 
+import os
+import platform
 import statistics
 import time
 from pathlib import Path
 
 CHANCE_CNC = 1 / 6
+
+
+def machine() -> str:
+    load = ", ".join(f"{v:.2f}" for v in os.getloadavg())
+    import torch
+
+    gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "no GPU"
+    return (f"{platform.node()}: {os.cpu_count()} CPU cores, {gpu}, torch {torch.__version__}; load average at the "
+            f"end {load}")
 
 
 def metric_of(row: dict) -> tuple[str, float, bool]:
@@ -115,8 +126,6 @@ def write_report(ex, parts: dict):
         L.append("**This is the QUICK scale** (`QUICK=1 make experiments`): the pipeline end to end with tiny data "
                  "and a few dozen steps per run. Its numbers show that every arm runs, not what T3 learns; the "
                  "default scale (`make experiments`) is the one the issue's floors are about.\n")
-    from run import machine
-
     L.append(f"- machine: {machine()}")
     runs_s = sum(r["wall_s"] for r in ex.results.values())
     L.append(f"- written {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; wall time: data generation "

@@ -21,7 +21,6 @@ import contextlib
 import io
 import json
 import os
-import platform
 import sys
 import tarfile
 import time
@@ -299,15 +298,6 @@ class Experiments:
             self.timings["total"] = time.time() - t0
             write_report(self, parts)         # after every part: an interrupted run still leaves its tables
         say(f"wrote {self.report_path} ({self.timings['total'] / 60:.1f} min)")
-
-
-def machine() -> str:
-    load = ", ".join(f"{v:.2f}" for v in os.getloadavg())
-    import torch
-
-    gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "no GPU"
-    return (f"{platform.node()}: {os.cpu_count()} CPU cores, {gpu}, torch {torch.__version__}; load average at the "
-            f"end {load}")
 
 
 def main(argv=None):

@@ -6,7 +6,7 @@ import trimesh
 
 from tacsim.errors import UserError
 
-from .library import Probe
+from .probe import Probe
 
 UNITS_TO_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "in": 25.4}
 MESH_SUFFIXES = {".stl", ".obj", ".ply", ".off", ".glb", ".gltf"}

@@ -4,7 +4,7 @@ Input: a no-contact frame and frames of a ball of known radius pressed at severa
 centre and contact radius read from the data (taxim's dataPack.npz, a presses.csv) or detected. Each press is
 simulated with tacsim's own mechanics (a sphere at that place, the depth whose contact radius matches, times one
 global depth scale); the camera sees the deformed membrane normal n at every pixel. The learned shading model
-(`optics.LearnedShading`: a polynomial in the normal's x, y components times a polynomial in the image position)
+(`shading.LearnedShading`: a polynomial in the normal's x, y components times a polynomial in the image position)
 is then a ridge least-squares fit of  real - frame  against  F(n_deformed) - F(n_undeformed)  plus the in-gel
 shadow features of the displacement (sensors/shadows.py: the light a dent blocks) over the pixels near the
 contacts and their shadow tails. The depth scale is chosen among a few candidates by the residual on the same
@@ -23,7 +23,7 @@ import numpy as np
 import yaml
 
 from tacsim.errors import UserError
-from tacsim.sensors import optics as optics_mod
+from tacsim.sensors import shading
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp")
 FIT_DISK = 2.5          # pixels within this many contact radii of a press centre feed the fit (the shadow tail too)
@@ -217,8 +217,8 @@ def design(sensor, results, presses, idx, stride=FIT_STRIDE):
     for res, k in zip(results, idx):
         m = disk((H, W), presses.centres[k], FIT_DISK * presses.radii[k]) & sub & sensor.view.valid
         n1 = sensor.pixel_normals(res)
-        X = np.concatenate([optics_mod.LearnedShading.features(n1[m, 0], n1[m, 1], u[m], v[m])
-                            - optics_mod.LearnedShading.features(n0[m, 0], n0[m, 1], u[m], v[m]),
+        X = np.concatenate([shading.LearnedShading.features(n1[m, 0], n1[m, 1], u[m], v[m])
+                            - shading.LearnedShading.features(n0[m, 0], n0[m, 1], u[m], v[m]),
                             sensor.shadow_features(res)[m]], axis=1)
         real = presses.images[k][m].astype(np.float64)
         out.append((X, real - presses.frame[m], (real < SATURATED).astype(np.float64)))
@@ -323,8 +323,8 @@ def calibrate(presses, base, ball_radius_mm, idx=None, depth_scales=(0.8, 1.0, 1
                 if _residual(r, coef) < _residual(rows[n], coef):
                     chosen[n], rows[n] = cand, r
         coef, rms = fit_shading(*_stack(rows))
-    n = optics_mod.LearnedShading.N_FEATURES
-    sensor.set_optics(dataclasses.replace(sensor.optics, learned=optics_mod.LearnedShading(coef[:n], coef[n:])))
+    n = shading.LearnedShading.N_FEATURES
+    sensor.set_optics(dataclasses.replace(sensor.optics, learned=shading.LearnedShading(coef[:n], coef[n:])))
     depths = [round(r.depth_mm, 4) for r in chosen]
     report = {"source": presses.source, "base": str(base), "presses": len(idx), "ball_radius_mm": ball_radius_mm,
               "centres_detected": presses.detected, "depth_scale": scale, "rms_residual": round(rms, 3),
@@ -360,7 +360,7 @@ def write_spec(sensor, presses, base_path, out_path, report, name=None, pool_idx
     spec["optics"]["background"] = bg.name
     spec["optics"]["calibration"] = calib.name
     spec["optics"]["vignetting"] = 0.0  # the real frame and the learned model hold it
-    optics_mod.save_learned(calib, sensor.optics.learned, report)
+    shading.save_learned(calib, sensor.optics.learned, report)
     background = sensor._frame.cpu().numpy()  # the background estimate the fit used
     _write_png(bg, background)
     if pool_idx:

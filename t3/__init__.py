@@ -1,10 +1,12 @@
 """T3: Transferable Tactile Transformers (per-sensor encoders, shared trunk, per-task decoders).
 
-The data path, top to bottom: `fota` (a split's shards -> indexed sample bytes, image statistics) -> `labels`
-(a sample's json -> target; pose-pair targets) -> `batches` (SplitData, whole-batch dataset, the one loader)
--> `setup` (a config's datasets with their normalisation: DataSetup) -> `augment` (crops, flips, jitter,
-model input) -> `tasks` (the task registry; the one batch -> inputs -> loss path) -> `model`.
-Around it: `config` (the YAML schema), `sampler` (which dataset each batch comes from; pose pairs by roll), `train`
-(the trainer), `cpu` (CPU training: freed memory kept),
-`evaluate` (val metrics, MAE grids), `checkpoint` (our format and the released layout), `cli` + `cmd_*`.
+One sub-package per role:
+  data/      shards -> samples -> targets -> batches -> model input (fota, images, labels, batches, setup,
+             augment, tasks, sampler)
+  model/     the network: layers (patch embedding, attention, encoder, trunk), heads (task decoders), mae
+             (masking, reconstruction targets and losses), network (T3, build_t3)
+  train/     the trainer, its loop helpers, evaluation, CPU settings, plots, attention panels
+  cli/       the `t3` command line, one module per sub-command
+  studies/   comparisons of runs (the demo, real-task transfer)
+  config.py  the YAML schema;  checkpoint.py  our checkpoint format and the released weights' layout
 """

@@ -22,7 +22,7 @@ from tacsim.errors import UserError
 from tacsim.io import json_default, write_dir_atomically
 from tacsim.t3.model import (DEFAULT_IMG_SIZE, ENCODER_DEPTH, MAE_WIDTH, PATCH, SIZES, TRUNK_DEPTH, T3, build_t3,
                              resize_pos_embed)
-from tacsim.t3.tasks import TASKS
+from tacsim.t3.data.tasks import TASKS
 
 FORMAT = "tacsim-t3"
 VERSION = 1

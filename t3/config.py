@@ -20,9 +20,9 @@ from tacsim.errors import UserError
 from tacsim.io import load_yaml, parse_assignments
 from tacsim.schema import Field, Schema, check
 from tacsim.t3.model import MASK_RATIO_RANGE, PATCH, SIZES, check_decoder_spec
-from tacsim.t3.labels import LabelFn, get_label_fn
-from tacsim.t3.sampler import PAIRINGS, WEIGHTINGS
-from tacsim.t3.tasks import LABEL_KINDS, MAE_TASK, TASKS, default_label, known_decoder
+from tacsim.t3.data.labels import LabelFn, get_label_fn
+from tacsim.t3.data.sampler import PAIRINGS, WEIGHTINGS
+from tacsim.t3.data.tasks import LABEL_KINDS, MAE_TASK, TASKS, default_label, known_decoder
 
 PHASES = ("mae", "multitask", "finetune")
 BACKGROUNDS = ("none", "median")

@@ -114,14 +114,14 @@ def test_calibrate_recovers_a_shadow_tail(known, tmp_path):
     of the normal alone cannot (the fitted model with its shadow term dropped is checked to miss it)."""
     import dataclasses
 
-    from tacsim.sensors import optics as optics_mod, shadows
+    from tacsim.sensors import shading, shadows
 
     sensor, base, data, rows = known
     presses = cal.load_presses(str(data))
     fitted, _ = cal.calibrate(presses, str(base), BALL, depth_scales=(1.0,))
     w = np.zeros((shadows.N_FEATURES, 3))
     w[4, 0] = -25.0  # direction 4 (180 degrees), the shorter fall-off, red: grey levels per mm of dent
-    truth = dataclasses.replace(fitted.optics, learned=optics_mod.LearnedShading(fitted.optics.learned.coef, w))
+    truth = dataclasses.replace(fitted.optics, learned=shading.LearnedShading(fitted.optics.learned.coef, w))
     fitted.set_optics(truth)
     tailed = dataclasses.replace(presses, images=np.stack([
         fitted.render(res, noise=False).astype(np.float32)
@@ -134,10 +134,10 @@ def test_calibrate_recovers_a_shadow_tail(known, tmp_path):
     u, v = fitted.sensor_to_pixel(np.array([x, y, 0.0]))
     r_px = np.sqrt(res.contact_area_mm2 / np.pi) / fitted.view.footprint_mm[int(v), int(u)]
     ring = cal.disk(target.shape[:2], (u, v), 2.5 * r_px) & ~cal.disk(target.shape[:2], (u, v), r_px)
-    fitted.set_optics(dataclasses.replace(truth, learned=optics_mod.LearnedShading(fitted.optics.learned.coef)))
+    fitted.set_optics(dataclasses.replace(truth, learned=shading.LearnedShading(fitted.optics.learned.coef)))
     tail = np.abs(target[..., 0] - fitted.render(res, noise=False)[..., 0])[ring].max()  # the shadow's share
     err = np.abs(again.render(press(again, res.probe_z, depth=depth), noise=False)[..., 0] - target[..., 0])[ring]
-    no_shadow = dataclasses.replace(again.optics, learned=optics_mod.LearnedShading(again.optics.learned.coef))
+    no_shadow = dataclasses.replace(again.optics, learned=shading.LearnedShading(again.optics.learned.coef))
     again.set_optics(no_shadow)
     err0 = np.abs(again.render(press(again, res.probe_z, depth=depth), noise=False)[..., 0] - target[..., 0])[ring]
     assert tail > 8 and err.max() < 0.25 * tail and err0.max() > 0.5 * tail, (tail, err.max(), err0.max())

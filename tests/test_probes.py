@@ -12,7 +12,8 @@ import yaml
 from tacsim.errors import UserError
 from tacsim.probes import gantry_probes, get_probe, load_library, load_mesh, tool_objects, user_probe
 from tacsim.probes.build import build_gantry_mesh, make_body
-from tacsim.probes.library import GANTRY_FILE, mesh_digest
+from tacsim.probes.library import GANTRY_FILE
+from tacsim.probes.probe import mesh_digest
 
 TOOL_NAMES = ["screwdriver", "plier_handle", "tape_measure", "key", "folding_knife", "clamp", "wrench",
               "puzzle_piece", "wire_stripper", "box", "punch"]
@@ -61,7 +62,7 @@ def test_gantry_meshes_are_reproducible():
     for p in (gantry_probes()[0], gantry_probes()[5]):
         rebuilt = build_gantry_mesh(entries[p.obj_idx], p.name)
         assert mesh_digest(rebuilt) == mesh_digest(p.mesh)
-    code = ("import yaml; from tacsim.probes.library import GANTRY_FILE, mesh_digest; "
+    code = ("import yaml; from tacsim.probes.library import GANTRY_FILE; from tacsim.probes.probe import mesh_digest; "
             "from tacsim.probes.build import build_gantry_mesh; "
             "e = yaml.safe_load(GANTRY_FILE.read_text())['probes'][0]; print(mesh_digest(build_gantry_mesh(e, 'p')))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()

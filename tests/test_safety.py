@@ -91,7 +91,7 @@ def test_links_inside_a_dataset_folder_are_never_written_through(tmp_path):
 
 
 def test_second_run_on_the_same_dataset_folder_says_in_use(tmp_path, capsys):
-    from tacsim.dataset.shards import DatasetLock
+    from tacsim.dataset.lock import DatasetLock
 
     lock = DatasetLock(tmp_path, "cnc_mini")
     try:

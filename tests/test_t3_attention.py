@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from t3_shards import draw, encode
-from tacsim.t3.attention import attention_rollout, block_attention
+from tacsim.t3.train.attention import attention_rollout, block_attention
 from tacsim.t3.checkpoint import save_checkpoint
 from tacsim.t3.cli import main as t3_main
 from tacsim.t3.model import build_t3

@@ -6,16 +6,17 @@ import torch
 
 from t3_shards import SENSOR_BG, config, draw, encode, write_dataset
 from tacsim.errors import UserError
-from tacsim.t3 import augment as A
-from tacsim.t3.batches import BatchDataset, LoaderEntry, SplitData
+from tacsim.t3.data import augment as A
+from tacsim.t3.data.batches import BatchDataset, LoaderEntry, SplitData
 from tacsim.t3.checkpoint import save_checkpoint
 from tacsim.t3.cli import main as t3_main
 from tacsim.t3.config import validate
-from tacsim.t3.fota import background_frame, decode_image
-from tacsim.t3.labels import LABELS
+from tacsim.t3.data.fota import background_frame
+from tacsim.t3.data.images import decode_image
+from tacsim.t3.data.labels import LABELS
 from tacsim.t3.model import build_t3
-from tacsim.t3.sampler import eval_specs
-from tacsim.t3.setup import DataSetup
+from tacsim.t3.data.sampler import eval_specs
+from tacsim.t3.data.setup import DataSetup
 
 
 def test_view_minus_background_stays_aligned_under_random_crops_and_flips(tmp_path):

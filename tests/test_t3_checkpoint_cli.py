@@ -8,7 +8,7 @@ from PIL import Image
 
 from tacsim.t3.checkpoint import export_original, save_checkpoint
 from tacsim.t3.cli import main
-from tacsim.t3.cmd_encode import preprocess
+from tacsim.t3.cli.encode import preprocess
 from tacsim.t3.model import build_t3, param_counts
 
 IMG = 64

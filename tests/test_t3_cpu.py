@@ -1,4 +1,4 @@
-"""t3/cpu.py: with keep_freed_memory() a freed large block stays in the process (no fresh page faults next
+"""t3/train/cpu.py: with keep_freed_memory() a freed large block stays in the process (no fresh page faults next
 step). Measured in a fresh interpreter: the heap of a test process that already trained models may hold free
 memory a new block reuses, which would hide the effect. Only that claim is asserted: what glibc's defaults do
 with a freed block (unmapped: 1 MiB left in 5 of 5 runs here, but 96 MiB once inside a CI run) and whether the
@@ -11,7 +11,7 @@ import pytest
 
 PROBE = r"""
 import json, torch
-from tacsim.t3.cpu import freed_memory_kept, keep_freed_memory
+from tacsim.t3.train.cpu import freed_memory_kept, keep_freed_memory
 
 def rss_mb():
     with open("/proc/self/status") as f:

@@ -6,11 +6,11 @@ import torch
 
 from t3_shards import draw, encode, write_dataset
 from tacsim.errors import UserError
-from tacsim.t3 import augment as A
-from tacsim.t3.batches import BatchDataset, LoaderEntry, SplitData, make_loader
-from tacsim.t3.fota import index_split
-from tacsim.t3.labels import LABELS, MissingLabel, d6_to_matrix, geodesic_deg, get_label_fn, pose_target, quat_to_matrix
-from tacsim.t3.sampler import MixtureSampler, eval_specs, mixture_weights, roll_partners
+from tacsim.t3.data import augment as A
+from tacsim.t3.data.batches import BatchDataset, LoaderEntry, SplitData, make_loader
+from tacsim.t3.data.fota import index_split
+from tacsim.t3.data.labels import LABELS, MissingLabel, d6_to_matrix, geodesic_deg, get_label_fn, pose_target, quat_to_matrix
+from tacsim.t3.data.sampler import MixtureSampler, eval_specs, mixture_weights, roll_partners
 
 
 # ---------------------------------------------------------------------------------------------- index

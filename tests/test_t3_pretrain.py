@@ -183,7 +183,7 @@ def test_phase2_trains_dense_and_logs_every_task_against_its_baseline(checkpoint
 
 
 def test_not_learnt_names_tasks_at_their_baseline():
-    from tacsim.t3.evaluate import not_learnt
+    from tacsim.t3.train.evaluate import not_learnt
 
     rows = [{"dataset": "a", "task": "force", "rmse": 1.0, "baseline_rmse": 0.9},
             {"dataset": "b", "task": "force", "rmse": 0.5, "baseline_rmse": 0.9},
@@ -194,7 +194,7 @@ def test_not_learnt_names_tasks_at_their_baseline():
 
 def test_norm_from_init_takes_the_pretrained_heads_normalisation(checkpoints, sim_root):
     from tacsim.t3.config import validate
-    from tacsim.t3.setup import DataSetup
+    from tacsim.t3.data.setup import DataSetup
 
     meta = json.loads((checkpoints / "p2" / "final" / "checkpoint.json").read_text())["meta"]
     raw = {"run": {"name": "ft", "out_dir": str(checkpoints / "ft")},
@@ -238,7 +238,7 @@ def test_the_recipes_data_plan_expands(tmp_path):
 
 
 def test_demo_says_how_to_get_the_pretrained_checkpoint(tmp_path):
-    from tacsim.t3.transfer import demo_verdict
+    from tacsim.t3.studies.transfer import demo_verdict
 
     lines = []
     verdict = demo_verdict(tmp_path / "none", tmp_path / "out", say=lines.append)

@@ -172,7 +172,7 @@ def _split_labels(folder, split="train"):
 
 def test_target_norm_is_per_dataset_and_task(root, tmp_path):
     """One dataset feeding two tasks: each task keeps its own target mean/std (training, checkpoint, eval)."""
-    from tacsim.t3.cmd_eval import evaluate_checkpoint
+    from tacsim.t3.cli.eval import evaluate_checkpoint
 
     raw = config(root, tmp_path / "two", [
         {"folder": "gantry_mini", "sensor": "mini", "task": "force_reg", "label": "force"},
@@ -195,7 +195,7 @@ def test_target_norm_is_per_dataset_and_task(root, tmp_path):
     assert len(stored["pose_estimation_3d"]["mean"]) == 3
     # a dataset the checkpoint never saw: fine-tuning fits its own train split; evaluation alone (zero-shot)
     # borrows the checkpoint's entry of the same task
-    from tacsim.t3.setup import DataSetup
+    from tacsim.t3.data.setup import DataSetup
 
     other = validate(config(root, tmp_path / "o", [{"folder": "gantry_svelte", "sensor": "svelte",
                                                    "task": "pose_estimation_3d"}], phase="finetune"))
@@ -213,7 +213,7 @@ def test_norm_from_shares_one_normalisation(root, tmp_path):
     """norm_from: a second dataset of the same task uses the first one's image and target normalisation (one
     decoder, one mapping), not its own; a name that is not an earlier dataset of the task is refused."""
     from tacsim.errors import UserError
-    from tacsim.t3.setup import DataSetup
+    from tacsim.t3.data.setup import DataSetup
 
     entries = [{"folder": "gantry_svelte", "name": "sim", "sensor": "svelte", "task": "force_reg", "label": "force"},
                {"folder": "gantry_mini", "name": "other", "sensor": "svelte", "task": "force_reg", "label": "force"}]
@@ -272,7 +272,7 @@ def _tb_image_tags(tb_dir) -> set:
 
 
 def test_train_limit_trains_on_a_seeded_subset(root, tmp_path):
-    from tacsim.t3.setup import DataSetup
+    from tacsim.t3.data.setup import DataSetup
 
     ds = {"folder": "gantry_svelte", "sensor": "svelte", "task": "cls_cnc", "train_limit": 10}
     a = DataSetup(validate(config(root, tmp_path / "a", [ds], phase="finetune")), log=lambda m: None)
@@ -288,7 +288,7 @@ def test_train_limit_trains_on_a_seeded_subset(root, tmp_path):
 
 
 def test_checkpoint_targets_of_either_layout_are_read_per_dataset_and_task():
-    from tacsim.t3.setup import target_table
+    from tacsim.t3.data.setup import target_table
 
     new = {"d": {"pose_estimation_3d": {"mean": [0, 0, 0], "std": [1, 1, 1]}, "force_reg": {"mean": [2], "std": [3]}}}
     old = {"d": {"task": "force_reg", "mean": [2], "std": [3]}}          # one task per dataset (before the fix)
@@ -297,7 +297,7 @@ def test_checkpoint_targets_of_either_layout_are_read_per_dataset_and_task():
 
 
 def test_demo_ends_with_scratch_vs_pretrained(capsys):
-    from tacsim.t3.demo import scratch_vs_pretrained
+    from tacsim.t3.studies.demo import scratch_vs_pretrained
 
     def runs(scratch, pre):
         row = lambda v: {"eval": [{"rmse_mm": v, "baseline_rmse_mm": 16.3}]}  # noqa: E731

@@ -1,8 +1,8 @@
 """The README's main job (`make demo`): generate small gantry datasets for two sensors, check them, render the
-preview gallery, then a short T3 run on the generated data (`tacsim.t3.demo`: MAE pre-training, then fine-tuning
+preview gallery, then a short T3 run on the generated data (`tacsim.t3.studies.demo`: MAE pre-training, then fine-tuning
 a 3D pose head on one sensor from the MAE weights and from scratch, compared on the held-out split), and last
 the real task: 8 real R1.5 presses fine-tuned from scratch and from the tacsim-pretrained checkpoint of `make
-pretrain` when there is one (`tacsim.t3.transfer.demo_verdict`; without it, the line says how to make it).
+pretrain` when there is one (`tacsim.t3.studies.transfer.demo_verdict`; without it, the line says how to make it).
 
 Environment knobs (defaults in brackets): TACSIM_DEMO_OUT [out/demo], TACSIM_DEMO_FRAMES [600],
 TACSIM_DEMO_WORKERS [2], TACSIM_DEMO_SENSORS ["svelte mini"], TACSIM_DEMO_T3 [1: run the T3 part],
@@ -42,12 +42,12 @@ def main():
     if os.environ.get("TACSIM_DEMO_T3", "1") != "0":
         import shutil
 
-        from tacsim.t3.demo import run_demo
+        from tacsim.t3.studies.demo import run_demo
 
         t3_out = os.path.join(out, "t3")
         shutil.rmtree(t3_out, ignore_errors=True)  # the demo's own runs: start them afresh on every demo
         run_demo(data, t3_out)
-        from tacsim.t3.transfer import demo_verdict
+        from tacsim.t3.studies.transfer import demo_verdict
 
         demo_verdict(os.environ.get("TACSIM_PRETRAINED", "runs/tacsim_phase2/final"), os.path.join(out, "transfer"))
     print(f"\ndemo done in {time.perf_counter() - t0:.0f} s; outputs under {out}/")

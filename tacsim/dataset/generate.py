@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 from tacsim.dataset.jobs import GenerateParams, init_worker, make_job, run_chunk_in_worker
+from tacsim.dataset.lock import take_lock
 from tacsim.errors import UserError
 from tacsim.progress import note
 
@@ -148,20 +149,6 @@ def how_run(workers, ray):
     if ray and ray != "local":
         return f"Ray cluster at {ray}"
     return f"{workers} worker(s)" + (" on a local Ray" if ray else "")
-
-
-def take_lock(out, name, wait_s=0.0):
-    """shards.DatasetLock(out, name), retried for up to wait_s while another process holds it."""
-    from tacsim.dataset.shards import DatasetLock
-
-    deadline = time.monotonic() + wait_s
-    while True:
-        try:
-            return DatasetLock(out, name)
-        except UserError as e:
-            if "in use by pid" not in str(e) or time.monotonic() > deadline:
-                raise
-            time.sleep(0.2)
 
 
 def generate(params: GenerateParams, out, workers=1, overwrite=False, part=None, ray=None, log=note):

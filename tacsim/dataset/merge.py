@@ -96,7 +96,7 @@ def run(args):
         d, m = next(iter(incomplete.items()))
         more = f" ({len(incomplete) - 1} more dataset(s) incomplete)" if len(incomplete) > 1 else ""
         raise UserError(missing_message(d, m) + more)
-    from tacsim.dataset.generate import take_lock
+    from tacsim.dataset.lock import take_lock
 
     merged = []
     for d in datasets:

@@ -2,13 +2,11 @@
 recovers where (x, y) and how hard (force) a sphere pressed. Compared with predicting the training mean."""
 import numpy as np
 
-from tacsim.design.metrics import SPHERE
-
 TEST_SHARE = 0.25
 
 
-def frames(sensor, settings, force_range, safe_press):
-    """(images uint8 [N, h, w, 3] downscaled, targets [N, 3] = x_mm, y_mm, force_N), seeded."""
+def frames(sensor, settings, force_range, safe_press, probe):
+    """`probe` (a shape string) pressed at seeded places and forces -> (images uint8 [N, h, w, 3] downscaled, targets [N, 3] = x_mm, y_mm, force_N), seeded."""
     import cv2
 
     from tacsim.mechanics import shapes
@@ -21,7 +19,7 @@ def frames(sensor, settings, force_range, safe_press):
     for _ in range(settings.learned_frames):
         x, y = rng.uniform(xmin, xmax), rng.uniform(ymin, ymax)
         f = rng.uniform(*force_range)
-        res = safe_press(shapes.heightfield(sensor.grid, SPHERE, x=x, y=y), float(f))
+        res = safe_press(shapes.heightfield(sensor.grid, probe, x=x, y=y), float(f))
         if res is None:
             continue
         img = sensor.render(res, rng=rng, jpeg_quality=sensor.jpeg_quality)
@@ -40,11 +38,11 @@ def small_cnn(h, w):
         nn.Flatten(), nn.Linear(32 * (-(-h // 8)) * (-(-w // 8)), 64), nn.ReLU(), nn.Linear(64, 3))
 
 
-def learned_errors(sensor, settings, force_range, safe_press):
+def learned_errors(sensor, settings, force_range, safe_press, probe):
     """{'location_mm', 'force_N'} test errors of the CNN and of the mean predictor, plus the frame counts."""
     import torch
 
-    imgs, y = frames(sensor, settings, force_range, safe_press)
+    imgs, y = frames(sensor, settings, force_range, safe_press, probe)
     n_test = max(2, int(round(len(y) * TEST_SHARE)))
     if len(y) - n_test < 4:
         return None

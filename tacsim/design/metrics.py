@@ -164,7 +164,7 @@ def measure(variant, settings, force_range):
 
     from tacsim.design.learned import learned_errors
 
-    out["learned"] = learned_errors(s, settings, force_range, safe_press)
+    out["learned"] = learned_errors(s, settings, force_range, safe_press, SPHERE)
     out["grid"] = {"dx_mm": s.grid.dx_mm, "image": list(s.image_size)}
     return out, images
 

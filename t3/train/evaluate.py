@@ -18,13 +18,13 @@ import torch
 import torch.nn.functional as F
 
 from tacsim.errors import UserError
-from tacsim.t3.augment import denormalise
-from tacsim.t3.batches import BatchDataset, make_loader
-from tacsim.t3.cpu import resolve_precision
-from tacsim.t3.labels import d6_to_matrix, geodesic_deg
+from tacsim.t3.data.augment import denormalise
+from tacsim.t3.data.batches import BatchDataset, make_loader
+from tacsim.t3.train.cpu import resolve_precision
+from tacsim.t3.data.labels import d6_to_matrix, geodesic_deg
 from tacsim.t3.model import mae_patch_errors, mae_reconstruction, patchify
-from tacsim.t3.sampler import eval_specs
-from tacsim.t3.tasks import forward_loss, n_samples
+from tacsim.t3.data.sampler import eval_specs
+from tacsim.t3.data.tasks import forward_loss, n_samples
 
 EVAL_SEED = 1234
 

@@ -4,7 +4,7 @@ sensor, evaluated on that sensor's held-out val split, next to the same fine-tun
 table, writes the MAE reconstruction grid, and ends with the scratch-vs-pre-trained comparison and whether
 pre-training helped within the budget.
 
-    from tacsim.t3.demo import run_demo
+    from tacsim.t3.studies.demo import run_demo
     summary = run_demo("out/data", "out/t3_demo", minutes_budget=8)
 
 Step counts are sized to the budget from a timing of the real training step on this machine.
@@ -19,9 +19,9 @@ from pathlib import Path
 
 from tacsim.errors import UserError
 from tacsim.t3.config import validate
-from tacsim.t3.batches import SplitData
-from tacsim.t3.fota import find_shards
-from tacsim.t3.labels import get_label_fn
+from tacsim.t3.data.batches import SplitData
+from tacsim.t3.data.fota import find_shards
+from tacsim.t3.data.labels import get_label_fn
 
 
 def find_gantry_datasets(data_root: Path) -> list[dict]:
@@ -64,8 +64,8 @@ def _time_step(raw: dict, n: int = 3) -> float:
     tr.model.train()
     ds = tr.cfg.datasets[0]
     entry = tr.data.train[0]
-    from tacsim.t3.batches import BatchDataset
-    from tacsim.t3.sampler import eval_specs
+    from tacsim.t3.data.batches import BatchDataset
+    from tacsim.t3.data.sampler import eval_specs
 
     spec = eval_specs([entry.split.pairable], [entry.split.is_pair], lambda d, i, rng: entry.split.partner(i, rng),
                       raw["data"]["batch_size"], 1, 0)[0]
@@ -119,7 +119,7 @@ def run_demo(data_root, out_dir, minutes_budget: float = 11.0, img_size: int = 6
     say(f"measured {t_mae:.2f} s per MAE step, {t_cls:.2f} s per fine-tuning step -> {mae_steps} MAE steps, "
         f"{cls_steps} fine-tuning steps")
 
-    from tacsim.t3.evaluate import format_table
+    from tacsim.t3.train.evaluate import format_table
     from tacsim.t3.train import train
 
     runs = {}

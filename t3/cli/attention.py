@@ -10,7 +10,7 @@ import cv2
 import numpy as np
 
 from tacsim.errors import UserError
-from tacsim.t3.cmd_encode import add_background_argument
+from tacsim.t3.cli.encode import add_background_argument
 from tacsim.t3.model import SIZES
 
 MIN_HEIGHT = 192   # px of a written panel
@@ -28,9 +28,9 @@ def add_arguments(p, name):
 
 
 def run(args):
-    from tacsim.t3.attention import attention_panels
+    from tacsim.t3.train.attention import attention_panels
     from tacsim.t3.checkpoint import load_any
-    from tacsim.t3.cmd_encode import background_for, collect_images, image_norm_for, load_input, preprocess
+    from tacsim.t3.cli.encode import background_for, collect_images, image_norm_for, load_input, preprocess
 
     paths = collect_images(args.images)
     out = Path(args.out)

@@ -10,8 +10,9 @@ import cv2
 import numpy as np
 
 from tacsim.errors import UserError
-from tacsim.t3.fota import SampleReader, decode_image, index_split
-from tacsim.t3.labels import LabelFn, MissingLabel, pose_target
+from tacsim.t3.data.fota import SampleReader, index_split
+from tacsim.t3.data.images import decode_image
+from tacsim.t3.data.labels import LabelFn, MissingLabel, pose_target
 
 
 # ----------------------------------------------------------------------------------------------
@@ -152,7 +153,8 @@ class LoaderEntry:
         """Sample i as the model's uint8 [S, S, 3] view (None when its image does not decode): crop/resize/flip,
         the loader's colour jitter (image k of the batch's factors), then the background's same view subtracted.
         want_view: (image, the ViewBox it was cut with), so a dense target can be cut alike."""
-        from tacsim.t3.augment import jitter_uint8, load_view, subtract_background, view_box
+        from tacsim.t3.data.augment import jitter_uint8, load_view, view_box
+        from tacsim.t3.data.images import subtract_background
 
         view = view_box(self.size_hint, self.geometry, rng)
         img = load_view(self.split.reader.image_bytes(i), self.size_hint, self.geometry, view=view)
@@ -166,7 +168,7 @@ class LoaderEntry:
 
     def dense_target(self, i: int, view) -> np.ndarray:
         """Sample i's dense map cut with its image's view: float32 [S, S], normalised like the other targets."""
-        from tacsim.t3.augment import cut_view
+        from tacsim.t3.data.augment import cut_view
 
         f = self.split.field_of(i)
         if tuple(f.shape) != tuple(self.size_hint):
@@ -179,7 +181,7 @@ class LoaderEntry:
     def _background_view(self, view):
         """The background frame cut like the image; computed once when every view is the same (evaluation, pose,
         training without crops or flips)."""
-        from tacsim.t3.augment import cut_view
+        from tacsim.t3.data.augment import cut_view
 
         geo = self.geometry
         fixed = not geo.random_crop and not geo.hflip and not geo.vflip
@@ -225,7 +227,7 @@ class BatchDataset:
     def __getitem__(self, spec):
         import torch
 
-        from tacsim.t3.augment import sample_jitter
+        from tacsim.t3.data.augment import sample_jitter
 
         e = self.entries[spec.dataset]
         rng = np.random.default_rng(list(spec.aug_seed))
@@ -291,7 +293,7 @@ def make_loader(dataset: BatchDataset, specs, workers: int, prefetch: int = 2, p
         import multiprocessing as mp
 
         ctx = mp.get_context("forkserver")
-        ctx.set_forkserver_preload(["torch", "cv2", "tacsim.t3.batches", "tacsim.t3.augment"])
+        ctx.set_forkserver_preload(["torch", "cv2", "tacsim.t3.data.batches", "tacsim.t3.data.augment"])
         kw.update(prefetch_factor=prefetch, worker_init_fn=_worker_init, persistent_workers=False,
                   multiprocessing_context=ctx)
     return torch.utils.data.DataLoader(dataset, **kw)

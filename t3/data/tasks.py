@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import torch.nn.functional as F
 
-from tacsim.t3.augment import to_model_input
+from tacsim.t3.data.augment import to_model_input
 from tacsim.t3.model import patchify
 
 MAE_TASK = "mae_recon_single"

@@ -14,7 +14,7 @@ from torchvision import transforms
 from tacsim.progress import tqdm
 
 from tacsim.errors import UserError
-from tacsim.t3.augment import subtract_background
+from tacsim.t3.data.images import subtract_background
 from tacsim.t3.checkpoint import load_any
 from tacsim.t3.model import POOLS, SIZES
 

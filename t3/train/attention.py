@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 import torch
 
-from tacsim.t3.augment import denormalise
+from tacsim.t3.data.augment import denormalise
 
 
 def block_attention(block, x: torch.Tensor, per_head: bool = False) -> torch.Tensor:

@@ -23,8 +23,8 @@ def evaluate_checkpoint(cfg, checkpoint, max_batches=None, log=None):
     import torch
 
     from tacsim.t3 import checkpoint as ckpt
-    from tacsim.t3.evaluate import evaluate
-    from tacsim.t3.setup import DataSetup
+    from tacsim.t3.train.evaluate import evaluate
+    from tacsim.t3.data.setup import DataSetup
 
     log = log or (lambda m: print(m, file=sys.stderr))
     model, meta, report = ckpt.load_any(checkpoint, size=cfg.model["size"], img_size=cfg.model["img_size"])
@@ -48,7 +48,7 @@ def evaluate_checkpoint(cfg, checkpoint, max_batches=None, log=None):
 
 def run(args):
     from tacsim.t3.config import load_config
-    from tacsim.t3.evaluate import format_table
+    from tacsim.t3.train.evaluate import format_table
 
     cfg = load_config(args.config, overrides=args.set)
     rows, _ = evaluate_checkpoint(cfg, args.checkpoint, args.batches)

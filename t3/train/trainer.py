@@ -17,143 +17,29 @@ from __future__ import annotations
 import contextlib
 import csv
 import json
-import math
 import os
 import shutil
 import sys
 import time
-from pathlib import Path
 
 import cv2
 import numpy as np
 import torch
-import torch.distributed as dist
 import yaml
 from tacsim.progress import tqdm
 
 from tacsim.errors import UserError
-from tacsim.runtime import use_cuda
 from tacsim.t3 import checkpoint as ckpt
-from tacsim.t3 import tasks
-from tacsim.t3.batches import BatchDataset, make_loader
+from tacsim.t3.data import tasks
+from tacsim.t3.data.batches import BatchDataset, make_loader
 from tacsim.t3.config import Config
-from tacsim.t3.cpu import keep_freed_memory, resolve_precision
+from tacsim.t3.train.cpu import keep_freed_memory, resolve_precision
+from tacsim.t3.train.loop import (Dist, ckpt_step, default_threads, init_architecture, latest_checkpoint, lr_lambda,
+                                  metric_rows_until, param_groups, step_seed)
 from tacsim.t3.model import build_t3
-from tacsim.t3.plots import loss_curve
-from tacsim.t3.setup import DataSetup
-from tacsim.t3.sampler import MixtureSampler, mixture_weights
-
-
-# ----------------------------------------------------------------------------------------------
-# distributed
-# ----------------------------------------------------------------------------------------------
-class Dist:
-    """rank / world size from torchrun's environment; initialises the process group when world > 1."""
-
-    def __init__(self):
-        self.world = int(os.environ.get("WORLD_SIZE", "1"))
-        self.rank = int(os.environ.get("RANK", "0"))
-        self.local_rank = int(os.environ.get("LOCAL_RANK", "0"))
-        self.local_world = int(os.environ.get("LOCAL_WORLD_SIZE", str(self.world)))
-        if use_cuda():  # --device / TACSIM_ARCH
-            self.device = torch.device("cuda", self.local_rank)
-            torch.cuda.set_device(self.device)
-        else:
-            self.device = torch.device("cpu")
-        self.enabled = self.world > 1
-        if self.enabled and not dist.is_initialized():
-            dist.init_process_group("nccl" if self.device.type == "cuda" else "gloo")
-
-    @property
-    def main(self) -> bool:
-        return self.rank == 0
-
-    def barrier(self):
-        if self.enabled:
-            dist.barrier()
-
-    def broadcast_object(self, obj):
-        if not self.enabled:
-            return obj
-        box = [obj]
-        dist.broadcast_object_list(box, src=0)
-        return box[0]
-
-
-def default_threads(local_world: int = 1) -> int:
-    """torch threads per process: the cores shared among local ranks, but 1 on a busy machine -- with other
-    jobs running, OpenMP threads wait for descheduled peers (measured 3-4x slower than 1 thread here)."""
-    cores = os.cpu_count() or 1
-    threads = max(1, cores // local_world)
-    try:
-        if os.getloadavg()[0] > 0.5 * cores:
-            threads = 1
-    except OSError:
-        pass
-    return threads
-
-
-# ----------------------------------------------------------------------------------------------
-# optimisation pieces
-# ----------------------------------------------------------------------------------------------
-def lr_lambda(warmup: int, total: int, min_ratio: float):
-    def f(step):
-        if warmup and step < warmup:
-            return (step + 1) / warmup
-        progress = (step - warmup) / max(1, total - warmup)
-        return min_ratio + (1 - min_ratio) * 0.5 * (1 + math.cos(math.pi * min(1.0, progress)))
-    return f
-
-
-def param_groups(model, lr: float, weight_decay: float, nontrunk_scale: float):
-    """Trunk at lr, encoders/decoders at lr * nontrunk_scale; no weight decay on biases, norms, tokens, positions."""
-    groups = {}
-    for name, p in model.named_parameters():
-        if not p.requires_grad and "decoder_pos_embed" in name:
-            continue   # the MAE decoder's fixed sin-cos positions are never trained
-        trunk = name.startswith("trunk.")
-        decay = p.ndim >= 2 and not any(k in name for k in ("pos_embed", "cls_token", "mask_token"))
-        key = (trunk, decay)
-        if key not in groups:
-            groups[key] = {"params": [], "lr": lr * (1.0 if trunk else nontrunk_scale),
-                           "weight_decay": weight_decay if decay else 0.0,
-                           "name": f"{'trunk' if trunk else 'nontrunk'}_{'decay' if decay else 'nodecay'}"}
-        groups[key]["params"].append(p)
-    return [groups[k] for k in sorted(groups)]
-
-
-def step_seed(seed: int, step: int, micro: int, rank: int) -> int:
-    return int(np.random.SeedSequence([seed, step, micro, rank]).generate_state(1)[0])
-
-
-def _ckpt_step(path: Path) -> int:
-    try:
-        return int(path.name.split("_")[-1])
-    except ValueError:
-        return -1
-
-
-def latest_checkpoint(run_dir: Path) -> Path | None:
-    cands = [p for p in (run_dir / "checkpoints").glob("step_*") if (p / ckpt.ARCH_FILE).exists()]
-    best = max(cands, key=_ckpt_step) if cands else None
-    final = run_dir / "final"
-    if (final / ckpt.ARCH_FILE).exists():
-        try:
-            fstep = ckpt.read_checkpoint_json(final)["meta"].get("step", -1)
-        except UserError:
-            fstep = -1
-        if best is None or fstep >= _ckpt_step(best):
-            return final
-    return best
-
-
-def _init_architecture(path: str) -> tuple[dict, dict]:
-    """(encoder_map, decoder_specs) of an init checkpoint, ours or the original layout."""
-    if ckpt.is_original_layout(path):
-        found = ckpt.inspect_original(path)
-        return {e: e for e in found["encoders"]}, found["decoders"]
-    arch = ckpt.read_checkpoint_json(path)["architecture"]
-    return dict(arch["encoders"]), dict(arch["decoders"])
+from tacsim.t3.train.plots import loss_curve
+from tacsim.t3.data.setup import DataSetup
+from tacsim.t3.data.sampler import MixtureSampler, mixture_weights
 
 
 # ----------------------------------------------------------------------------------------------
@@ -168,7 +54,7 @@ class Trainer:
         t = cfg.train
         if self.device.type == "cpu":
             torch.set_num_threads(t["threads"] or default_threads(self.dist.local_world))
-            keep_freed_memory()   # no page faults on each step's large activations (t3/cpu.py)
+            keep_freed_memory()   # no page faults on each step's large activations (t3/train/cpu.py)
         self.run_dir = cfg.out_dir
         self.precision = resolve_precision(t["precision"], self.device.type)
         if self.precision != t["precision"]:
@@ -258,7 +144,7 @@ class Trainer:
         meta = {}
         if m["init"] and cfg.train["phase"] != "finetune":
             # pre-training II from I keeps every component of the checkpoint (e.g. the MAE decoder)
-            enc0, dec0 = _init_architecture(m["init"])
+            enc0, dec0 = init_architecture(m["init"])
             for s, e in enc0.items():
                 encoder_map.setdefault(s, e)
             for k, v in dec0.items():
@@ -356,7 +242,7 @@ class Trainer:
         path = self.run_dir / ("final" if final else f"checkpoints/step_{step:07d}")
         ckpt.save_checkpoint(path, self.model, self.meta(step), self.train_state(step, sampler_state))
         keep = self.cfg.train["keep_checkpoints"]
-        old = sorted((p for p in (self.run_dir / "checkpoints").glob("step_*") if p.is_dir()), key=_ckpt_step)
+        old = sorted((p for p in (self.run_dir / "checkpoints").glob("step_*") if p.is_dir()), key=ckpt_step)
         for p in old[:-keep]:
             shutil.rmtree(p, ignore_errors=True)
         return path
@@ -374,7 +260,7 @@ class Trainer:
         header = ["step", "time_s", "split", "dataset", "task", "metric", "value"]
         # A resumed run continues from its checkpoint's step: rows written after it (by the killed run) go, and a
         # file left empty or headerless by a kill gets its header back.
-        kept = _metric_rows_until(metrics, self.start_step) if self.start_step else []
+        kept = metric_rows_until(metrics, self.start_step) if self.start_step else []
         with open(metrics, "w", newline="") as f:
             w = csv.writer(f)
             w.writerows([header] + kept)
@@ -390,7 +276,7 @@ class Trainer:
 
     # -- evaluation ---------------------------------------------------------------------------------
     def evaluate(self, step: int, final: bool = False):
-        from tacsim.t3.evaluate import evaluate, format_table, not_learnt
+        from tacsim.t3.train.evaluate import evaluate, format_table, not_learnt
 
         if not self.dist.main:
             return None
@@ -415,8 +301,8 @@ class Trainer:
         panels (image | encoder | encoder+trunk) of the first n val images of each dataset."""
         if self.tb is None:
             return
-        from tacsim.t3.attention import attention_panels
-        from tacsim.t3.augment import to_model_input
+        from tacsim.t3.train.attention import attention_panels
+        from tacsim.t3.data.augment import to_model_input
 
         for png in sorted((self.run_dir / "recon").glob(f"step_{step:07d}_*.png")):
             img = cv2.cvtColor(cv2.imread(str(png)), cv2.COLOR_BGR2RGB)
@@ -550,23 +436,6 @@ class Trainer:
                 self._csv_file.close()
         self.dist.barrier()
         return summary
-
-
-def _metric_rows_until(path: Path, step: int) -> list:
-    """The data rows of metrics.csv with step <= `step` (none if the file is missing, empty or unreadable)."""
-    try:
-        with open(path, newline="") as f:
-            rows = list(csv.reader(f))
-    except (OSError, csv.Error, UnicodeDecodeError):
-        return []
-    out = []
-    for row in rows:
-        try:
-            if int(row[0]) <= step:
-                out.append(row)
-        except (ValueError, IndexError):  # the header, or a line cut by the kill
-            continue
-    return out
 
 
 def train(cfg: Config, resume: bool = False, stop_at: int | None = None, quiet: bool = False) -> dict:

@@ -8,10 +8,10 @@ from __future__ import annotations
 
 from tacsim.dataset.shards import read_count
 from tacsim.errors import UserError
-from tacsim.t3.augment import Geometry
-from tacsim.t3.batches import LoaderEntry, SplitData, fit_target_norm, image_size_of
+from tacsim.t3.data.augment import Geometry
+from tacsim.t3.data.batches import LoaderEntry, SplitData, fit_target_norm, image_size_of
 from tacsim.t3.config import NORM_FROM_INIT, Config
-from tacsim.t3.fota import background_frame, image_stats, index_split, tacsim_image_stats
+from tacsim.t3.data.fota import background_frame, image_stats, index_split, tacsim_image_stats
 
 
 class DataSetup:

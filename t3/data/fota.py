@@ -20,7 +20,8 @@ import numpy as np
 from tacsim.dataset.shards import (image_moments, list_shards, moments_to_stats, pixel_moments, read_count,
                                    split_key)
 from tacsim.errors import UserError
-from tacsim.io import atomic_write, decode_jpeg
+from tacsim.io import atomic_write
+from tacsim.t3.data.images import decode_image, subtract_background
 
 IMAGE_EXTS = ("jpg", "jpeg", "png")
 
@@ -205,10 +206,6 @@ class SampleReader:
         self.__init__(state["index"], state["max_open"])
 
 
-def decode_image(buf: bytes, reduce: int = 1) -> np.ndarray | None:
-    """JPEG/PNG bytes -> uint8 [H, W, 3] RGB, or None when the bytes do not decode (tacsim.io.decode_jpeg)."""
-    return decode_jpeg(buf, reduce)
-
 
 def _sample_rows(index: SplitIndex, n: int) -> np.ndarray:
     return np.linspace(0, len(index) - 1, min(n, len(index))).astype(int)
@@ -217,9 +214,7 @@ def _sample_rows(index: SplitIndex, n: int) -> np.ndarray:
 def image_stats(index: SplitIndex, n: int = 100, background: np.ndarray | None = None):
     """Per-channel mean/std (RGB, 0-1 scale) over n evenly spread decodable images of a split, the same
     computation as a tacsim dataset's img_norm; with a background frame, of the images the model sees (the
-    frame subtracted, augment.subtract_background). Cached beside the split's index (same fingerprint)."""
-    from tacsim.t3.augment import subtract_background
-
+    frame subtracted, images.subtract_background). Cached beside the split's index (same fingerprint)."""
     tag = "" if background is None else hashlib.sha1(np.ascontiguousarray(background).tobytes()).hexdigest()
     key = hashlib.sha1(f"{index.split_dir.resolve()}|{_fingerprint(index.shards)}|{n}|{tag}".encode())
     path = cache_dir() / f"stats-{key.hexdigest()}.json"

@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 import torch
 
-from tacsim.t3.fota import decode_image
+from tacsim.t3.data.images import decode_image
 
 JITTER_KEYS = ("brightness", "contrast", "saturation", "hue")
 PAPER_JITTER = {"brightness": 0.4, "contrast": 0.4, "saturation": 0.5, "hue": 0.3}
@@ -117,11 +117,6 @@ def load_view(buf: bytes, size_hint, geo: Geometry, rng: np.random.Generator | N
         return None
     return cut_view(img, size_hint, view, geo.img_size)
 
-
-def subtract_background(img: np.ndarray, background: np.ndarray) -> np.ndarray:
-    """uint8 view minus the float background frame's same view, coded as uint8 around 128 (one grey level
-    per step as the image; differences beyond +-127 clip): what the model sees with `data.background`."""
-    return np.clip(np.rint(img.astype(np.float32) - background + 128.0), 0, 255).astype(np.uint8)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -1,0 +1,80 @@
+"""Learned shading: a per-pixel polynomial shading function fitted to real presses (`tacsim calibrate`), and its
+calibration file."""
+from dataclasses import dataclass
+
+import numpy as np
+
+from tacsim.sensors import shadows
+
+
+def monomials(degree, skip_constant):
+    """Exponent pairs (i, j) with i + j <= degree, constant term first unless skipped."""
+    return [(i, t - i) for t in range(1 if skip_constant else 0, degree + 1) for i in range(t, -1, -1)]
+
+
+DEGREE_NORMAL, DEGREE_POSITION = 6, 2   # fixed, so the render kernel unrolls the polynomial at compile time
+NORMAL_TERMS = monomials(DEGREE_NORMAL, True)
+POSITION_TERMS = monomials(DEGREE_POSITION, False)
+N_NORMAL_TERMS, N_POSITION_TERMS = len(NORMAL_TERMS), len(POSITION_TERMS)
+
+
+@dataclass
+class LearnedShading:
+    """A per-pixel shading function learned from real presses: for colour channel c,
+        F_c(n, p) = sum_{k, m} coef[k * P + m, c] * a^i_k b^j_k * u^p_m v^q_m
+    with (a, b) the x, y components of the unit outward normal of the membrane (bounded, so it extrapolates
+    calmly to steeper probes than the calibration ball), (u, v) the pixel position scaled to [-1, 1], the normal
+    monomials NORMAL_TERMS (total degree 1..6) and the P position monomials POSITION_TERMS (total degree 0..2).
+    The image is frame + F(n_deformed) - F(n_undeformed): continuous in the normal, no change where the
+    membrane is not deformed, and the gel's own curvature enters through n_undeformed. Added to it: the light the
+    dent blocks, linear in the displacement (`shadow` weights of sensors/shadows.py; zero: no shadow term)."""
+
+    coef: np.ndarray            # [len(NORMAL_TERMS) * len(POSITION_TERMS), 3] grey levels
+    shadow: np.ndarray = None   # [shadows.N_FEATURES, 3] grey levels per mm of displacement (None: zeros)
+
+    def __post_init__(self):
+        if self.shadow is None:
+            self.shadow = np.zeros((shadows.N_FEATURES, 3))
+
+    N_FEATURES = len(NORMAL_TERMS) * len(POSITION_TERMS)
+
+    @staticmethod
+    def features(a, b, u, v):
+        """[..., N_FEATURES] design matrix (numpy) for normal components (a, b) and scaled positions (u, v)."""
+        na = [a ** i * b ** j for i, j in NORMAL_TERMS]
+        pu = [u ** i * v ** j for i, j in POSITION_TERMS]
+        return np.stack([x * y for x in na for y in pu], axis=-1)
+
+
+def load_learned(path):
+    """The LearnedShading of a calibration file (`tacsim calibrate`); a bad file is a UserError naming it."""
+    from tacsim.errors import UserError
+
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            coef = np.asarray(data["coef"], dtype=np.float64)
+            terms = (data["normal_terms"].tolist(), data["position_terms"].tolist())
+            # files written before the shadow term have none: they render as they did
+            shadow = np.asarray(data["shadow_coef"], dtype=np.float64) if "shadow_coef" in data else None
+            shadow_terms = data["shadow_terms"].tolist() if "shadow_terms" in data else None
+    except (OSError, ValueError, KeyError) as e:
+        raise UserError(f"{path}: not a tacsim calibration file ({e})") from None
+    if shadow is not None and (shadow_terms != shadows.TERMS
+                               or shadow.shape != (shadows.N_FEATURES, 3) or not np.isfinite(shadow).all()):
+        raise UserError(f"{path}: its shadow term ({shadow_terms}, {shadow.shape}) differs from this tacsim's "
+                        f"({shadows.DIRECTIONS} directions, lengths {shadows.LENGTHS_MM} mm); rerun tacsim calibrate")
+    if terms != ([list(t) for t in NORMAL_TERMS], [list(t) for t in POSITION_TERMS]):
+        raise UserError(f"{path}: polynomial terms differ from this tacsim's (normal degree {DEGREE_NORMAL}, "
+                        f"position degree {DEGREE_POSITION}); rerun tacsim calibrate")
+    if coef.shape != (LearnedShading.N_FEATURES, 3) or not np.isfinite(coef).all():
+        raise UserError(f"{path}: 'coef' must be finite [{LearnedShading.N_FEATURES}, 3], got {coef.shape}")
+    return LearnedShading(coef, shadow)
+
+
+def save_learned(path, learned, meta):
+    """Write a calibration file: coefficients, the polynomial terms, and `meta` (JSON text) about the fit."""
+    import json
+
+    np.savez(path, coef=learned.coef, normal_terms=np.array(NORMAL_TERMS), position_terms=np.array(POSITION_TERMS),
+             shadow_coef=learned.shadow, shadow_terms=np.array(shadows.TERMS),
+             meta=np.array(json.dumps(meta)))
