@@ -1,6 +1,8 @@
 # Small CPU fine-tuning of the probe classifier on tacsim Svelte data, from pre-training II: encoder and trunk
 # frozen for the first 50 steps (the head settles), then everything trains, the head at half the trunk's lr.
-#   t3 finetune --config configs/tacsim_finetune_cls_svelte.yaml
+# model.init is phase II's checkpoint (t3 pretrain with tacsim_pretrain_mae.yaml, then tacsim_pretrain_multitask.yaml);
+# without it, fine-tune from scratch with --set model.init=null.
+#   t3 finetune --config configs/tacsim_finetune_cls_svelte.yaml [--set model.init=null]
 #   t3 eval --config configs/tacsim_finetune_cls_svelte.yaml --checkpoint runs/tacsim_finetune_cls_svelte/final
 run:
   name: tacsim_finetune_cls_svelte

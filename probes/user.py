@@ -5,6 +5,7 @@ import numpy as np
 import trimesh
 
 from tacsim.errors import UserError
+from tacsim.progress import note
 
 from .probe import Probe
 
@@ -23,7 +24,8 @@ def load_mesh(path, units="mm"):
     if not path.is_file():
         raise UserError(f"{path}: mesh file not found")
     try:
-        mesh = trimesh.load(str(path), force="mesh", process=True)
+        # unprocessed first: trimesh's processing drops the triangles of non-finite vertices without a word
+        mesh = trimesh.load(str(path), force="mesh", process=False)
     except Exception as e:  # trimesh raises many kinds of errors for bad files
         # trimesh reaches for an optional text-encoding detector (charset_normalizer) on bytes that are neither a
         # valid binary file nor UTF-8 text: that is a garbage file, not a missing dependency of ours
@@ -33,13 +35,20 @@ def load_mesh(path, units="mm"):
                         f"formats: {', '.join(sorted(MESH_SUFFIXES))}") from None
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
         raise UserError(f"{path}: the file holds no triangles (empty mesh)")
-    if not np.all(np.isfinite(mesh.vertices)):
-        raise UserError(f"{path}: degenerate mesh (non-finite vertex coordinates)")
+    bad = int((~np.isfinite(mesh.vertices)).any(axis=1).sum())
+    if bad:
+        raise UserError(f"{path}: {bad} vertex(es) with non-finite coordinates (NaN or inf); every vertex must be "
+                        f"a finite point")
+    mesh.process()
     mesh.update_faces(mesh.nondegenerate_faces())
     mesh.remove_unreferenced_vertices()
     extent = np.ptp(mesh.vertices, axis=0) if len(mesh.vertices) else np.zeros(3)
     if len(mesh.faces) == 0 or mesh.area <= 1e-12 * max(float(extent.max()), 1e-30) ** 2:
         raise UserError(f"{path}: degenerate mesh (all triangles have zero area)")
+    if not mesh.is_watertight:
+        open_edges = int(len(trimesh.grouping.group_rows(mesh.edges_sorted, require_count=1)))
+        note(f"warning: {path}: the mesh is not closed ({open_edges} open edge(s)); it is pressed as the surface "
+             f"it has, seen from below")
     mesh.apply_scale(UNITS_TO_MM[units])
     return mesh
 

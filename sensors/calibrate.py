@@ -23,6 +23,7 @@ import numpy as np
 import yaml
 
 from tacsim.errors import UserError
+from tacsim.io import write_image
 from tacsim.sensors import shading
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp")
@@ -333,13 +334,6 @@ def calibrate(presses, base, ball_radius_mm, idx=None, depth_scales=(0.8, 1.0, 1
     return sensor, report
 
 
-def _write_png(path, frame):
-    import cv2
-
-    if not cv2.imwrite(str(path), np.clip(np.round(frame), 0, 255).astype(np.uint8)[..., ::-1]):
-        raise UserError(f"{path}: could not write the image")
-
-
 def write_spec(sensor, presses, base_path, out_path, report, name=None, pool_idx=None):
     """Write OUT.yaml (the base spec's YAML with the learned model and the real frame), OUT.calib.npz,
     OUT.background.png and, for the presses `pool_idx`, OUT.backgrounds/*.png (the `randomize.background_pool`
@@ -362,14 +356,14 @@ def write_spec(sensor, presses, base_path, out_path, report, name=None, pool_idx
     spec["optics"]["vignetting"] = 0.0  # the real frame and the learned model hold it
     shading.save_learned(calib, sensor.optics.learned, report)
     background = sensor._frame.cpu().numpy()  # the background estimate the fit used
-    _write_png(bg, background)
+    write_image(bg, np.clip(np.round(background), 0, 255).astype(np.uint8), "--out")
     if pool_idx:
         folder = Path(f"{stem}.backgrounds")
         folder.mkdir(exist_ok=True)
         names = []
         for k, frame in zip(pool_idx, background_pool(presses, pool_idx, background)):
             names.append(f"{folder.name}/press_{k:03d}.png")
-            _write_png(out.parent / names[-1], frame)
+            write_image(out.parent / names[-1], np.clip(np.round(frame), 0, 255).astype(np.uint8), "--out")
         spec["randomize"] = dict(spec.get("randomize") or {}, background_pool=names)
     header = (f"# Written by `tacsim calibrate` from {presses.source}: the learned shading model in {calib.name}, "
               f"the real no-contact frame in {bg.name}.\n# Fit: {json.dumps(report)}\n")

@@ -56,6 +56,9 @@ def load_frame(background, size_hw):
     return np.ascontiguousarray(frame, dtype=np.float32)
 
 
+LARGE_IMAGE_PIXELS = 1 << 21   # above ~2 Mpx, say that building and rendering take a while
+
+
 class Sensor:
     """One simulated sensor. Build with `tacsim.sensors.load_sensor(name_or_path)`."""
 
@@ -77,6 +80,11 @@ class Sensor:
         self.jpeg_quality = spec["optics"]["jpeg_quality"]
         self.camera = geometry.Camera(spec["camera"])
         self.image_size = (self.camera.H, self.camera.W)
+        if self.camera.H * self.camera.W > LARGE_IMAGE_PIXELS:
+            from tacsim.progress import note
+
+            note(f"{self.name}: a {self.camera.H}x{self.camera.W} camera image: its view map and each render take "
+                 f"tens of seconds on a CPU (about 25 s for 2048x2048 on 2 cores)")
         self.grid = geometry.make_grid(spec, self.device)
         self.view = geometry.view_maps(spec, self.camera, self.grid)
         self._zeros = torch.zeros((self.grid.ny, self.grid.nx), dtype=torch.float32, device=self.device)

@@ -84,7 +84,7 @@ from pathlib import Path
 from typing import Annotated, Literal, Optional
 
 from tacsim.errors import UserError
-from tacsim.io import load_yaml
+from tacsim.io import load_yaml, set_dotted
 from tacsim.schema import RGB, Field, Schema, Vec3, check
 
 Pos = Annotated[float, Field(gt=0.0)]
@@ -125,7 +125,7 @@ class Mechanics(Schema):
 
 
 class Camera(Schema):
-    resolution: Annotated[list[Annotated[int, Field(ge=1, le=8192)]], Field(min_length=2, max_length=2)] = Field(
+    resolution: Annotated[list[Annotated[int, Field(ge=1, le=4096)]], Field(min_length=2, max_length=2)] = Field(
         description="image size [H, W]")
     distance_mm: float = Field(gt=0.0, le=1000.0, description="camera distance below the gel apex")
     fov_deg: Optional[float] = Field(None, gt=0.0, le=170.0, description="horizontal field of view")
@@ -342,13 +342,7 @@ def _cross_checks(src, s):
 
 def _apply_overrides(data, overrides):
     for dotted, value in (overrides or {}).items():
-        node = data
-        keys = dotted.split(".")
-        for key in keys[:-1]:
-            if not isinstance(node.get(key), dict):
-                node[key] = {}
-            node = node[key]
-        node[keys[-1]] = value
+        set_dotted(data, dotted, value)
     return data
 
 

@@ -17,8 +17,8 @@ from pydantic import model_validator
 
 
 from tacsim.errors import UserError
-from tacsim.io import load_yaml, parse_assignments
-from tacsim.schema import Field, Schema, check
+from tacsim.io import load_yaml, parse_assignments, safe_name, set_dotted
+from tacsim.schema import Field, FolderName, PlainName, Schema, check
 from tacsim.t3.model import MASK_RATIO_RANGE, PATCH, SIZES, check_decoder_spec
 from tacsim.t3.data.labels import LabelFn, get_label_fn
 from tacsim.t3.data.sampler import PAIRINGS, WEIGHTINGS
@@ -33,6 +33,8 @@ def _pair(item, lo_hi_doc):
     return Annotated[list[item], Field(min_length=2, max_length=2, description=lo_hi_doc)]
 
 
+MAX_IMG_SIZE = 1024   # 4096 patch tokens: attention memory grows with its square
+MAX_BATCH = 1024      # images per batch (the paper: 64-256 per GPU); larger ones run for minutes per step on a CPU
 NORM_FROM_INIT = "init"   # norm_from: the init checkpoint's normalisation of the same task and encoder
 
 
@@ -67,7 +69,7 @@ class ImageStats(Schema):
 class DatasetEntry(Schema):
     folder: str = Field(description="a dataset folder under data.root (globs allowed)")
     name: Optional[str] = None
-    sensor: str = Field(description="sensor name")
+    sensor: PlainName = Field(description="sensor name: letters, digits, '_', '-'")
     task: str = MAE_TASK
     label: Union[str, dict, None] = None
     weight: Optional[float] = Field(None, gt=0.0)
@@ -85,18 +87,19 @@ class DatasetEntry(Schema):
 
 
 class RunSection(Schema):
-    name: Optional[str] = None
+    name: Optional[FolderName] = Field(None, description="a plain folder name under runs/ (letters, digits, '_', "
+                                       "'+', '-', '.', no '/' or '..'); run.out_dir takes a path")
     out_dir: Optional[str] = None
     seed: int = Field(0, ge=0)
 
 
 class ModelSection(Schema):
     size: Literal[tuple(SIZES)] = "tiny"
-    img_size: int = Field(224, ge=PATCH, multiple_of=PATCH, description=f"a multiple of {PATCH}")
+    img_size: int = Field(224, ge=PATCH, le=MAX_IMG_SIZE, multiple_of=PATCH, description=f"a multiple of {PATCH}")
     init: Optional[str] = None
     init_parts: list[Literal[PARTS]] = list(PARTS)
-    encoders: Optional[list[str]] = None
-    sensor_map: dict[str, str] = {}
+    encoders: Optional[list[PlainName]] = None
+    sensor_map: dict[PlainName, PlainName] = {}
     decoders: dict[str, dict] = {}
 
 
@@ -104,7 +107,7 @@ class DataSection(Schema):
     root: str = "."
     datasets: Annotated[list[DatasetEntry], Field(min_length=1, description="at least one {folder, sensor, task}")]
     weighting: Literal[WEIGHTINGS] = "sqrt"
-    batch_size: int = Field(32, ge=1)
+    batch_size: int = Field(32, ge=1, le=MAX_BATCH)
     workers: int = Field(2, ge=0)
     prefetch: int = Field(2, ge=1)
     image_stats_samples: int = Field(100, ge=1)
@@ -137,7 +140,7 @@ class TrainSection(Schema):
     log_every: int = Field(10, ge=1)
     eval_every: int = Field(1000, ge=0)
     eval_batches: Optional[int] = Field(50, ge=1)
-    eval_batch_size: Optional[int] = Field(None, ge=1)
+    eval_batch_size: Optional[int] = Field(None, ge=1, le=MAX_BATCH)
     recon_images: int = Field(8, ge=0)
     time_limit_min: Optional[float] = Field(None, gt=0.0)
     threads: Optional[int] = Field(None, ge=1)
@@ -174,16 +177,10 @@ def _expand(value):
 
 
 def apply_overrides(raw: dict, overrides: list[str]) -> dict:
-    """`key.sub=value` overrides from the command line (value parsed as YAML)."""
+    """`key.sub=value` overrides from the command line (values as tacsim.io.parse_value reads them)."""
     raw = copy.deepcopy(raw)
     for key, value in parse_assignments(overrides).items():
-        parts = key.split(".")
-        node = raw
-        for p in parts[:-1]:
-            node = node.setdefault(p, {})
-            if not isinstance(node, dict):
-                raise UserError(f"--set {key}: {p} is not a section")
-        node[parts[-1]] = value
+        set_dotted(raw, key, value)
     return raw
 
 
@@ -253,7 +250,7 @@ def load_config(path, overrides=None, command: str | None = None) -> Config:
     raw = load_yaml(path, "config")
     cfg = validate(apply_overrides(raw or {}, overrides), command=command, source=str(path))
     if cfg.run["name"] is None:
-        cfg.run["name"] = path.stem
+        cfg.run["name"] = safe_name(path.stem, f"--config {path}: its file name, the default run.name,")
     if cfg.run["out_dir"] is None:
         cfg.run["out_dir"] = str(Path("runs") / cfg.run["name"])
     return cfg
@@ -397,7 +394,10 @@ def validate(raw: dict, command: str | None = None, source: str = "<dict>") -> C
         encoders = list(m["encoders"])
     else:
         encoders = needed
-    if m["init"] is not None and not Path(m["init"]).exists():
-        fail("model.init", f"{m['init']} not found (a t3 checkpoint folder or an original t3_<size>/)")
+    # model.init is what training starts from: `t3 eval --checkpoint` never reads it
+    if command != "eval" and m["init"] is not None and not Path(m["init"]).exists():
+        fail("model.init", f"{m['init']} not found (a t3 checkpoint folder or an original t3_<size>/); make it "
+                           f"first (e.g. t3 pretrain, or make pretrain), or --set model.init=null to train from "
+                           f"scratch")
     return Config(raw=cfg, datasets=datasets, decoders=decoders, encoders=encoders, sensor_map=dict(m["sensor_map"]),
                   source=source)

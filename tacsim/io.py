@@ -69,7 +69,7 @@ def parse_yaml(text, source):
         problem = getattr(e, "problem", None) or type(e).__name__
         raise UserError(f"{source}: not valid YAML{where}: {problem}") from None
     except (ValueError, RecursionError) as e:  # e.g. a float the constructor cannot read, absurd nesting
-        raise UserError(f"{source}: not valid YAML: {type(e).__name__}") from None
+        raise UserError(f"{source}: not valid YAML: {type(e).__name__}: {short_repr(str(e), 160)}") from None
 
 
 def load_yaml(path, what="file"):
@@ -84,15 +84,70 @@ def load_yaml(path, what="file"):
     return parse_yaml(data, str(path))
 
 
+MAX_VALUE_CHARS = 4096   # one --set / --vary value (a number, a word, a short list)
+
+
+def parse_value(text, source):
+    """One command-line value: YAML, except that none/None mean null (as in --vary) and the length is bounded."""
+    text = str(text)
+    if len(text) > MAX_VALUE_CHARS:
+        raise UserError(f"{source}: a value of {len(text)} characters; at most {MAX_VALUE_CHARS}")
+    if text.strip() in ("none", "None"):
+        return None
+    return parse_yaml(text, source)
+
+
 def parse_assignments(items, option="--set"):
-    """['a.b=1', 'name=x'] -> {'a.b': 1, 'name': 'x'} (values read as YAML); UserError naming the bad item."""
+    """['a.b=1', 'name=x'] -> {'a.b': 1, 'name': 'x'} (values by parse_value); UserError naming the bad item."""
     out = {}
     for item in items or []:
         key, sep, value = item.partition("=")
         if not sep or not key.strip():
             raise UserError(f"{option} {short_repr(item)}: expected KEY=VALUE, e.g. gel.thickness_mm=2")
-        out[key.strip()] = parse_yaml(value, f"{option} {key.strip()}")
+        out[key.strip()] = parse_value(value, f"{option} {key.strip()}")
     return out
+
+
+def set_dotted(data, dotted, value, option="--set"):
+    """data[a][b][c] = value for dotted 'a.b.c': a missing or null section becomes a mapping, a list is indexed by
+    a number within its length; anything else (a number where a section is named, an index past the end) is a
+    UserError naming the key."""
+    keys = dotted.split(".")
+    if any(not k for k in keys):
+        raise UserError(f"{option} {short_repr(dotted)}: an empty key part (expected e.g. gel.thickness_mm)")
+    node = data
+    for depth, key in enumerate(keys):
+        last = depth == len(keys) - 1
+        here = ".".join(keys[:depth + 1])
+        if isinstance(node, list):
+            if not key.isdigit() or int(key) >= len(node):
+                raise UserError(f"{option} {here}: {'.'.join(keys[:depth])} is a list of {len(node)}; allowed "
+                                f"indices: 0..{len(node) - 1}" if node else f"{option} {here}: the list is empty")
+            key = int(key)
+        elif not isinstance(node, dict):
+            raise UserError(f"{option} {dotted}: {'.'.join(keys[:depth])} is a value ({short_repr(node, 40)}), "
+                            f"not a section")
+        if last:
+            node[key] = value
+        else:
+            if isinstance(node, dict) and node.get(key) is None:
+                node[key] = {}
+            node = node[key]
+    return data
+
+
+def split_values(text):
+    """'1,2,[3,4]' -> ['1', '2', '[3,4]']: commas inside brackets or braces belong to the value."""
+    out, depth, cur = [], 0, ""
+    for ch in str(text):
+        depth += ch in "[{"
+        depth -= ch in "]}"
+        if ch == "," and depth <= 0:
+            out.append(cur)
+            cur = ""
+        else:
+            cur += ch
+    return out + [cur]
 
 
 def short_repr(value, limit=80):
@@ -174,6 +229,22 @@ def atomic_write(path, write):
     fsync_path(path.parent)
 
 
+def output_path(path, option="--out", kind="file"):
+    """Check an output path before any work: never a symbolic link (nothing is written through one), a file where
+    a folder belongs or a folder where a file belongs. kind: "file" or "dir". Returns the Path; UserError names it."""
+    path = Path(path)
+    if path.is_symlink():
+        raise UserError(f"{option} {path}: is a symbolic link; refusing to write through it (give the real path)")
+    if kind == "dir" and path.exists() and not path.is_dir():
+        raise UserError(f"{option} {path}: is a file, not a folder")
+    if kind == "file" and path.is_dir():
+        raise UserError(f"{option} {path}: is a folder, not an image file")
+    for parent in path.parents:
+        if parent.exists() and not parent.is_dir():
+            raise UserError(f"{option} {path}: {parent} is a file, not a folder")
+    return path
+
+
 def _umask():
     mask = os.umask(0)
     os.umask(mask)
@@ -219,7 +290,25 @@ def write_dir_atomically(path, marker, write, what="checkpoint"):
         shutil.rmtree(old, ignore_errors=True)
 
 
-# --------------------------------------------------------------------------------------------------- JPEG
+# --------------------------------------------------------------------------------------------------- images
+def write_image(path, image_rgb, option="--out"):
+    """Write a uint8 RGB [H, W, 3] image as .png or .jpg at `path`: checked first (output_path: never through a
+    link), written atomically; any failure is one UserError naming `option` and the path. Returns the Path."""
+    import cv2
+
+    path = output_path(path, option)
+    bgr = np.ascontiguousarray(np.asarray(image_rgb)[..., ::-1])
+    ok, buf = cv2.imencode(path.suffix.lower() or ".png", bgr)
+    if not ok:
+        raise UserError(f"{option} {path}: cannot encode the image as {path.suffix or '.png'} (use .png or .jpg)")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write(path, buf.tobytes())
+    except OSError as e:
+        raise UserError(f"{option} {path}: cannot write the image ({e.strerror or e})") from None
+    return path
+
+
 def encode_jpeg(image_rgb, quality):
     """uint8 RGB [H, W, 3] -> JPEG bytes at `quality` (1..100)."""
     import cv2

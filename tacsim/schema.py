@@ -23,6 +23,13 @@ Number = Annotated[float, Field(allow_inf_nan=False)]
 Unit = Annotated[float, Field(ge=0.0, le=1.0)]
 RGB = Annotated[list[Unit], Field(min_length=3, max_length=3, description="an RGB colour, 3 numbers in [0, 1]")]
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3, description="3 numbers")]
+# Names that become module keys or sample-key parts (sensors, encoders): no dots, no slashes.
+PlainName = Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$",
+                                 description="a plain name: letters, digits, '_', '-', at most 64 characters")]
+# Names that become one folder name (run.name): dots allowed between other characters, never '/' or '..'.
+FolderName = Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_+-]*(\.[A-Za-z0-9_+-]+)*$", max_length=128,
+                                  description="a plain folder name: letters, digits, '_', '+', '-', '.', no '/' "
+                                              "or '..'; use run.out_dir for a path")]
 
 
 def _fmt_loc(loc):

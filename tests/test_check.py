@@ -51,7 +51,7 @@ def test_good_dataset_passes(tmp_path, capsys):
     assert main(["check", str(tmp_path), "--json"]) == 0
     report = json.loads(capsys.readouterr().out)
     (r,) = report["datasets"]
-    assert report["ok"] and r["splits"]["train"] == {"count": 9, "samples": 9, "shards": 2}
+    assert report["ok"] and r["splits"]["train"] == {"count": 9, "samples": 9, "shards": 2, "n_problems": 0}
     assert r["family"] == "gantry" and r["image_size"] == [12, 16]
 
 

@@ -1,5 +1,5 @@
-"""Fuzz test (issue 10): a few hundred generated bad sensor specs, t3 configs, probe strings and corrupted shards
-through the CLIs, in-process. Each must end with exit status 2 (1 for `tacsim check`), at most one line on stderr
+"""Fuzz test (issues 10, 21): over 600 generated bad sensor specs, --set / --vary overrides, t3 configs, probe
+strings, meshes and corrupted shards through the CLIs, in-process, and one regression case per reported defect. Each must end with exit status 2 (1 for `tacsim check`), at most one line on stderr
 (an `error: ...` line, bounded in length), no traceback (an unexpected exception fails the test), within a time
 limit, and nothing may be written outside the output folder."""
 import contextlib
@@ -8,6 +8,7 @@ import shutil
 import signal
 import sys
 import tarfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -44,7 +45,10 @@ def time_limit(seconds, what):
 
 def run_case(capsys, tool, argv, allowed=(2,), what=""):
     with time_limit(CASE_SECONDS, what or " ".join(map(str, argv))[:200]):
-        rc = tool([str(a) for a in argv])
+        try:
+            rc = tool([str(a) for a in argv])
+        except SystemExit as e:  # argparse: a bad option is one line too (tacsim.cli.OneLineParser)
+            rc = e.code
     cap = capsys.readouterr()
     lines = [line for line in cap.err.splitlines() if line.strip()]
     assert rc in allowed, f"{what}: exit {rc}, stderr {cap.err[:500]!r}"
@@ -161,13 +165,18 @@ def test_fuzz_t3_configs(tmp_path, capsys, monkeypatch):
     doc["run"]["out_dir"] = str(tmp_path / "runs")
     rng = np.random.default_rng(202)
     before = tree(tmp_path)
-    for i, text in enumerate(mutations(doc, rng, 100)):
+    for i, text in enumerate(mutations(doc, rng, 160)):
         cfg = write(tmp_path / f"cfg{i}.yaml", text)
         run_case(capsys, t3, ["eval", "--config", cfg, "--checkpoint", tmp_path / "no_such_checkpoint"],
                  what=f"config {i}")
     for i, override in enumerate(["train.lr=nan", "train.lr=1e400", "train.steps=-1", "data.batch_size=0",
                                   "model.size=huge", "model.img_size=17", "nope.key=1", "train.lr", "=",
-                                  "data.datasets=[]"]):
+                                  "data.datasets=[]",
+                                  # issue 21 items 2-4, 7: names that become module keys or paths, no upper bounds
+                                  "data.datasets.0.sensor=sv.elte", "data.datasets.0.sensor=../x",
+                                  "model.encoders=[sv.elte]", "model.img_size=100000", "data.batch_size=1000000000",
+                                  "train.eval_batch_size=1000000000", "run.name=../../../x", "run.name=a/b",
+                                  "data.datasets.7.sensor=x", "train.lr.x=1", "train.lr=" + "9" * 100000]):
         run_case(capsys, t3, ["pretrain", "--config", REPO / "configs/tacsim_pretrain_mae.yaml",
                               "--set", f"data.root={data}", "--set", override], what=f"--set {override}")
     new = tree(tmp_path) - before
@@ -305,3 +314,147 @@ def test_fuzz_corrupted_shards(tmp_path, capsys, good_dataset):
         run_case(capsys, tacsim, ["check", ds, "--json"], allowed=(1,), what=f"check, corruption {i}")
         run_case(capsys, tacsim, ["flat-filter", ds, "--json"], allowed=(0, 2), what=f"flat-filter, corruption {i}")
         assert tree(tmp_path) == before  # check and flat-filter only read
+
+
+# ------------------------------------------------------------------------------------------ issue 21 (round 3)
+def spec_keys(doc, prefix=""):
+    """Every dotted key of a spec, list items by index (optics.leds.0.intensity)."""
+    if isinstance(doc, dict):
+        for k, v in doc.items():
+            yield from spec_keys(v, f"{prefix}{k}.")
+    elif isinstance(doc, list) and doc and isinstance(doc[0], dict):
+        for i, v in enumerate(doc):
+            yield from spec_keys(v, f"{prefix}{i}.")
+    else:
+        yield prefix[:-1]
+
+
+SET_VALUES = ["-1", "nan", "inf", "1e400", "[]", "{a: 1}", "[1, 2, 3]", "x" * 200, "''", "[8192, 8192]", "true",
+              "-0.0", "1e30", "[nan, nan, nan]", "9" * 5000]
+
+
+def test_fuzz_overrides(tmp_path, capsys, small_spec, spec_doc, monkeypatch):
+    """--set on press (the values --set and --vary share: tacsim.io.parse_value) and --vary on design: each a clean
+    result or one line, refused before anything is written; list indices are indexed or refused, never turned
+    into mappings (item 15)."""
+    rng = np.random.default_rng(505)
+    monkeypatch.chdir(tmp_path)
+    keys = sorted(set(spec_keys(spec_doc)) - {"name", "description", "encoder"})
+    cases = [f"{keys[rng.integers(len(keys))]}={SET_VALUES[rng.integers(len(SET_VALUES))]}" for _ in range(140)]
+    cases += ["optics.leds.99.intensity=1", "optics.leds.-1.intensity=1", "optics.leds.x.intensity=1",
+              "gel.E_MPa.x=1", "gel..E_MPa=1", ".=1", "gel.E_MPa=" + "9" * 100000, "camera.resolution=[8192,8192]"]
+    before = tree(tmp_path)
+    refused = 0
+    for i, item in enumerate(cases):
+        rc, _ = run_case(capsys, tacsim, ["press", "--sensor", small_spec, "--probe", "sphere:r=2", "--depth", "0.1",
+                                          "--set", item, "--out", tmp_path / "out" / f"s{i}.png", "--no-noise"],
+                         allowed=(0, 2), what=f"--set {item[:60]}")
+        refused += rc == 2
+    assert refused >= 120, refused
+    written = tree(tmp_path) - before
+    assert all(p.startswith("out") for p in written), sorted(written)[:5]
+    # one meaning of none; list values in --vary; a design --out that is a file fails before any measuring
+    from tacsim.design.variants import parse_vary
+    from tacsim.io import parse_assignments
+
+    assert parse_assignments(["markers=none"]) == {"markers": None} == dict([parse_vary("markers=none")[:1] + (None,)])
+    assert parse_vary("camera.resolution=[64,80],[48,64]") == ("camera.resolution", [[64, 80], [48, 64]])
+    (tmp_path / "afile").write_text("x")
+    vary = [f"{keys[rng.integers(len(keys))]}={SET_VALUES[rng.integers(len(SET_VALUES))]},0" for _ in range(40)]
+    vary += ["camera.resolution=[8192,8192],[64,80]", "gel.E_MPa=", "=1,2", "gel.E_MPa=1,1", "gel.E_MPa=[1,2"]
+    for i, item in enumerate(vary):
+        run_case(capsys, tacsim, ["design", "--sensor", small_spec, "--vary", item, "--out", tmp_path / "d",
+                                  "--quick"], what=f"--vary {item[:60]}")
+    t0 = time.perf_counter()
+    run_case(capsys, tacsim, ["design", "--sensor", small_spec, "--vary", "gel.E_MPa=0.3,0.6", "--out",
+                              tmp_path / "afile", "--quick"], what="design --out a file")
+    assert time.perf_counter() - t0 < 5   # refused up front, not after the measurements (item 13)
+    assert not (tmp_path / "d").exists()
+
+
+def test_round3_defects(tmp_path, capsys, small_spec, monkeypatch):
+    """One case per defect of issue 21 that the generated cases above do not reach."""
+    import trimesh
+
+    monkeypatch.chdir(tmp_path)
+    press = ["press", "--sensor", small_spec, "--probe", "sphere:r=2", "--force", "1"]
+    out = tmp_path / "out"
+    # 1, 16: --seed is 0..2^63-1 on every command, one line; --help shows every default
+    for argv in (["generate", "--sensor", small_spec, "-n", "4", "--out", out], [*press, "--out", out / "p.png"],
+                 ["preview", "--sensor", small_spec, "--out", out], ["design", "--sensor", small_spec, "--vary",
+                                                                      "gel.E_MPa=0.3,0.6", "--out", out]):
+        for seed in ("-1", str(2 ** 63), "1.5", "x"):
+            run_case(capsys, tacsim, [*argv, "--seed", seed], what=f"{argv[0]} --seed {seed}")
+    with pytest.raises(SystemExit):
+        tacsim(["generate", "--help"])
+    text = " ".join(capsys.readouterr().out.split()).split("options:", 1)[1]   # past the usage lines
+    for option, default in (("--seed SEED", 0), ("--jpeg-quality JPEG_QUALITY", 90), ("--units UNITS", "mm"),
+                            ("--approach-frames APPROACH_FRAMES", 0)):
+        assert f"(default: {default})" in text.split(option, 1)[1][:160], option
+    # 5: the camera resolution's limit is what a CPU renders in about a minute
+    run_case(capsys, tacsim, [*press, "--set", "camera.resolution=[8192,8192]", "--out", out / "p.png"])
+    # 8: an output that is a symbolic link is never written through
+    victim = tmp_path / "victim.txt"
+    victim.write_text("keep me")
+    (tmp_path / "lnk.png").symlink_to(victim)
+    run_case(capsys, tacsim, [*press, "--out", tmp_path / "lnk.png"], what="--out a symlink")
+    assert victim.read_text() == "keep me" and (tmp_path / "lnk.png").is_symlink()
+    # 9: a mesh with a non-finite vertex is refused; an open mesh is pressed with a warning
+    box = trimesh.creation.box(extents=[4, 4, 2])
+    v = box.vertices.copy()
+    v[0, 0] = np.nan
+    trimesh.Trimesh(v, box.faces, process=False).export(tmp_path / "nan.stl")
+    _, cap = run_case(capsys, tacsim, ["press", "--sensor", small_spec, "--probe", tmp_path / "nan.stl", "--force",
+                                       "1", "--out", out / "n.png"], what="NaN vertex")
+    assert "non-finite" in cap.err
+    trimesh.Trimesh([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0.2]], [[0, 1, 2], [1, 3, 2], [0, 2, 3]],
+                    process=False).export(tmp_path / "open.stl")
+    _, cap = run_case(capsys, tacsim, ["press", "--sensor", small_spec, "--probe", tmp_path / "open.stl", "--depth",
+                                       "0.1", "--out", out / "o.png"], allowed=(0,), what="open mesh")
+    assert "not closed" in cap.err
+    # 11: a force that cannot be reached is an error, not "no contact" at exit 0; absurd shape sizes are refused
+    for argv in ([*press[:4], "sphere:r=1e300", "--force", "2"], [*press, "--x", "400"]):
+        run_case(capsys, tacsim, [*argv, "--out", out / "f.png"], what=" ".join(map(str, argv[4:])))
+    assert not (out / "f.png").exists()
+
+
+def test_check_counts_problems_per_split_and_never_reads_through_links(tmp_path, capsys, good_dataset):
+    """Item 12: each split row counts its own problems; a shard that is a link is refused, not read; a missing
+    metadata.json is a warning."""
+    ds = tmp_path / "cnc_fz"
+    shutil.copytree(good_dataset, ds)
+    val = sorted((ds / "val").glob("data-*.tar"))
+    val[0].unlink()
+    val[0].symlink_to("/etc/passwd")
+    (ds / "metadata.json").unlink()
+    rc, cap = run_case(capsys, tacsim, ["check", ds], allowed=(1,), what="check")
+    rows = {line.split()[1]: line for line in cap.out.splitlines() if line.startswith("cnc_fz")}
+    assert rows["train"].rstrip().endswith("ok") and "problem" in rows["val"]
+    assert "symbolic link" in cap.out and "passwd" not in cap.out.split("symbolic link")[0]
+    assert "no metadata.json" in cap.out
+    report = json.loads(run_case(capsys, tacsim, ["check", ds, "--json"], allowed=(1,))[1].out)
+    assert report["datasets"][0]["splits"]["train"]["n_problems"] == 0
+
+
+def test_t3_eval_leaves_out_a_corrupt_val_image_and_needs_no_init(tmp_path, capsys, monkeypatch):
+    """Items 10, 14: `t3 eval` warns about a corrupt val JPEG and leaves it out of n and the metrics; a config
+    whose model.init (training only) is missing still evaluates."""
+    monkeypatch.chdir(tmp_path)
+    data = tmp_path / "data"
+    write_dataset(data, "cnc_svelte", "svelte", n_train=8, n_val=5, seed=1)
+    cfg = REPO / "configs/tacsim_finetune_cls_svelte.yaml"
+    sets = ["--set", f"data.root={data}", "--set", "data.workers=0", "--set", "data.batch_size=4",
+            "--set", f"run.out_dir={tmp_path / 'run'}", "--set", "train.precision=fp32"]
+    train = ["--set", "train.steps=1", "--set", "train.warmup_steps=0", "--set", "train.unfreeze_at=1",
+             "--set", "train.checkpoint_every=1"]
+    run_case(capsys, t3, ["finetune", "--config", cfg, *sets, *train, "--quiet"], what="finetune without init")
+    assert run_case(capsys, t3, ["finetune", "--config", cfg, *sets, *train, "--set", "model.init=null", "--quiet"],
+                    allowed=(0,))[0] == 0
+    ckpt = tmp_path / "run" / "final"
+    rc, cap = run_case(capsys, t3, ["eval", "--config", cfg, "--checkpoint", ckpt, "--json", *sets], allowed=(0,))
+    assert json.loads(cap.out)["results"][0]["n"] == 5
+    shard = sorted((data / "cnc_svelte" / "val").glob("*.tar"))[0]
+    rewrite_member(shard, ".jpg", lambda b: b[:40])
+    rc, cap = run_case(capsys, t3, ["eval", "--config", cfg, "--checkpoint", ckpt, "--json", *sets], allowed=(0,))
+    row = json.loads(cap.out)["results"][0]
+    assert row["n"] == 4 and row["corrupt"] == 1 and "corrupt image" in cap.err

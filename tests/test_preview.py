@@ -3,6 +3,7 @@ import cv2
 import numpy as np
 
 from tacsim.cli import preview
+from tacsim.io import write_image
 from tacsim.sensors import SPEC_DIR, load_sensor
 
 
@@ -21,7 +22,7 @@ def test_gallery_rows_and_marker_variants(tmp_path):
         y0 = (row + 1) * (preview.TILE_HEIGHT + 4)
         tile = gallery[y0 + 20:y0 + preview.TILE_HEIGHT, :tile_w].astype(int)
         assert np.abs(tile - bg[20:]).mean() > 1
-    path = preview.write_png(tmp_path / "g.png", gallery)
+    path = write_image(tmp_path / "g.png", gallery)
     back = cv2.imread(str(path))[..., ::-1]
     assert np.array_equal(back, gallery)
 

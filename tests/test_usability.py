@@ -158,11 +158,16 @@ def test_press_cli_flags_large_strain_and_says_no_contact(tmp_path, capsys):
     out = json.loads(cap.out)
     assert out["strain"] == pytest.approx(out["depth_mm"] / 3.0, rel=1e-4) and out["strain"] > 0.3
     assert out["strain_warning"] is True and "warning: strain" in cap.err
-    assert main(["press", "--sensor", "mini", "--probe", "sphere:r=2", "--force", "1", "--x", "500", "--json",
+    assert main(["press", "--sensor", "mini", "--probe", "sphere:r=2", "--depth", "0.2", "--x", "500", "--json",
                  "--out", img]) == 0
     cap = capsys.readouterr()
     out = json.loads(cap.out)
     assert out["contact"] is False and out["force_N"] == 0 and "no contact" in cap.err
+    # a force asked for that cannot build up is an error, not "no contact" at exit 0 (issue 21, item 11)
+    assert main(["press", "--sensor", "mini", "--probe", "sphere:r=2", "--force", "1", "--x", "500", "--json",
+                 "--out", img]) == 2
+    cap = capsys.readouterr()
+    assert cap.out == "" and "never touches the gel" in cap.err
     for bad in (["--x", "nan"], ["--y", "inf"], ["--rot=-inf"], ["--shear", "nan", "0"]):
         assert main(["press", "--sensor", "mini", "--force", "1", "--out", img, *bad]) == 2
         assert "not a finite number" in capsys.readouterr().err

@@ -42,7 +42,7 @@ def evaluate_checkpoint(cfg, checkpoint, max_batches=None, log=None):
     device = torch.device("cuda" if use_cuda() else "cpu")  # --device / TACSIM_ARCH
     data = DataSetup(cfg, norms=meta, splits=("val",), log=log, device_type=device.type)
     rows = evaluate(model.to(device), cfg, data, device, precision=cfg.train["precision"],
-                    max_batches=max_batches, recon_dir=None)
+                    max_batches=max_batches, recon_dir=None, log=log)
     return rows, data
 
 
@@ -50,7 +50,7 @@ def run(args):
     from tacsim.t3.config import load_config
     from tacsim.t3.train.evaluate import format_table
 
-    cfg = load_config(args.config, overrides=args.set)
+    cfg = load_config(args.config, overrides=args.set, command="eval")
     rows, _ = evaluate_checkpoint(cfg, args.checkpoint, args.batches)
     if args.json:
         finite = [{k: None if isinstance(v, float) and not math.isfinite(v) else v for k, v in r.items()}

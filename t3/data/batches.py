@@ -203,13 +203,16 @@ def image_size_of(split: SplitData) -> tuple:
 
 class BatchDataset:
     """Map-style dataset whose items are whole batches: dataset[BatchSpec] -> dict of tensors.
-    A corrupt image is replaced by another sample of the same dataset and reported in `corrupt`;
-    bad labels come back as `error` (re-raised as UserError by the trainer, without a worker traceback)."""
+    A corrupt image is replaced by another sample of the same dataset (training) or dropped from its batch
+    (drop_corrupt: evaluation, where a replacement would count one sample twice; pose pairs are still replaced
+    within their group), and reported in `corrupt`; bad labels come back as `error` (re-raised as UserError by the
+    trainer, without a worker traceback)."""
 
     MAX_REPLACE = 20
 
-    def __init__(self, entries: list[LoaderEntry]):
+    def __init__(self, entries: list[LoaderEntry], drop_corrupt: bool = False):
         self.entries = entries
+        self.drop_corrupt = drop_corrupt
 
     def _load(self, e: LoaderEntry, i: int, rng, corrupt: list, same_group: bool, jitter, k: int):
         """(image, sample) of sample i; a corrupt image is replaced by another sample (of i's pairing group
@@ -220,6 +223,8 @@ class BatchDataset:
             if img is not None:
                 return img, i, view
             corrupt.append(e.split.reader.where(i))
+            if self.drop_corrupt and not same_group:
+                return None
             i = split.partner(i, rng) if same_group else int(split.pairable[rng.integers(len(split.pairable))])
         raise UserError(f"dataset {split.name}: {self.MAX_REPLACE} corrupt images in a row "
                         f"(last: {corrupt[-1]}); check the dataset with `tacsim check`")
@@ -244,7 +249,10 @@ class BatchDataset:
         dense = e.split.label.kind == "dense"
         try:
             for k, s in enumerate(samples):
-                img, s, view = self._load(e, s, rng, corrupt, pose, jitter, k)
+                got = self._load(e, s, rng, corrupt, pose, jitter, k)
+                if got is None:   # dropped (drop_corrupt)
+                    continue
+                img, s, view = got
                 imgs.append(img)
                 labels.append(e.dense_target(s, view) if dense else e.split.label_of(s))
             if pose:
@@ -254,6 +262,11 @@ class BatchDataset:
                           for a, b in zip(first, second)]
         except UserError as err:
             return {"error": str(err), "dataset": spec.dataset, "state": spec.state, "batch": spec.batch}
+        if not imgs:
+            return {"error": f"dataset {e.split.name}: every image of a batch is corrupt (last: {corrupt[-1]}); check "
+                             f"the dataset with `tacsim check`", "dataset": spec.dataset, "state": spec.state,
+                    "batch": spec.batch}
+        n = n if pose else len(imgs)
 
         out = {"dataset": spec.dataset, "images": torch.from_numpy(np.stack(imgs)).permute(0, 3, 1, 2).contiguous(),
                "state": spec.state, "batch": spec.batch, "corrupt": corrupt,

@@ -104,6 +104,9 @@ class DataSetup:
             log(f"dataset {ds.name}: sensor {ds.sensor} -> encoder {ds.encoder}, task {ds.task}, "
                 f"{', '.join(x for x in (n_tr, n_va) if x)}, images {size_hint[0]}x{size_hint[1]} (HxW), "
                 f"mean/std from {src}")
+            if tr and cfg.data["batch_size"] > tr.n:
+                log(f"note: data.batch_size {cfg.data['batch_size']} is more than the {tr.n} train samples of "
+                    f"{ds.name}: each batch holds samples more than once (in different crops and colours)")
 
     @staticmethod
     def _background(ds, ref, size_hint, n: int):

@@ -52,8 +52,9 @@ def _rms(x):
 @torch.no_grad()
 def evaluate(model, cfg, data, device, precision: str = "bf16", max_batches: int | None = 50,
              recon_dir: Path | None = None, recon_tag: str = "eval", recon_images: int = 8,
-             batch_size: int | None = None, workers: int | None = None, mask_ratio: float | None = None):
-    """-> list of rows {dataset, task, n, loss, [top1, top5 | rmse | rmse_mm, rmse_deg, baseline_*]}."""
+             batch_size: int | None = None, workers: int | None = None, mask_ratio: float | None = None, log=None):
+    """-> list of rows {dataset, task, n, loss, [top1, top5 | rmse | rmse_mm, rmse_deg, baseline_*], corrupt}.
+    A val image that does not decode is left out of n and the metrics, counted in `corrupt` and logged."""
     was_training = model.training
     model.eval()
     entries = data.val
@@ -65,10 +66,11 @@ def evaluate(model, cfg, data, device, precision: str = "bf16", max_batches: int
     sub = [entries[i] for i in present]
     specs = eval_specs([e.split.pairable for e in sub], [e.split.is_pair for e in sub],
                        lambda d, i, rng: sub[d].split.partner(i, rng), bs, max_batches, EVAL_SEED)
-    loader = make_loader(BatchDataset(sub), specs, cfg.data["workers"] if workers is None else workers,
+    loader = make_loader(BatchDataset(sub, drop_corrupt=True), specs, cfg.data["workers"] if workers is None else workers,
                          cfg.data["prefetch"])
     mr = cfg.train["mask_ratio"] if mask_ratio is None else mask_ratio
-    acc = {d: {"loss": 0.0, "n": 0, "top1": 0, "top5": 0, "pred": [], "true": [], "sums": {}} for d in range(len(sub))}
+    acc = {d: {"loss": 0.0, "n": 0, "top1": 0, "top5": 0, "pred": [], "true": [], "sums": {}, "corrupt": []}
+           for d in range(len(sub))}
     recon_done = set()
     autocast = (torch.autocast(device.type, dtype=torch.bfloat16) if resolve_precision(precision, device.type) == "bf16"
                 else contextlib.nullcontext())
@@ -84,6 +86,7 @@ def evaluate(model, cfg, data, device, precision: str = "bf16", max_batches: int
         gen.manual_seed(EVAL_SEED + d)
         loss, out, x, y = forward_loss(model, batch, ds, norm, device, mr, autocast, generator=gen)
         a = acc[d]
+        a["corrupt"] += batch.get("corrupt") or []
         a["n"] += n
         a["loss"] += float(loss) * n          # the batch's mean loss (the training objective)
         if kind == "mae":
@@ -119,7 +122,10 @@ def evaluate(model, cfg, data, device, precision: str = "bf16", max_batches: int
         ds = cfg.datasets[present[d]]
         kind, label_kind = ds.decoder["type"], ds.label.kind
         row = {"dataset": ds.name, "task": ds.task, "sensor": ds.sensor, "encoder": ds.encoder, "n": a["n"],
-               "loss": a["loss"] / max(1, a["n"])}
+               "loss": a["loss"] / max(1, a["n"]), "corrupt": len(a["corrupt"])}
+        if a["corrupt"] and log is not None:
+            log(f"warning: {ds.name} val: {len(a['corrupt'])} corrupt image(s) left out of the metrics (first: "
+                f"{a['corrupt'][0]}); check the dataset with `tacsim check`")
         if kind == "mae":
             # reconstruction error where the prints are and where the gel is flat (model.mae_patch_errors)
             for k, (err, ref) in a["sums"].items():

@@ -283,7 +283,7 @@ class Trainer:
         rows = evaluate(self.model, self.cfg, self.data, self.device, precision=self.precision,
                         max_batches=self.cfg.train["eval_batches"],
                         recon_dir=self.run_dir / "recon", recon_tag=f"step_{step:07d}",
-                        recon_images=self.cfg.train["recon_images"])
+                        recon_images=self.cfg.train["recon_images"], log=self.log)
         for r in rows:
             for k, v in r.items():
                 if isinstance(v, (int, float)) and k not in ("n",):

@@ -32,9 +32,33 @@ class HelpFormatter(argparse.RawDescriptionHelpFormatter):
 
     def _get_help_string(self, action):
         text = action.help or ""
-        if action.help == argparse.SUPPRESS or "default" in text or action.default in (None, False, argparse.SUPPRESS) or not action.option_strings:
+        # by identity: a default of 0 is worth showing (0 == False)
+        if (action.help == argparse.SUPPRESS or "default" in text or any(action.default is v for v in (None, False, argparse.SUPPRESS))
+                or not action.option_strings):
             return text
         return f"{text} (default: %(default)s)".lstrip()
+
+
+MAX_SEED = 2 ** 63 - 1
+
+
+def seed_arg(text):
+    """argparse type of every --seed: an integer 0..2^63-1 (what numpy's generators take)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text[:40]!r} is not an integer; allowed 0..2^63-1") from None
+    if not 0 <= value <= MAX_SEED:
+        raise argparse.ArgumentTypeError(f"{text[:40]} is out of range; allowed 0..2^63-1")
+    return value
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """Bad command-line input is one `error:` line naming the command and the option, exit status 2 (argparse's
+    usage block would make it several)."""
+
+    def error(self, message):
+        self.exit(2, f"error: {self.prog}: {message} (see {self.prog} --help)\n")
 
 
 def build_parser(prog, description, commands, pass_name=False):
@@ -43,7 +67,7 @@ def build_parser(prog, description, commands, pass_name=False):
     Every sub-command gets --quiet (no progress or notes) unless it defines its own."""
     from tacsim import __version__
 
-    parser = argparse.ArgumentParser(prog=prog, description=description, formatter_class=HelpFormatter)
+    parser = OneLineParser(prog=prog, description=description, formatter_class=HelpFormatter)
     parser.add_argument("--version", action="version", version=f"{prog} (tacsim) {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, (module_name, help_text) in commands.items():
@@ -73,14 +97,30 @@ def bounded(text, limit=MAX_ERROR_CHARS):
     return text if len(text) <= limit else f"{text[:limit // 2 - 3]} ... {text[-(limit // 2 - 3):]}"
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (what schedulers and containers send), raised like Ctrl-C so the same clean-up runs: worker pools
+    are terminated by their `with` blocks instead of running on after the parent is gone."""
+
+
+def _on_sigterm(signum, frame):
+    raise Terminated()
+
+
 def run_command(parser, argv=None):
     """Parse and run; bad input (UserError) becomes one `error: ...` line and exit status 2."""
+    import signal
+    import threading
+
     from tacsim.progress import set_quiet
 
     args = parser.parse_args(argv)
     set_quiet(getattr(args, "quiet", False))
     if getattr(args, "device", None):
         os.environ["TACSIM_ARCH"] = args.device  # one setting for Taichi and torch, read by tacsim.runtime
+    own_sigterm = (threading.current_thread() is threading.main_thread()
+                   and signal.getsignal(signal.SIGTERM) == signal.SIG_DFL)
+    if own_sigterm:
+        signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         return int(args._run(args) or 0)
     except UserError as e:
@@ -90,9 +130,15 @@ def run_command(parser, argv=None):
         where = f"{bounded(str(e.filename), 200)}: " if e.filename else ""
         print(f"error: {where}{e.strerror or e}", file=sys.stderr)
         return 2
+    except Terminated:
+        print("terminated (SIGTERM; a rerun of the same command resumes where it stopped)", file=sys.stderr)
+        return 143
     except KeyboardInterrupt:
         print("interrupted (a rerun of the same command resumes where it stopped)", file=sys.stderr)
         return 130
+    finally:
+        if own_sigterm:   # called in-process (tests, scripts): the caller's handling comes back
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 def main(argv=None):

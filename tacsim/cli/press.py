@@ -5,6 +5,8 @@ import os
 import sys
 import time
 
+from tacsim.cli import seed_arg
+
 
 def add_arguments(p):
     p.add_argument("--sensor", required=True, help="built-in sensor name or path to a sensor spec .yaml")
@@ -27,7 +29,7 @@ def add_arguments(p):
                         "shear/twist under full stick")
     p.add_argument("--friction", type=float, default=None, help="Coulomb friction coefficient (default: the spec's)")
     p.add_argument("--units", default="mm", help="units of a mesh file given as --probe (mm, cm, m, in)")
-    p.add_argument("--seed", type=int, default=0, help="camera-noise seed")
+    p.add_argument("--seed", type=seed_arg, default=0, help="camera-noise seed")
     p.add_argument("--no-noise", action="store_true", help="render without camera noise")
     p.add_argument("--out", default="press.png", help="image file to write (.png or .jpg)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a text summary")
@@ -64,7 +66,9 @@ def run(args):
     ext = os.path.splitext(args.out)[1].lower()
     if ext not in (".png", ".jpg", ".jpeg"):
         raise UserError(f"--out {args.out!r}: the image must be a .png or .jpg file")
-    from tacsim.io import parse_assignments
+    from tacsim.io import output_path, parse_assignments, write_image
+
+    output_path(args.out)
 
     sensor = load_sensor(args.sensor, parse_assignments(args.set) or None)
     t0 = time.perf_counter()
@@ -73,6 +77,9 @@ def run(args):
                 interface=getattr(args, "interface", None), mu=getattr(args, "friction", None),
                 twist_deg=getattr(args, "twist", 0.0))
     t1 = time.perf_counter()
+    if not res.force_N > 0 and args.force is not None and args.force > 0:  # before anything is written
+        raise UserError(f"--force {args.force:g}: the probe never touches the gel at ({args.x:g}, {args.y:g}) mm, so "
+                        f"no force builds up; press inside the gel's footprint (see tacsim sensors --json)")
     img = sensor.render(res, rng=np.random.default_rng(args.seed), noise=not args.no_noise)
     t2 = time.perf_counter()
     write_image(args.out, img)
@@ -96,18 +103,3 @@ def run(args):
               f"depth {res.depth_mm:.3f} mm  contact {res.contact_area_mm2:.2f} mm^2  "
               f"p_max {res.max_pressure_kPa:.1f} kPa  -> {args.out}")
     return 0 if math.isfinite(res.force_N) else 1
-
-
-def write_image(path, img):
-    """Write the RGB image at `path`; any failure (read-only folder, a file in the way) is one UserError."""
-    import cv2
-
-    from tacsim.errors import UserError
-
-    try:
-        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-        ok = cv2.imwrite(path, cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
-    except (OSError, cv2.error) as e:
-        raise UserError(f"--out {path!r}: cannot write the image ({getattr(e, 'strerror', None) or e})") from None
-    if not ok:
-        raise UserError(f"--out {path!r}: could not write the image (folder missing or not writable)")

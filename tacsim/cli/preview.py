@@ -11,6 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
+from tacsim.cli import seed_arg
+
 PROBES = [("sphere r=2", "sphere:r=2", 0.0), ("cylinder r=2", "cylinder:r=2,l=8", 30.0),
           ("edge 90deg", "edge:l=8,angle=90,w=4", 0.0), ("punch r=2", "punch:r=2", 0.0)]
 TILE_HEIGHT = 200          # tiles are scaled to this height (aspect kept)
@@ -21,7 +23,7 @@ def add_arguments(p):
     p.add_argument("--sensor", required=True, nargs="+", metavar="NAME|SPEC_FILE|all",
                    help="one or more sensors (built-in names or spec files), or all for every built-in")
     p.add_argument("--out", default="out/preview", metavar="DIR", help="folder for the PNGs (default out/preview)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the camera noise")
+    p.add_argument("--seed", type=seed_arg, default=0, help="seed of the camera noise")
 
 
 def _press():
@@ -98,30 +100,11 @@ def sensor_gallery(sensor, rng, progress=None):
     return gallery, overview
 
 
-def write_png(path, rgb):
-    """Atomic PNG write (temp file created with O_EXCL beside it, never through a link someone put there)."""
-    import cv2
-
-    from tacsim.errors import UserError
-    from tacsim.io import atomic_write
-
-    path = Path(path)
-    ok, buf = cv2.imencode(".png", np.ascontiguousarray(rgb[..., ::-1]))
-    if not ok:
-        raise RuntimeError("PNG encoding failed")
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write(path, buf.tobytes())
-    except OSError as e:
-        raise UserError(f"cannot write {path} ({e.strerror or e})") from None
-    return path
-
-
 def run(args):
     from tacsim.progress import tqdm
 
     from tacsim.errors import UserError
-    from tacsim.io import safe_name
+    from tacsim.io import output_path, safe_name, write_image
     from tacsim.sensors import list_sensors, load_sensor
 
     names = []
@@ -130,6 +113,7 @@ def run(args):
     sensors = [load_sensor(n) for n in names]  # validate all before the long part
     for s in sensors:  # the name becomes a file name under --out
         safe_name(s.name, f"sensor {s.path}: name", dots=False)
+    output_path(args.out, kind="dir")
     try:  # an unwritable --out fails now, not after the renders
         Path(args.out).mkdir(parents=True, exist_ok=True)
     except OSError as e:
@@ -139,10 +123,10 @@ def run(args):
     with tqdm(total=len(sensors) * len(PROBES) * 3, desc="preview presses", unit="press") as bar:
         for sensor in sensors:
             gallery, row = sensor_gallery(sensor, rng, bar)
-            path = write_png(Path(args.out) / f"preview_{sensor.name}.png", gallery)
+            path = write_image(Path(args.out) / f"preview_{sensor.name}.png", gallery)
             tqdm.write(f"wrote {path}", file=sys.stdout)
             overview.append(row)
     if len(sensors) > 1:
-        path = write_png(Path(args.out) / "preview_all.png", _stack(overview))
+        path = write_image(Path(args.out) / "preview_all.png", _stack(overview))
         print(f"wrote {path}")
     return 0

@@ -6,6 +6,7 @@ label_schema (metadata.json), or by its family (gantry: x_mm, y_mm, z_mm, obj_id
 present and finite; keys are unique; metadata counts and image size agree. Exit status 1 on any problem.
 """
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -101,9 +102,11 @@ def check_dataset(ds, root, progress=True):
     rel = str(ds.relative_to(root)) if ds != root else ds.name
     problems, warnings = [], []
     n_problems = [0]
+    by_split = {}   # split -> its own problem count (the table's status per row); None: the dataset's
 
-    def problem(msg):
+    def problem(msg, split=None):
         n_problems[0] += 1
+        by_split[split] = by_split.get(split, 0) + 1
         if len(problems) < MAX_LISTED:
             problems.append(msg)
 
@@ -113,6 +116,9 @@ def check_dataset(ds, root, progress=True):
             metadata = json.loads((ds / META_FILE).read_text())
         except (OSError, ValueError) as e:
             problem(f"{META_FILE}: unreadable ({e})")
+    else:  # real FoTa folders have none; a tacsim dataset always does
+        warnings.append(f"no {META_FILE}: label schema, counts and image size not checked against it (a "
+                        f"dataset written by tacsim has one)")
     if (ds / PARTS_DIR).exists():
         if metadata:
             warnings.append(f"{PARTS_DIR}/ present: leftover of a finished run")
@@ -128,52 +134,63 @@ def check_dataset(ds, root, progress=True):
     keys_seen, sizes, splits = set(), {}, {}
     for split in SPLITS:
         sdir = ds / split
+
+        def split_problem(msg, split=split):
+            problem(msg, split)
+
         if not sdir.is_dir():
-            problem(f"{split}/: missing")
+            split_problem(f"{split}/: missing")
             continue
         shards = list_shards(sdir)
         count = read_count(sdir)
         if count is None:
-            problem(f"{split}/count.txt: missing or its first line is not an integer")
+            split_problem(f"{split}/count.txt: missing or its first line is not an integer")
         indices = [int(SHARD_RE.match(p.name).group(1)) for p in shards]
         if indices != list(range(len(indices))):
-            problem(f"{split}/: shard numbers {indices[:8]}... are not 000000, 000001, ... without gaps")
+            split_problem(f"{split}/: shard numbers {indices[:8]}... are not 000000, 000001, ... without gaps")
         n = 0
         for shard in tqdm(shards, desc=f"check {rel}/{split}", unit="shard", disable=not progress, leave=False):
             where = f"{split}/{shard.name}"
+            if shard.is_symlink():  # never read through a link: a dataset's shards are its own files
+                split_problem(f"{where}: is a symbolic link (to {os.readlink(shard)}); not read")
+                continue
             in_shard, readable = 0, True
             try:
                 for key, members in iter_samples(shard):
                     in_shard += 1
-                    check_sample(where, key, members, required, types, keys_seen, sizes, problem, ranges, flagged)
+                    check_sample(where, key, members, required, types, keys_seen, sizes, split_problem, ranges,
+                                 flagged)
             except Exception as e:  # tarfile.ReadError, EOFError, zlib errors...: the shard is broken
                 readable = False
-                problem(f"{where}: cannot read the tar ({type(e).__name__}: {e})")
+                split_problem(f"{where}: cannot read the tar ({type(e).__name__}: {e})")
             if in_shard > MAX_SHARD_SIZE:
-                problem(f"{where}: {in_shard} samples, more than {MAX_SHARD_SIZE} per shard")
+                split_problem(f"{where}: {in_shard} samples, more than {MAX_SHARD_SIZE} per shard")
             if in_shard == 0 and readable:
-                problem(f"{where}: empty shard")
+                split_problem(f"{where}: empty shard")
             n += in_shard
         if n == 0 and count == 0 and not shards:
             warnings.append(f"{split}/: no samples (a tiny run; t3 trains without evaluating it)")
         if count is not None and count != n:
-            problem(f"{split}/count.txt says {count}, the shards hold {n} samples")
+            split_problem(f"{split}/count.txt says {count}, the shards hold {n} samples")
         if metadata and isinstance(metadata.get("splits"), dict):
             want = (metadata["splits"].get(split) or {}).get("count")
             if want is not None and want != n:
-                problem(f"{META_FILE}: splits.{split}.count = {want}, the shards hold {n}")
+                split_problem(f"{META_FILE}: splits.{split}.count = {want}, the shards hold {n}")
         splits[split] = {"count": count, "samples": n, "shards": len(shards)}
     if flagged[0]:
         from tacsim.limits import STRAIN_WARN
 
         warnings.append(f"{flagged[0]} sample(s) with strain_warning (strain > {STRAIN_WARN:g}: beyond small-strain "
-                        f"elasticity; see README, validity limits)")
+                        f"elasticity; see docs/limits.md)")
     image_sizes = sorted(sizes)
     if len(image_sizes) > 1:
         warnings.append(f"several image sizes: {image_sizes}")
     if metadata and metadata.get("image_size") and image_sizes and list(image_sizes[0]) != metadata["image_size"]:
         problem(f"{META_FILE}: image_size {metadata['image_size']} but the images are {list(image_sizes[0])}")
+    for split, s in splits.items():
+        s["n_problems"] = by_split.get(split, 0)
     return {"dataset": rel, "path": str(ds), "family": family, "required_keys": required, "splits": splits,
+            "n_dataset_problems": by_split.get(None, 0),
             "image_size": list(image_sizes[0]) if len(image_sizes) == 1 else [list(s) for s in image_sizes],
             "problems": problems, "n_problems": n_problems[0], "warnings": warnings, "strain_warnings": flagged[0]}
 
@@ -243,11 +260,15 @@ def print_summary(report, out=None):
     for r in report["datasets"]:
         size = "x".join(map(str, r["image_size"])) if r["image_size"] and isinstance(r["image_size"][0], int) \
             else ("mixed" if r["image_size"] else "-")
-        status = "ok" if not r["n_problems"] else f"{r['n_problems']} problem(s)"
-        for split, s in r["splits"].items():
-            rows.append((r["dataset"], split, str(s["samples"]), str(s["count"]), str(s["shards"]), size, status))
-        if not r["splits"]:
-            rows.append((r["dataset"], "-", "0", "-", "0", size, status))
+        def status(n):
+            return "ok" if not n else f"{n} problem(s)"
+
+        for split, s in r["splits"].items():   # each split row counts its own problems
+            rows.append((r["dataset"], split, str(s["samples"]), str(s["count"]), str(s["shards"]), size,
+                         status(s["n_problems"])))
+        rest = r["n_problems"] - sum(s["n_problems"] for s in r["splits"].values())
+        if rest or not r["splits"]:   # metadata.json, missing splits, .parts/: the dataset's own row
+            rows.append((r["dataset"], "(dataset)", "-", "-", "-", size, status(rest)))
     widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]))]
     for row in rows:
         print("  ".join(c.ljust(w) for c, w in zip(row, widths)), file=out)

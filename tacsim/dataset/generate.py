@@ -12,6 +12,7 @@ import sys
 import time
 from pathlib import Path
 
+from tacsim.cli import seed_arg
 from tacsim.dataset.jobs import GenerateParams, init_worker, make_job, run_chunk_in_worker
 from tacsim.dataset.lock import take_lock
 from tacsim.errors import UserError
@@ -28,19 +29,20 @@ def add_arguments(p):
                         "dataset keeps the sensor's name unless you also --set name=...)")
     p.add_argument("--plan", help="a YAML plan of many datasets (sensors x protocols x probe sets x frames; "
                    "tacsim.dataset.plan) instead of --sensor; writes OUT/index.json")
-    p.add_argument("--protocol", choices=("gantry", "franka"), default="gantry")
+    p.add_argument("--protocol", choices=("gantry", "franka"), default="gantry",
+                   help="gantry: textured probes pressed to a force threshold; franka: a fingertip sensor exploring a tool")
     p.add_argument("--probes", type=int, default=6, help="gantry: use the first N probes (obj_idx 0..N-1)")
     p.add_argument("-n", "--frames", type=int, default=1000,
                    help="gantry: frames per sensor; franka: steps per trajectory x trajectories (see --steps)")
     p.add_argument("--out", default="out/data", help="root folder; datasets go to OUT/<dataset>/{train,val} "
                    "(default out/data: where the shipped t3 configs look, $TACSIM_DATA)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=seed_arg, default=0, help="seed of every random draw (same seed, same bytes)")
     p.add_argument("--workers", type=int, default=1, help="worker processes (each simulates whole chunks)")
     p.add_argument("--val-fraction", type=float, default=0.2, help="share of sequences/trajectories in val")
     p.add_argument("--shard-size", type=int, default=None,
                    help="samples per shard (default: auto, each split in >= 8 shards so loaders with up to 8 "
                         "workers get one each, at most FoTa's 10,000)")
-    p.add_argument("--jpeg-quality", type=int, default=90)
+    p.add_argument("--jpeg-quality", type=int, default=90, help="JPEG quality of the frames (1-100)")
     p.add_argument("--overwrite", action="store_true", help="replace a finished dataset with the same name")
     p.add_argument("--fields", metavar="F1,F2", help="dense ground truth per sample beside the .jpg: any of uz, "
                    "pressure, ux, uy (mechanics grid; tacsim.dataset.fields)")

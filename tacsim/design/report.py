@@ -42,10 +42,23 @@ def fmt(v):
     return f"{v:.3g}" if isinstance(v, float) else str(v)
 
 
+def not_learned(metrics):
+    """The learned errors no better than the mean predictor's: they measure nothing about the design."""
+    learned = metrics.get("learned") or {}
+    base = learned.get("baseline") or {}
+    return [k for k in ("location_mm", "force_N") if k in learned and k in base and learned[k] >= base[k]]
+
+
+def cell(metrics, path):
+    """A table cell: the value, marked when it is a learned error no better than the mean predictor's."""
+    text = fmt(value(metrics, path))
+    return text + " (not learned)" if path[0] == "learned" and path[-1] in not_learned(metrics) else text
+
+
 def table(results):
     """Plain-text table, one row per variant."""
     head = ["variant"] + [f"{c} ({u})" if u else c for c, _, u, _ in COLUMNS]
-    rows = [[r["variant"]] + [fmt(value(r, p)) for _, p, _, _ in COLUMNS] for r in results]
+    rows = [[r["variant"]] + [cell(r, p) for _, p, _, _ in COLUMNS] for r in results]
     widths = [max(len(x) for x in col) for col in zip(head, *rows)]
     line = lambda cells: "  ".join(c.ljust(w) for c, w in zip(cells, widths))
     return "\n".join([line(head), line(["-" * w for w in widths])] + [line(r) for r in rows])
@@ -55,7 +68,7 @@ def markdown_table(results):
     head = ["variant"] + [f"{c} ({u}, {b})" if u else f"{c} ({b})" for c, _, u, b in COLUMNS]
     out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in results:
-        out.append("| " + " | ".join([r["variant"]] + [fmt(value(r, p)) for _, p, _, _ in COLUMNS]) + " |")
+        out.append("| " + " | ".join([r["variant"]] + [cell(r, p) for _, p, _, _ in COLUMNS]) + " |")
     return "\n".join(out)
 
 
@@ -71,16 +84,25 @@ def plot_metrics(results, out_dir):
     files = []
     for key in keys:
         fig, axes = plt.subplots(2, 5, figsize=(17, 6.5))
-        xs = np.array([r["settings"][key] for r in results], float)
+        # one line per combination of the other varied settings (a product of factors is not one curve)
+        others = [k for k in results[0]["settings"] if k != key]
+        groups = {}
+        for r in results:
+            groups.setdefault(tuple(repr(r["settings"].get(k)) for k in others), []).append(r)
         for ax, (col, path, unit, better) in zip(axes.ravel(), COLUMNS):
-            ys = np.array([np.nan if value(r, path) is None else float(value(r, path)) for r in results])
-            order = np.argsort(xs)
-            ax.plot(xs[order], ys[order], "o-")
-            if col in ("loc err", "force err"):
-                base = np.array([np.nan if value(r, ("learned", "baseline", path[1])) is None else
-                                 float(value(r, ("learned", "baseline", path[1]))) for r in results])
-                ax.plot(xs[order], base[order], "x--", color="grey", label="mean predictor")
-                ax.legend(fontsize=7)
+            for g, (level, members) in enumerate(groups.items()):
+                members = sorted(members, key=lambda r: r["settings"][key])
+                xs = [r["settings"][key] for r in members]
+                ys = [np.nan if value(r, path) is None else float(value(r, path)) for r in members]
+                label = ", ".join(f"{k}={v}" for k, v in zip(others, level)) or None
+                ax.plot(xs, ys, "o-", color=f"C{g % 10}", label=label)
+                if col in ("loc err", "force err"):
+                    base = [np.nan if value(r, ("learned", "baseline", path[1])) is None else
+                            float(value(r, ("learned", "baseline", path[1]))) for r in members]
+                    ax.plot(xs, base, "x--", color=f"C{g % 10}", alpha=0.5,
+                            label="mean predictor" if g == 0 else None)
+            if col in ("loc err", "force err") or (others and col == COLUMNS[0][0]):
+                ax.legend(fontsize=6)
             ax.set_title(f"{col} ({better} is better)" if better != "-" else col, fontsize=9)
             ax.set_xlabel(key, fontsize=8)
             ax.set_ylabel(unit, fontsize=8)
@@ -108,8 +130,10 @@ def gallery(results, images, out_path):
         for j, c in enumerate(cols):
             ax = axes[i, j]
             ax.axis("off")
-            if c in imgs:
-                ax.imshow(imgs[c])
+            shape = next(iter(imgs.values())).shape if imgs else (1, 1, 3)
+            ax.imshow(imgs[c] if c in imgs else np.full(shape, 255, np.uint8))
+            if c not in imgs:
+                ax.text(0.5, 0.5, "none", transform=ax.transAxes, ha="center", va="center", fontsize=8, color="grey")
             if i == 0:
                 ax.set_title(c, fontsize=9)
             if j == 0:
@@ -152,6 +176,11 @@ def write_report(out_dir, base, results, images, settings, seconds):
              "- loc err / force err: test errors of a small CNN trained on frames of that variant alone "
              "(the mean predictor's in metrics.json).", ""]
     notes = [f"- {r['variant']}: {n}" for r in results for n in r["notes"]]
+    for r in results:
+        for k in not_learned(r):
+            notes.append(f"- {r['variant']}: learned {k} error {r['learned'][k]:g} is no better than the mean "
+                         f"predictor's {r['learned']['baseline'][k]:g}: not learned at these settings (the "
+                         f"full settings train on more frames)")
     if notes:
         lines += ["## Warnings", ""] + sorted(set(notes)) + [""]
     for p in plots:

@@ -2,9 +2,8 @@
 import itertools
 from dataclasses import dataclass, field
 
-import yaml
-
 from tacsim.errors import UserError
+from tacsim.io import parse_value, short_repr, split_values
 
 DEFAULT = "default"  # a --vary value meaning "the base spec's own value"
 
@@ -24,22 +23,16 @@ class Variant:
 
 
 def parse_vary(text):
-    """'gel.thickness_mm=1,2,3' -> ('gel.thickness_mm', [1, 2, 3]); values are YAML scalars ('none' -> None)."""
+    """'gel.thickness_mm=1,2,3' -> ('gel.thickness_mm', [1, 2, 3]); values are read as --set reads them
+    (tacsim.io.parse_value: YAML, 'none' is null), commas inside [..] belong to a value ('default': the base's)."""
     key, sep, values = str(text).partition("=")
     key = key.strip()
     if not sep or not key or not values.strip():
-        raise UserError(f"--vary {text!r}: expected KEY=V1,V2,... (e.g. gel.thickness_mm=1,2,3)")
+        raise UserError(f"--vary {short_repr(text)}: expected KEY=V1,V2,... (e.g. gel.thickness_mm=1,2,3)")
     out = []
-    for v in values.split(","):
+    for v in split_values(values):
         v = v.strip()
-        if v.lower() == DEFAULT:
-            out.append(DEFAULT)
-            continue
-        try:
-            parsed = yaml.safe_load(v) if v.lower() != "none" else None
-        except yaml.YAMLError:
-            raise UserError(f"--vary {key}: value {v!r} is not a number, word or null") from None
-        out.append(parsed)
+        out.append(DEFAULT if v.lower() == DEFAULT else parse_value(v, f"--vary {key}"))
     if len(set(map(repr, out))) != len(out):
         raise UserError(f"--vary {key}: a value is given twice")
     return key, out

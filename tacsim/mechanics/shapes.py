@@ -23,6 +23,9 @@ SHAPES = {
 }
 
 
+MAX_SIZE_MM = 1000.0   # any length parameter: beyond this float32 heights lose the print (r=1e300: a flat plane)
+
+
 def parse(spec):
     """'sphere:r=2' -> ('sphere', {'r': 2.0}); raises UserError naming what is allowed."""
     if isinstance(spec, dict):
@@ -57,6 +60,9 @@ def parse(spec):
     for key, val in out.items():
         if not (val > 0 and math.isfinite(val)):
             raise UserError(f"probe {spec!r}: parameter {key!r} must be a positive number, got {val}")
+        if key != "angle" and val > MAX_SIZE_MM:
+            raise UserError(f"probe {short_repr(spec)}: parameter {key!r} = {val:g} mm; allowed: at most "
+                            f"{MAX_SIZE_MM:g} mm (a gel is tens of mm across)")
     if name == "cone" and not out["angle"] < 90:
         raise UserError(f"probe {spec!r}: cone angle (half-angle) must be < 90 degrees")
     if name == "edge" and not out["angle"] < 180:
