@@ -399,6 +399,13 @@ def test_round3_defects(tmp_path, capsys, small_spec, monkeypatch):
     (tmp_path / "lnk.png").symlink_to(victim)
     run_case(capsys, tacsim, [*press, "--out", tmp_path / "lnk.png"], what="--out a symlink")
     assert victim.read_text() == "keep me" and (tmp_path / "lnk.png").is_symlink()
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    (tmp_path / "lnkdir").symlink_to(elsewhere)
+    for argv in (["generate", "--sensor", small_spec, "-n", "2", "--out", tmp_path / "lnkdir"],
+                 ["preview", "--sensor", small_spec, "--out", tmp_path / "lnkdir"]):
+        run_case(capsys, tacsim, argv, what=f"{argv[0]} --out a symlinked folder")
+    assert list(elsewhere.iterdir()) == []
     # 9: a mesh with a non-finite vertex is refused; an open mesh is pressed with a warning
     box = trimesh.creation.box(extents=[4, 4, 2])
     v = box.vertices.copy()

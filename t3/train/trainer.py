@@ -29,6 +29,7 @@ import yaml
 from tacsim.progress import tqdm
 
 from tacsim.errors import UserError
+from tacsim.io import output_path
 from tacsim.t3 import checkpoint as ckpt
 from tacsim.t3.data import tasks
 from tacsim.t3.data.batches import BatchDataset, make_loader
@@ -126,6 +127,7 @@ class Trainer:
             tqdm.write(msg, file=sys.stderr)
 
     def _check_run_dir(self, resume: bool):
+        output_path(self.run_dir, "run.out_dir", kind="dir")   # a link there is refused, never written through
         has = latest_checkpoint(self.run_dir) if self.run_dir.exists() else None
         if resume and has is None:
             raise UserError(f"--resume: no checkpoint in {self.run_dir}/checkpoints (nothing to resume)")

@@ -266,10 +266,9 @@ def run(args):
     for p, _, _ in jobs:
         p.validate()
     args.workers = worker_cap(args.workers)
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise UserError(f"--out {args.out}: exists and is not a folder")
-    from tacsim.io import safe_name
+    from tacsim.io import output_path, safe_name
+
+    out = output_path(args.out, kind="dir")   # never a link: nothing is written through one
     from tacsim.sensors import load_spec, spec_path
 
     for p, _, _ in jobs:  # unknown or invalid sensors fail before any work starts
