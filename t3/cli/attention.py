@@ -4,12 +4,8 @@ Each image is preprocessed as `t3 encode` does (the paper's evaluation crop, the
 sensor, its --background subtracted) and written as DIR/<image stem>_attention.png: image | rollout through the sensor's encoder | rollout
 through encoder + trunk, each map normalised to 0..1 and laid over the image (jet: red = most attended);
 small inputs are enlarged (nearest) to at least 192 px tall."""
-from pathlib import Path
-
 import cv2
-import numpy as np
 
-from tacsim.errors import UserError
 from tacsim.t3.cli.encode import add_background_argument
 from tacsim.t3.model import SIZES
 
@@ -28,21 +24,13 @@ def add_arguments(p, name):
 
 
 def run(args):
+    from tacsim.io import output_path, write_image
+    from tacsim.t3.cli.encode import collect_images, load_for_images, load_input
     from tacsim.t3.train.attention import attention_panels
-    from tacsim.t3.checkpoint import load_any
-    from tacsim.t3.cli.encode import background_for, collect_images, image_norm_for, load_input, preprocess
 
     paths = collect_images(args.images)
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise UserError(f"--out {out}: exists and is not a folder")
-    model, meta, report = load_any(args.checkpoint, size=args.size)
-    for note in report.get("notes", []):
-        print(f"note: {note}")
-    encoder = model.encoder_name(args.sensor)
-    mean, std, source, mode = image_norm_for(meta, args.sensor, args.dataset)
-    background = background_for(mode, args.background)
-    transform = preprocess(model.img_size, mean, std)
+    out = output_path(args.out, kind="dir")
+    model, encoder, (mean, std, source), background, transform = load_for_images(args)
     model.eval()
     out.mkdir(parents=True, exist_ok=True)
     stems = {}
@@ -55,7 +43,7 @@ def run(args):
         k = -(-MIN_HEIGHT // panel.shape[0])     # small inputs (64 px) shown enlarged, whole pixels per pixel
         if k > 1:
             panel = cv2.resize(panel, None, fx=k, fy=k, interpolation=cv2.INTER_NEAREST)
-        cv2.imwrite(str(file), cv2.cvtColor(np.ascontiguousarray(panel), cv2.COLOR_RGB2BGR))
+        write_image(file, panel)
     print(f"wrote {len(paths)} attention panel(s) to {out} (image | encoder rollout | encoder+trunk rollout; "
           f"encoder {encoder!r}, normalisation: {source})")
     return 0

@@ -4,7 +4,9 @@ Images are preprocessed as the paper's evaluation: resize the short side to 256/
 centre crop, per-channel normalisation with the checkpoint's per-dataset mean/std (ImageNet's when it has none);
 for a checkpoint trained with data.background: median, the --background frame is subtracted first.
 Writes OUT (.npy, float32 [N, D] for cls/mean, [N, 2D] for both: cls first) and OUT's `.paths.txt` (row order)."""
+import io
 import os
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +16,7 @@ from torchvision import transforms
 from tacsim.progress import tqdm
 
 from tacsim.errors import UserError
+from tacsim.io import atomic_write, output_path
 from tacsim.t3.data.images import subtract_background
 from tacsim.t3.checkpoint import load_any
 from tacsim.t3.model import POOLS, SIZES
@@ -135,24 +138,30 @@ def _load_image(path: Path) -> Image.Image:
         raise UserError(f"{path}: cannot read this image ({e})") from None
 
 
+def load_for_images(args, map_location=None):
+    """The checkpoint and what its --sensor images need: (model, encoder name, (mean, std, where they come from),
+    background frame or None, the evaluation transform). The checkpoint's notes go to stderr."""
+    model, meta, report = load_any(args.checkpoint, size=args.size, map_location=map_location)
+    for note in report.get("notes", []):
+        print(f"note: {note}", file=sys.stderr)
+    mean, std, source, mode = image_norm_for(meta, args.sensor, args.dataset)
+    return (model, model.encoder_name(args.sensor), (mean, std, source), background_for(mode, args.background),
+            preprocess(model.img_size, mean, std))
+
+
 def run(args):
     if args.batch_size < 1:
         raise UserError(f"--batch-size {args.batch_size}: must be at least 1")
-    out = Path(args.out)
+    out = output_path(args.out)
     if out.suffix != ".npy":
         raise UserError(f"--out {out}: must be a .npy file")
+    output_path(out.with_suffix(".paths.txt"), "--out (its .paths.txt)")
     paths = collect_images(args.images)
     if args.device == "cuda" and not torch.cuda.is_available():
         raise UserError("--device cuda: no CUDA device is available")
     device = torch.device("cuda" if args.device == "cuda" or (args.device == "auto" and torch.cuda.is_available())
                           else "cpu")
-    model, meta, report = load_any(args.checkpoint, size=args.size, map_location=device)
-    for note in report.get("notes", []):
-        print(f"note: {note}")
-    encoder = model.encoder_name(args.sensor)
-    mean, std, source, mode = image_norm_for(meta, args.sensor, args.dataset)
-    background = background_for(mode, args.background)
-    transform = preprocess(model.img_size, mean, std)
+    model, encoder, (mean, std, source), background, transform = load_for_images(args, device)
     print(f"encoding {len(paths)} images with encoder {encoder!r} ({model.size}, {model.img_size}px, "
           f"pool {args.pool}); normalisation: {source}")
     chunks = []
@@ -163,8 +172,10 @@ def run(args):
             bar.update(len(batch))
     emb = np.concatenate(chunks, axis=0).astype(np.float32)
     out.parent.mkdir(parents=True, exist_ok=True)
-    np.save(out, emb)
+    buf = io.BytesIO()
+    np.save(buf, emb)
+    atomic_write(out, buf.getvalue())
     listing = out.with_suffix(".paths.txt")
-    listing.write_text("".join(f"{p}\n" for p in paths))
+    atomic_write(listing, "".join(f"{p}\n" for p in paths))
     print(f"wrote {out} {list(emb.shape)} and {listing} (row order)")
     return 0
