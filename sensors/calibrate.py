@@ -23,7 +23,7 @@ import numpy as np
 import yaml
 
 from tacsim.errors import UserError
-from tacsim.io import write_image
+from tacsim.io import atomic_write, output_path, write_image
 from tacsim.sensors import shading
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp")
@@ -338,12 +338,9 @@ def write_spec(sensor, presses, base_path, out_path, report, name=None, pool_idx
     """Write OUT.yaml (the base spec's YAML with the learned model and the real frame), OUT.calib.npz,
     OUT.background.png and, for the presses `pool_idx`, OUT.backgrounds/*.png (the `randomize.background_pool`
     of the spec: `background_pool`) beside it; returns the paths of the first three."""
-    out = Path(out_path)
-    if out.suffix not in (".yaml", ".yml"):
-        raise UserError(f"--out {out_path!r}: the spec must be a .yaml file")
+    out, calib, bg = spec_outputs(out_path)
     out.parent.mkdir(parents=True, exist_ok=True)
     stem = out.with_suffix("")
-    calib, bg = Path(f"{stem}.calib.npz"), Path(f"{stem}.background.png")
     with open(base_path) as f:
         spec = yaml.safe_load(f)
     base_name = spec.get("name")
@@ -367,9 +364,19 @@ def write_spec(sensor, presses, base_path, out_path, report, name=None, pool_idx
         spec["randomize"] = dict(spec.get("randomize") or {}, background_pool=names)
     header = (f"# Written by `tacsim calibrate` from {presses.source}: the learned shading model in {calib.name}, "
               f"the real no-contact frame in {bg.name}.\n# Fit: {json.dumps(report)}\n")
-    tmp = out.with_suffix(".yaml.tmp")
-    tmp.write_text(header + yaml.safe_dump(spec, sort_keys=False, default_flow_style=None, width=120))
-    os.replace(tmp, out)
+    atomic_write(out, header + yaml.safe_dump(spec, sort_keys=False, default_flow_style=None, width=120))
+    return out, calib, bg
+
+
+def spec_outputs(out_path):
+    """(OUT.yaml, OUT.calib.npz, OUT.background.png), each checked before any work (tacsim.io.output_path)."""
+    out = output_path(out_path)
+    if out.suffix not in (".yaml", ".yml"):
+        raise UserError(f"--out {out_path!r}: the spec must be a .yaml file")
+    stem = out.with_suffix("")
+    calib = output_path(f"{stem}.calib.npz", "--out (its .calib.npz)")
+    bg = output_path(f"{stem}.background.png", "--out (its .background.png)")
+    output_path(f"{stem}.backgrounds", "--out (its .backgrounds/)", kind="dir")
     return out, calib, bg
 
 

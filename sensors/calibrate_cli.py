@@ -49,6 +49,7 @@ def _calibrate(args):
         raise UserError("--depth-scales: each must be a positive number")
     if not 0 <= args.holdout < 1:
         raise UserError(f"--holdout {args.holdout}: allowed: a fraction in [0, 1)")
+    cal.spec_outputs(args.out)   # a bad --out fails now, not after the fit
     base = cal.base_spec_path(args.base)
     presses = cal.load_presses(args.data)
     n = len(presses.images)

@@ -73,8 +73,13 @@ def load_learned(path):
 
 def save_learned(path, learned, meta):
     """Write a calibration file: coefficients, the polynomial terms, and `meta` (JSON text) about the fit."""
+    import io
     import json
 
-    np.savez(path, coef=learned.coef, normal_terms=np.array(NORMAL_TERMS), position_terms=np.array(POSITION_TERMS),
+    from tacsim.io import atomic_write
+
+    buf = io.BytesIO()
+    np.savez(buf, coef=learned.coef, normal_terms=np.array(NORMAL_TERMS), position_terms=np.array(POSITION_TERMS),
              shadow_coef=learned.shadow, shadow_terms=np.array(shadows.TERMS),
              meta=np.array(json.dumps(meta)))
+    atomic_write(path, buf.getvalue())   # never through a link at `path`

@@ -405,7 +405,10 @@ def test_round3_defects(tmp_path, capsys, small_spec, monkeypatch):
     for argv in (["generate", "--sensor", small_spec, "-n", "2", "--out", tmp_path / "lnkdir"],
                  ["preview", "--sensor", small_spec, "--out", tmp_path / "lnkdir"]):
         run_case(capsys, tacsim, argv, what=f"{argv[0]} --out a symlinked folder")
-    assert list(elsewhere.iterdir()) == []
+    (tmp_path / "lnk.yaml").symlink_to(victim)
+    run_case(capsys, tacsim, ["calibrate", "taxim:gelsight", "--base", "gelsight_r15", "--ball-radius", "2", "--out",
+                              tmp_path / "lnk.yaml"], what="calibrate --out a symlink")   # before the fit
+    assert list(elsewhere.iterdir()) == [] and victim.read_text() == "keep me"
     # 9: a mesh with a non-finite vertex is refused; an open mesh is pressed with a warning
     box = trimesh.creation.box(extents=[4, 4, 2])
     v = box.vertices.copy()

@@ -107,13 +107,13 @@ def run(args):
     from tacsim.io import output_path, safe_name, write_image
     from tacsim.sensors import list_sensors, load_sensor
 
+    output_path(args.out, kind="dir")
     names = []
     for name in args.sensor:
         names += list_sensors() if name == "all" else [name]
     sensors = [load_sensor(n) for n in names]  # validate all before the long part
     for s in sensors:  # the name becomes a file name under --out
         safe_name(s.name, f"sensor {s.path}: name", dots=False)
-    output_path(args.out, kind="dir")
     try:  # an unwritable --out fails now, not after the renders
         Path(args.out).mkdir(parents=True, exist_ok=True)
     except OSError as e:
