@@ -24,6 +24,29 @@ def test_quick_thickness_sweep_report_and_trends(tmp_path, capsys):
         assert 0 < v["detectable_force_N"] < 1.5 and v["marker_shift_mm_per_N"] > 0 and v["shear_force_N"] > 0
         assert v["learned"]["location_mm"] < 0.7 * v["learned"]["baseline"]["location_mm"]  # it learned where
     assert "gel.thickness_mm=1.5" in (out / "report.md").read_text()
+    # each variant was saved as it finished: the same command again resumes and measures nothing (issue 21, 6)
+    assert len(list((out / "variants").glob("*.npz"))) == 2
+    assert tacsim(["design", "--sensor", "mini", "--vary", "gel.thickness_mm=1.5,4", "--quick", "--out", str(out),
+                   "--json"]) == 0
+    cap = capsys.readouterr()
+    assert "2 already measured" in cap.err and json.loads(cap.out)["variants"] == summary["variants"]
+
+
+def test_two_factors_plot_one_line_per_level_and_say_what_was_not_learned():
+    """Issue 21, item 13: a product of factors is drawn as one line per level of the other factor, and a learned
+    error that loses to the mean predictor is marked in the tables."""
+    from tacsim.design.report import cell, factor_lines, not_learned
+
+    results = [{"variant": f"E={e}, m={m}", "settings": {"gel.E_MPa": e, "markers": m},
+                "learned": {"location_mm": 1.0, "force_N": 1.1, "baseline": {"location_mm": 6.0, "force_N": 0.8}}}
+               for m in (None, "default") for e in (0.6, 0.3)]
+    lines = factor_lines(results, "gel.E_MPa")
+    assert list(lines) == ["markers=None", "markers=default"]
+    assert all([r["settings"]["gel.E_MPa"] for r in v] == [0.3, 0.6] for v in lines.values())
+    assert list(factor_lines(results[:2], "gel.E_MPa")) == ["markers=None"]
+    assert not_learned(results[0]) == ["force_N"]
+    assert cell(results[0], ("learned", "force_N")) == "1.1 (not learned)"
+    assert cell(results[0], ("learned", "location_mm")) == "1"
 
 
 def test_bad_variation_is_one_clear_line(tmp_path, capsys):

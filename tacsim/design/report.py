@@ -72,6 +72,17 @@ def markdown_table(results):
     return "\n".join(out)
 
 
+def factor_lines(results, key):
+    """{label: variants sorted by `key`}: one line per combination of the other varied settings (a product of
+    factors is not one curve); the label names that combination (None when `key` is the only factor)."""
+    others = [k for k in results[0]["settings"] if k != key]
+    lines = {}
+    for r in results:
+        label = ", ".join(f"{k}={r['settings'].get(k)}" for k in others) or None
+        lines.setdefault(label, []).append(r)
+    return {label: sorted(members, key=lambda r: r["settings"][key]) for label, members in lines.items()}
+
+
 def plot_metrics(results, out_dir):
     """One figure per varied numeric parameter: every metric against it. Returns the files written."""
     import matplotlib
@@ -84,24 +95,18 @@ def plot_metrics(results, out_dir):
     files = []
     for key in keys:
         fig, axes = plt.subplots(2, 5, figsize=(17, 6.5))
-        # one line per combination of the other varied settings (a product of factors is not one curve)
-        others = [k for k in results[0]["settings"] if k != key]
-        groups = {}
-        for r in results:
-            groups.setdefault(tuple(repr(r["settings"].get(k)) for k in others), []).append(r)
+        lines = factor_lines(results, key)
         for ax, (col, path, unit, better) in zip(axes.ravel(), COLUMNS):
-            for g, (level, members) in enumerate(groups.items()):
-                members = sorted(members, key=lambda r: r["settings"][key])
+            for g, (label, members) in enumerate(lines.items()):
                 xs = [r["settings"][key] for r in members]
                 ys = [np.nan if value(r, path) is None else float(value(r, path)) for r in members]
-                label = ", ".join(f"{k}={v}" for k, v in zip(others, level)) or None
                 ax.plot(xs, ys, "o-", color=f"C{g % 10}", label=label)
                 if col in ("loc err", "force err"):
                     base = [np.nan if value(r, ("learned", "baseline", path[1])) is None else
                             float(value(r, ("learned", "baseline", path[1]))) for r in members]
                     ax.plot(xs, base, "x--", color=f"C{g % 10}", alpha=0.5,
                             label="mean predictor" if g == 0 else None)
-            if col in ("loc err", "force err") or (others and col == COLUMNS[0][0]):
+            if col in ("loc err", "force err") or (len(lines) > 1 and col == COLUMNS[0][0]):
                 ax.legend(fontsize=6)
             ax.set_title(f"{col} ({better} is better)" if better != "-" else col, fontsize=9)
             ax.set_xlabel(key, fontsize=8)
