@@ -17,7 +17,7 @@ from tacsim.errors import UserError
 # Nominal strain above which a press is flagged. Linear elasticity of soft silicone is commonly trusted to 10-30 %
 # compressive strain. Measured at the top of each built-in sensor's gantry force range (probe at the centre): the
 # four textured flat probes stay below 0.21, dome_a reaches 0.26-0.39 and the pyramid 0.34-0.54, so part of those
-# frames is flagged (README: validity limits, with the share in two default runs).
+# frames is flagged (docs/limits.md, with the share in two default runs).
 STRAIN_WARN = 0.3
 STRAIN_MAX = 1.0
 

@@ -92,8 +92,8 @@ def demo_verdict(checkpoint="runs/tacsim_phase2/final", out="out/demo/transfer",
     it). -> the verdict line."""
     if not (Path(checkpoint) / "checkpoint.json").is_file():
         verdict = (f"real-task transfer: no tacsim-pretrained checkpoint at {checkpoint}; `make pretrain` (~40 min on "
-                   f"2 cores) makes it and `python bench/bench_transfer.py` measures it (README, 'Pre-training on "
-                   f"tacsim data')")
+                   f"2 cores) makes it and `python bench/bench_transfer.py` measures it (docs/t3.md, "
+                   f"'Pre-training on tacsim data')")
         say(verdict)
         return verdict
     out = Path(out)

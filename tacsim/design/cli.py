@@ -13,7 +13,7 @@ from tacsim.errors import UserError
 from tacsim.progress import note
 
 
-# measured per variant on this project's 2-core machine (README: design), for the up-front estimate only
+# measured per variant on this project's 2-core machine (docs/design.md), for the up-front estimate only
 SECONDS_PER_VARIANT = {"quick": 4, "full": 120}
 
 
