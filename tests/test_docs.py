@@ -116,6 +116,9 @@ def file_names(path):
         elif isinstance(node, (ast.Assign, ast.AnnAssign)):
             for t in (node.targets if isinstance(node, ast.Assign) else [node.target]):
                 out |= {n.id for n in ast.walk(t) if isinstance(n, ast.Name)}
+            if any(isinstance(t, ast.Name) and t.id == "__all__" for t in getattr(node, "targets", [])) and \
+                    isinstance(node.value, (ast.List, ast.Tuple)):   # declared exports (a lazy __getattr__ gives them)
+                out |= {c.value for c in node.value.elts if isinstance(c, ast.Constant)}
         elif isinstance(node, (ast.Import, ast.ImportFrom)):
             out |= {(a.asname or a.name).split(".")[0] for a in node.names}
         elif isinstance(node, (ast.If, ast.Try)):  # definitions under if/else or try/except

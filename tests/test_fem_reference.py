@@ -98,10 +98,12 @@ def test_curved_layer_fem_reduces_to_the_flat_layer_and_bounds_the_flat_model_on
     (bench/bench_curved.py has every built-in curved sensor)."""
     from tacsim.mechanics.fem import CurvedLayerFEM
 
-    nu, h, Rp, d = 0.48, 2.5, 4.0, 0.2
+    # surface cells of 0.08 mm (0.05 before: 2x the time; the three ratios moved < 0.001): 0.07-0.09 all give these
+    # numbers, while 0.0625 and 0.1 put one more node in contact at R = 1e4 (a 4 % jump of both models' force)
+    nu, h, Rp, d, hf = 0.48, 2.5, 4.0, 0.2, 0.08
 
     def flat_model(R, x0):
-        fl = LayerFEM(E, nu, h, L=x0 + 10, fine_to=x0 + 2.5, h_fine=0.05)
+        fl = LayerFEM(E, nu, h, L=x0 + 10, fine_to=x0 + 2.5, h_fine=hf)
         xs = fl.surface_x()
         under = np.where(np.abs(xs - x0) < Rp, -np.sqrt(np.maximum(Rp ** 2 - (xs - x0) ** 2, 0)), 1e3)
         g = under + (R - np.sqrt(np.maximum(R * R - xs * xs, 0)))
@@ -109,7 +111,7 @@ def test_curved_layer_fem_reduces_to_the_flat_layer_and_bounds_the_flat_model_on
 
     def curved(R, x0):
         th0 = math.asin(x0 / R)
-        fem = CurvedLayerFEM(E, nu, R, h, theta_max_deg=math.degrees(th0 + 10 / R), h_fine=0.05,
+        fem = CurvedLayerFEM(E, nu, R, h, theta_max_deg=math.degrees(th0 + 10 / R), h_fine=hf,
                              fine_from=th0 - 2.5 / R, fine_to=th0 + 2.5 / R)
         return fem.probe(Rp, x0, d, vertical=True)[0]
 

@@ -247,8 +247,10 @@ def _kill_first_ray_chunk_worker(stop, killed):
         time.sleep(0.05)
 
 
-@pytest.mark.slow  # starts a local Ray (2 CPUs) and its worker processes
+@pytest.mark.slow  # starts a local Ray and its worker processes
 def test_ray_local_run_is_byte_identical_and_survives_a_dead_worker(small_spec, dataset, tmp_path):
+    """A local Ray of one CPU: its worker is killed on its first chunk, Ray reruns that chunk in a fresh worker,
+    which then runs the other chunk too (two worker start-ups, ~12 s each on 2 cores; 2 CPUs started three)."""
     import threading
 
     pytest.importorskip("ray")
@@ -256,7 +258,7 @@ def test_ray_local_run_is_byte_identical_and_survives_a_dead_worker(small_spec, 
     killer = threading.Thread(target=_kill_first_ray_chunk_worker, args=(stop, killed), daemon=True)
     killer.start()
     try:
-        assert gen(small_spec, tmp_path, "--ray", "--workers", "2") == 0
+        assert gen(small_spec, tmp_path, "--ray", "--workers", "1") == 0
     finally:
         stop.set()
         killer.join()

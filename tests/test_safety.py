@@ -128,9 +128,12 @@ def test_out_that_is_a_file_is_one_line(tmp_path, capsys):
     assert f.read_text() == "x"
 
 
+@pytest.mark.slow  # starts a generate process and its 2 workers
 def test_ctrl_c_with_workers_is_one_line_and_exit_130(small_spec, tmp_path):
     path = small_spec
-    cmd = [sys.executable, "-m", "tacsim", "generate", "--sensor", str(path), "-n", "20000", "--workers", "2",
+    # 40 chunks: after the first, ~10 s of work for the 2 workers is left when Ctrl-C comes 0.5 s later (20000
+    # frames were planned for 1.3 s in the parent and again in each worker before any work)
+    cmd = [sys.executable, "-m", "tacsim", "generate", "--sensor", str(path), "-n", "1000", "--workers", "2",
            "--out", str(tmp_path / "out")]
     env = dict(os.environ, OMP_NUM_THREADS="1")
     # the child gets SIGINT's default action, as from a terminal: an ignored SIGINT is inherited through exec, and

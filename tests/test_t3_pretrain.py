@@ -3,8 +3,6 @@ simulation labels with its per-task log, `norm_from: init`, and the real-task tr
 import csv
 import importlib.util
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -101,9 +99,10 @@ def test_mae_decoder_spec_keeps_the_paper_default():
 # a tiny randomised gantry dataset with the indentation in image space, and the recipe on it
 # ----------------------------------------------------------------------------------------------
 def tacsim(*args):
-    r = subprocess.run([sys.executable, "-m", "tacsim.cli", *map(str, args)], capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr[-2000:]
-    return r
+    """The command in this process (the test is about the data, not the process): no second torch + Taichi."""
+    from tacsim.cli import main
+
+    assert main([str(a) for a in args]) == 0
 
 
 @pytest.fixture(scope="module")

@@ -23,6 +23,9 @@ def root(tmp_path_factory):
 
 
 MAE = [{"folder": "cnc_svelte", "sensor": "svelte"}]
+# the resume tests are about metrics.csv and checkpoints, not the task: a classifier fine-tune writes 66 MB per
+# checkpoint (weights + optimizer state) where phase I's MAE decoder (the paper's, 26 M parameters) writes 360 MB
+CLS = [{"folder": "cnc_svelte", "sensor": "svelte", "task": "cls_cnc"}]
 
 
 def loss_steps(path):
@@ -33,7 +36,7 @@ def loss_steps(path):
 
 
 def test_resume_after_a_kill_rewrites_metrics_from_the_checkpoint(root, tmp_path):
-    raw = config(root, tmp_path / "run", MAE, steps=5, checkpoint_every=2)
+    raw = config(root, tmp_path / "run", CLS, phase="finetune", steps=5, checkpoint_every=2)
     Trainer(validate(raw), quiet=True).run(stop_at=3)  # checkpoints at steps 2 and 3
     run = tmp_path / "run"
     assert loss_steps(run / "metrics.csv") == [1, 2, 3]  # on disk with the checkpoints
@@ -48,7 +51,7 @@ def test_resume_after_a_kill_rewrites_metrics_from_the_checkpoint(root, tmp_path
 
 
 def test_resume_with_an_empty_metrics_file_gets_its_header_back(root, tmp_path):
-    raw = config(root, tmp_path / "run", MAE, steps=3, checkpoint_every=1)
+    raw = config(root, tmp_path / "run", CLS, phase="finetune", steps=3, checkpoint_every=1)
     Trainer(validate(raw), quiet=True).run(stop_at=1)
     (tmp_path / "run" / "metrics.csv").write_text("")  # what the issue saw after a kill
     train(validate(raw), resume=True, quiet=True)
@@ -56,12 +59,12 @@ def test_resume_with_an_empty_metrics_file_gets_its_header_back(root, tmp_path):
 
 
 def test_resume_quiet_of_a_finished_run_exits_0_with_a_message(root, tmp_path, capsys):
-    raw = config(root, tmp_path / "run", MAE, steps=2)
+    raw = config(root, tmp_path / "run", CLS, phase="finetune", steps=2)
     cfg = tmp_path / "c.yaml"
     cfg.write_text(yaml.safe_dump(raw))
-    assert t3(["pretrain", "--config", str(cfg), "--quiet"]) == 0
+    assert t3(["finetune", "--config", str(cfg), "--quiet"]) == 0
     capsys.readouterr()
-    assert t3(["pretrain", "--config", str(cfg), "--resume", "--quiet"]) == 0
+    assert t3(["finetune", "--config", str(cfg), "--resume", "--quiet"]) == 0
     assert "already trained to step 2 of 2" in capsys.readouterr().err
 
 

@@ -73,12 +73,13 @@ def test_generate_writes_where_the_shipped_configs_read():
 
 
 # ----------------------------------------------------------------------------- 3-4 output streams
-def test_press_json_is_the_only_thing_on_stdout(tmp_path):
-    """Taichi's banner and "Starting on arch" line stay off stdout (a fresh process: the banner is at import)."""
+def test_press_json_is_the_only_thing_on_stdout(tmp_path, small_spec):
+    """Taichi's banner and "Starting on arch" line stay off stdout (a fresh process: the banner is at import).
+    The mini at a quarter of its resolution: the process is the point, not the sensor (1.5 s less)."""
     env = dict(os.environ, OMP_NUM_THREADS="1", TACSIM_ARCH="cpu")
     env.pop("ENABLE_TAICHI_HEADER_PRINT", None)
-    r = subprocess.run([sys.executable, "-m", "tacsim.cli", "press", "--sensor", "mini", "--probe", "sphere:r=2",
-                        "--force", "2", "--json", "--out", str(tmp_path / "p.png")],
+    r = subprocess.run([sys.executable, "-m", "tacsim.cli", "press", "--sensor", str(small_spec), "--probe",
+                        "sphere:r=2", "--force", "2", "--json", "--out", str(tmp_path / "p.png")],
                        capture_output=True, text=True, env=env, cwd=tmp_path, timeout=300)
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)  # the whole of stdout is one JSON object
@@ -273,7 +274,9 @@ def test_empty_val_split_is_a_warning_for_check_and_a_note_for_t3(tmp_path, monk
     w.finalize(progress=False)
     report = check_path(tmp_path / "data", progress=False)
     assert report["ok"] and any("val/: no samples" in x for x in report["datasets"][0]["warnings"])
-    raw = config(tmp_path / "data", tmp_path / "run", [{"folder": "cnc_tiny", "sensor": "svelte"}], steps=2)
+    # a classifier fine-tune: what trains does not matter here, and phase I's MAE decoder writes 360 MB per checkpoint
+    raw = config(tmp_path / "data", tmp_path / "run", [{"folder": "cnc_tiny", "sensor": "svelte", "task": "cls_cnc"}],
+                 phase="finetune", steps=2)
     assert train(validate(raw), quiet=True)["finished"]
 
 
