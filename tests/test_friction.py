@@ -22,7 +22,8 @@ def sphere_gap(r):
 @pytest.mark.parametrize("h,depth", [(1.0, 0.3), (2.0, 0.5)])
 def test_sphere_force_depth_matches_fem_frictionless_and_no_slip(h, depth):
     E, nu = 1.0, 0.49
-    fem = LayerFEM(E, nu, h, L=10 * h + 4, fine_to=3.0, h_fine=0.05, axisymmetric=True)
+    # FEM cells of 0.07 mm near the contact (0.05 before: 3x the time at h = 2); both forces move < 0.25 %
+    fem = LayerFEM(E, nu, h, L=10 * h + 4, fine_to=3.0, h_fine=0.07, axisymmetric=True)
     f_free, _, _ = fem.probe(sphere_gap, depth)
     f_bond, _, _ = fem.probe(sphere_gap, depth, no_slip=True)
     assert f_bond > 1.05 * f_free  # the interface matters on thin, nearly incompressible gels

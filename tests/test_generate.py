@@ -233,14 +233,29 @@ def test_parts_then_merge_are_byte_identical_to_one_run(small_spec, dataset, tmp
         assert "--part" in capsys.readouterr().err
 
 
+def _descends_from(pid, ancestor):
+    """Whether process `pid` is a descendant of `ancestor` (its parent chain in /proc)."""
+    while pid > 1:
+        try:
+            pid = int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[1])
+        except (OSError, IndexError, ValueError):
+            return False
+        if pid == ancestor:
+            return True
+    return False
+
+
 def _kill_first_ray_chunk_worker(stop, killed):
-    """Kill -9 the first Ray worker seen running a chunk (its process title is 'ray::_run_chunk')."""
+    """Kill -9 the first Ray worker seen running a chunk (its process title is 'ray::_run_chunk'): one of this
+    test's own Ray (descendants of this process), never another run's on the same machine (parallel test runs)."""
+    me = os.getpid()
     while not stop.is_set() and not killed:
         for cmdline in Path("/proc").glob("[0-9]*/cmdline"):
             try:
-                if cmdline.read_bytes().startswith(b"ray::_run_chunk"):
-                    os.kill(int(cmdline.parent.name), signal.SIGKILL)
-                    killed.append(int(cmdline.parent.name))
+                pid = int(cmdline.parent.name)
+                if cmdline.read_bytes().startswith(b"ray::_run_chunk") and _descends_from(pid, me):
+                    os.kill(pid, signal.SIGKILL)
+                    killed.append(pid)
                     return
             except OSError:
                 continue
