@@ -54,6 +54,15 @@ def _measure_indexed(indexed):
     return i, _measure(item)
 
 
+def _measured(items, workers):
+    """(index, result) of each (index, item) as it finishes: in this process, or in a pool of `workers`."""
+    if workers == 1 or len(items) <= 1:
+        yield from map(_measure_indexed, items)
+        return
+    with mp.get_context("spawn").Pool(min(workers, len(items)), initializer=_init) as pool:
+        yield from pool.imap_unordered(_measure_indexed, items)
+
+
 def _done_path(out, variant, settings, force_range):
     """OUT/variants/<digest>.npz: one finished variant (its metrics and gallery images), keyed by everything
     that decides its numbers, so a rerun of the same command resumes and a changed one recomputes."""
@@ -117,20 +126,12 @@ def run(args):
          f"(about {_duration(len(todo) * each)} at ~{SECONDS_PER_VARIANT['quick' if args.quick else 'full']} s "
          f"per variant on 2 cores); each is saved when it finishes, a rerun resumes")
     t0 = time.perf_counter()
-    items = [(variants[i], settings, force_range) for i in todo]
+    items = [(i, (variants[i], settings, force_range)) for i in todo]
     with tqdm(total=len(todo), desc="design variants", unit="variant") as bar:
-        if args.workers == 1 or len(items) <= 1:
-            finished = ((i, _measure(item)) for i, item in zip(todo, items))
-            for i, result in finished:
-                _save_done(paths[i], result)
-                done[i] = result
-                bar.update(1)
-        else:
-            with mp.get_context("spawn").Pool(min(args.workers, len(items)), initializer=_init) as pool:
-                for i, result in pool.imap_unordered(_measure_indexed, list(zip(todo, items))):
-                    _save_done(paths[i], result)
-                    done[i] = result
-                    bar.update(1)
+        for i, result in _measured(items, args.workers):
+            _save_done(paths[i], result)
+            done[i] = result
+            bar.update(1)
     ordered = [done[i] for i in range(len(variants))]
     results = [m for m, _ in ordered]
     summary = write_report(out, base, results, [imgs for _, imgs in ordered], settings, time.perf_counter() - t0)
