@@ -1,55 +1,143 @@
-"""End-to-end generation throughput (rasterisation, contact, optics, JPEG, shard write) of `tacsim generate`
-for the gantry and Franka protocols with 1 and 2 workers.
+"""`tacsim generate` throughput: one frame's time split by stage (in this process, one thread), then the whole
+command end to end (gantry plain and randomised, Franka; 1 and 2 workers), this version beside an older checkout.
 
-    .venv/bin/python bench/bench_generate.py [--frames 300] [--sensor mini]
+    .venv/bin/python bench/bench_generate.py [--frames 240] [--sensor mini] [--old DIR] [--rounds 2] [--quick]
 
-Each run writes a fresh dataset to a temporary folder; the time includes process start-up of the workers
-and shard assembly (the figure a user sees), but not the parent's own imports.
+--old DIR: a checkout of an earlier commit (`git worktree add /tmp/tacsim-old <commit>`), run with the same
+interpreter; its runs and this version's alternate, round after round, so a slower minute of this VM falls on both.
+End to end, "wall" is the whole command (interpreter start, imports, planning, workers, shard assembly) and
+"loop" the frames/s the command itself reports (from its first chunk request to its last chunk written).
 """
 import argparse
+import os
+import re
 import shutil
+import subprocess
 import sys
 import tempfile
 import time
 
-from tacsim.cli import main as tacsim
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def run(argv):
+def stage_split(sensor_name, n):
+    """ms per frame of each stage of a gantry frame, plain and randomised (one Taichi and one torch thread)."""
+    import torch
+
+    from tacsim import runtime
+    from tacsim.dataset.jobs import GenerateParams, make_job
+    from tacsim.dataset.shards import DatasetWriter
+    from tacsim.io import encode_jpeg
+    from tacsim.mechanics.engine import press
+    from tacsim.protocols.gantry import probe_heightfield
+
+    runtime.ti_init(threads=1)
+    torch.set_num_threads(1)
+    rows = []
+    for randomize in (False, True):
+        job = make_job(GenerateParams(sensor=sensor_name, frames=n, seed=0, randomize=randomize))
+        g, rz = job.gantry, job.gantry.randomizer
+        t = dict.fromkeys(("probe height field", "contact solve (press)", "randomised look (sensor_for)",
+                           "render", "randomised camera (finish)", "JPEG encode", "shard write"), 0.0)
+        out = tempfile.mkdtemp(prefix="tacsim_split_")
+        writer = DatasetWriter(out, "split", {"tool": "bench"}, shard_size=n)
+        for seq in range(-3, n):  # three warm-up frames (kernels compile, FFT spectra)
+            s = seq % n
+            pl, c0 = g.placement(s), time.perf_counter()
+            probe = g.probes[pl.probe_index]
+            sensor, stiff, drawn = g.sensor, 1.0, None
+            z = probe_heightfield(sensor.grid, probe, pl.x, pl.y, pl.rot)
+            c1 = time.perf_counter()
+            if rz is not None:
+                drawn = rz.draw(s)
+                sensor, stiff = rz.sensor_for(drawn), drawn["stiffness"]
+            c2 = time.perf_counter()
+            res = press(sensor, z, force=pl.force / stiff)
+            c3 = time.perf_counter()
+            image = sensor.render(res, noise=drawn is None, rng=np.random.default_rng(s))
+            c4 = time.perf_counter()
+            if drawn is not None:
+                image = rz.finish(image, drawn, np.random.default_rng(s))
+            c5 = time.perf_counter()
+            jpg = encode_jpeg(image, 90)
+            c6 = time.perf_counter()
+            if seq >= 0:
+                writer.write_chunk(seq, [(f"k{seq:06d}", "train", jpg, {"force_N": pl.force}, {})])
+            c7 = time.perf_counter()
+            if seq >= 0:
+                for key, dt in zip(t, (c1 - c0, c3 - c2, c2 - c1, c4 - c3, c5 - c4, c6 - c5, c7 - c6)):
+                    t[key] += dt
+        shutil.rmtree(out, ignore_errors=True)
+        rows.append(("randomised" if randomize else "plain", {k: 1000 * v / n for k, v in t.items()}))
+    print(f"\n## One frame's time split on {sensor_name} (ms per frame, {n} frames, one thread)")
+    keys = list(rows[0][1])
+    print(f"{'stage':32s}" + "".join(f"{name:>12s}" for name, _ in rows))
+    for k in keys:
+        print(f"{k:32s}" + "".join(f"{r[k]:>12.1f}" for _, r in rows))
+    print(f"{'total':32s}" + "".join(f"{sum(r.values()):>12.1f}" for _, r in rows))
+
+
+RATE = re.compile(r"(\d+) frames in ([\d.]+) s \(([\d.]+) frames/s")
+
+
+def run_command(root, argv):
+    """(wall seconds, frames, the command's own frames/s) of `python -m tacsim generate argv` run from `root`."""
     out = tempfile.mkdtemp(prefix="tacsim_bench_")
+    env = dict(os.environ, PYTHONPATH=root)
     t0 = time.perf_counter()
-    rc = tacsim(argv + ["--out", out])
-    dt = time.perf_counter() - t0
+    r = subprocess.run([sys.executable, "-m", "tacsim", "generate", *argv, "--out", out], cwd=root, env=env,
+                       capture_output=True, text=True)
+    wall = time.perf_counter() - t0
     shutil.rmtree(out, ignore_errors=True)
-    if rc:
-        sys.exit(rc)
-    return dt
+    if r.returncode:
+        sys.exit(f"bench_generate: {root}: tacsim generate {' '.join(argv)} failed:\n{r.stderr[-2000:]}")
+    m = RATE.findall(r.stderr)
+    frames = sum(int(f) for f, _, _ in m)
+    loop_s = sum(float(s) for _, s, _ in m)
+    return wall, frames, frames / loop_s
+
+
+def end_to_end(cases, engines, rounds):
+    results = {(c[0], e): [] for c in cases for e in engines}
+    for _ in range(rounds):
+        for label, argv in cases:
+            for engine, root in engines.items():
+                results[(label, engine)].append(run_command(root, argv))
+    print("\n## End-to-end `tacsim generate` (median of rounds; wall includes start-up and shard assembly)")
+    print(f"{'case':44s}{'engine':>8s}{'frames':>8s}{'wall s':>9s}{'frames/s wall':>15s}{'frames/s loop':>15s}")
+    for label, _ in cases:
+        for engine in engines:
+            r = np.array(results[(label, engine)])
+            wall, frames, loop = np.median(r[:, 0]), int(r[0, 1]), np.median(r[:, 2])
+            print(f"{label:44s}{engine:>8s}{frames:>8d}{wall:>9.1f}{frames / wall:>15.1f}{loop:>15.1f}")
 
 
 def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--frames", type=int, default=300)
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--frames", type=int, default=240)
     ap.add_argument("--sensor", default="mini")
+    ap.add_argument("--old", metavar="DIR", help="a checkout of an earlier commit to compare with")
+    ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--skip-franka", action="store_true")
+    ap.add_argument("--quick", action="store_true", help="small sizes: a check that the bench runs")
     a = ap.parse_args()
-    # warm the Taichi offline cache so compile time is not counted
-    run(["generate", "--sensor", a.sensor, "--probes", "6", "-n", "10"])
-    rows = []
-    for workers in (1, 2):
-        dt = run(["generate", "--sensor", a.sensor, "--probes", "6", "-n", str(a.frames), "--workers", str(workers)])
-        rows.append(("gantry, 6 textured probes", workers, a.frames, dt))
-    if not a.skip_franka:
-        steps = 10
-        for workers in (1, 2):
-            n = a.frames // 2  # two sensors per step
-            dt = run(["generate", "--protocol", "franka", "--sensor", a.sensor, "--tools", "screwdriver", "wrench",
-                      "-n", str(max(steps, n // 2)), "--steps", str(steps), "--workers", str(workers)])
-            frames = 2 * 2 * steps * max(1, -(-max(steps, n // 2) // steps))
-            rows.append(("franka, 2 tools x 2 fingertips", workers, frames, dt))
-    print(f"\n## End-to-end `tacsim generate` on {a.sensor}")
-    print(f"{'protocol':34s}{'workers':>8s}{'frames':>8s}{'seconds':>9s}{'frames/s':>10s}")
-    for name, w, n, dt in rows:
-        print(f"{name:34s}{w:>8d}{n:>8d}{dt:>9.1f}{n / dt:>10.1f}")
+    if a.old and not os.path.isdir(os.path.join(a.old, "tacsim")):
+        sys.exit(f"bench_generate: --old {a.old}: not a tacsim checkout (no tacsim/ folder in it)")
+    n = 12 if a.quick else a.frames
+    stage_split(a.sensor, min(n, 60))
+    engines = {"now": ROOT, **({"old": os.path.realpath(a.old)} if a.old else {})}
+    base = ["--sensor", a.sensor, "-n", str(n), "--seed", "0"]
+    cases = [(f"gantry {a.sensor}, 1 worker", base + ["--workers", "1"]),
+             (f"gantry {a.sensor}, 2 workers", base + ["--workers", "2"]),
+             (f"gantry {a.sensor} --randomize, 2 workers", base + ["--workers", "2", "--randomize"])]
+    if not a.skip_franka and not a.quick:
+        steps = 10  # n frames: 2 tools x 2 fingertips x trajectories of `steps` steps
+        cases.append((f"franka {a.sensor}, 2 tools, 2 workers",
+                      ["--protocol", "franka", "--sensor", a.sensor, "--tools", "screwdriver", "wrench",
+                       "-n", str(max(steps, n // 4)), "--steps", str(steps), "--workers", "2", "--seed", "0"]))
+    end_to_end(cases, engines, 1 if a.quick else a.rounds)
 
 
 if __name__ == "__main__":

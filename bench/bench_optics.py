@@ -56,7 +56,7 @@ def main(argv=None):
             sync(s)
 
         def shade(seed):
-            optics_mod.render_image(s._surf, s._view, s._leds, s._prm, s._offset, seed, out)
+            s._render_packed(s._offset, seed, out)
             sync(s)
 
         rng = np.random.default_rng(0)

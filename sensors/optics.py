@@ -285,18 +285,24 @@ def _marker_ink(mx: ti.f32, my: ti.f32, prm: ti.template(), footprint: ti.f32):
     pitch, jitter, seed = prm[P_PITCH], prm[P_JITTER], ti.cast(prm[P_SEED], ti.i32)
     ci = ti.cast(ti.floor(mx / pitch + 0.5), ti.i32)
     cj = ti.cast(ti.floor(my / pitch + 0.5), ti.i32)
+    # a node farther than this from (mx, my) along x or y, jitter included, is beyond its dot's largest radius plus
+    # edge: its ink is exactly 0, so it is skipped (most pixels visit one or two of the 9 nodes)
+    rmax = prm[P_RADIUS] * (1.0 + ti.abs(prm[P_MK_SIZE]))
+    reach = rmax + ti.max(prm[P_MK_SOFT] * rmax, footprint) + jitter * pitch
     ink = 0.0
-    for a in ti.static(range(-1, 2)):
-        for b in ti.static(range(-1, 2)):
-            ix, iy = ci + a, cj + b
-            ox = (2.0 * _hash01(ix, iy, seed, 1) - 1.0) * jitter * pitch
-            oy = (2.0 * _hash01(ix, iy, seed, 2) - 1.0) * jitter * pitch
-            radius = prm[P_RADIUS] * (1.0 + prm[P_MK_SIZE] * (2.0 * _hash01(ix, iy, seed, 3) - 1.0))
-            opacity = 1.0 - prm[P_MK_GREY] * _hash01(ix, iy, seed, 4)
-            d = ti.sqrt((mx - (ix * pitch + ox)) ** 2 + (my - (iy * pitch + oy)) ** 2)
-            width = ti.max(prm[P_MK_SOFT] * radius, footprint)
-            t = ti.min(ti.max(0.5 + (radius - d) / width, 0.0), 1.0)
-            ink = ti.max(ink, opacity * t * t * (3.0 - 2.0 * t))
+    for a in range(-1, 2):  # runtime loops: unrolled, the 9 nodes' hashing made the kernel slow to compile
+        if ti.abs(mx - (ci + a) * pitch) < reach:
+            for b in range(-1, 2):
+                if ti.abs(my - (cj + b) * pitch) < reach:
+                    ix, iy = ci + a, cj + b
+                    ox = (2.0 * _hash01(ix, iy, seed, 1) - 1.0) * jitter * pitch
+                    oy = (2.0 * _hash01(ix, iy, seed, 2) - 1.0) * jitter * pitch
+                    radius = prm[P_RADIUS] * (1.0 + prm[P_MK_SIZE] * (2.0 * _hash01(ix, iy, seed, 3) - 1.0))
+                    opacity = 1.0 - prm[P_MK_GREY] * _hash01(ix, iy, seed, 4)
+                    d = ti.sqrt((mx - (ix * pitch + ox)) ** 2 + (my - (iy * pitch + oy)) ** 2)
+                    width = ti.max(prm[P_MK_SOFT] * radius, footprint)
+                    t = ti.min(ti.max(0.5 + (radius - d) / width, 0.0), 1.0)
+                    ink = ti.max(ink, opacity * t * t * (3.0 - 2.0 * t))
     return ink
 
 
@@ -327,16 +333,18 @@ def _power(x, n: ti.template()):
 
 @ti.func
 def _shade(surf: ti.template(), view: ti.template(), leds: ti.template(), coef: ti.template(), prm: ti.template(),
-           r: ti.i32, c: ti.i32):
-    """Linear colour (0..255) of pixel (r, c) without markers and noise, and the sampled surface there."""
+           r: ti.i32, c: ti.i32, learned: ti.template(), shadows: ti.template()):
+    """Linear colour (0..255) of pixel (r, c) without markers and noise, and the sampled surface there. learned,
+    shadows: compile-time flags (a kernel per combination: each sensor compiles and runs only its own branch)."""
     col = ti.Vector([prm[P_HOUSING], prm[P_HOUSING + 1], prm[P_HOUSING + 2]])
     s = ti.Vector([0.0] * N_SURF)
-    if view[r, c, 7] > 0.5 and prm[P_LEARNED] > 0.5:
-        s = _sample(surf, view[r, c, 0], view[r, c, 1])
-        H, W = view.shape[0], view.shape[1]
-        # grey levels already (vignetting included: the model is per pixel); undo the scaling applied below
-        col = _learned(coef, s[0], s[1], (2.0 * c - (W - 1)) / (W - 1), (2.0 * r - (H - 1)) / (H - 1)) \
-            / (255.0 * view[r, c, 6])
+    if ti.static(learned):
+        if view[r, c, 7] > 0.5:
+            s = _sample(surf, view[r, c, 0], view[r, c, 1])
+            H, W = view.shape[0], view.shape[1]
+            # grey levels already (vignetting included: the model is per pixel); undo the scaling applied below
+            col = _learned(coef, s[0], s[1], (2.0 * c - (W - 1)) / (W - 1), (2.0 * r - (H - 1)) / (H - 1)) \
+                / (255.0 * view[r, c, 6])
     elif view[r, c, 7] > 0.5:
         s = _sample(surf, view[r, c, 0], view[r, c, 1])
         n = -ti.Vector([s[0], s[1], s[2]]).normalized()  # membrane normal seen from inside the gel
@@ -363,7 +371,7 @@ def _shade(surf: ti.template(), view: ti.template(), leds: ti.template(), coef: 
                     x = ti.max(n.dot(Hv), 0.0)
                     spec = prm[P_SPEC] * x / (prm[P_SHIN] - prm[P_SHIN] * x + x)
                 vis = 1.0
-                if prm[P_SHADOWS] > 0.5:
+                if ti.static(shadows):
                     vis = _visibility(surf, prm, view[r, c, 0], view[r, c, 1], P, L, prm[P_DX], prm[P_HMIN])
                 rgb = ti.Vector([leds[k, 4], leds[k, 5], leds[k, 6]])
                 col += rgb * (att * vis) * (albedo * lam + spec)
@@ -373,12 +381,13 @@ def _shade(surf: ti.template(), view: ti.template(), leds: ti.template(), coef: 
 @ti.kernel
 def render_linear(surf: ti.types.ndarray(dtype=ti.f32, ndim=3), view: ti.types.ndarray(dtype=ti.f32, ndim=3),
                  leds: ti.types.ndarray(dtype=ti.f32, ndim=2), coef: ti.types.ndarray(dtype=ti.f32, ndim=2),
-                 prm: ti.types.ndarray(dtype=ti.f32, ndim=1), out: ti.types.ndarray(dtype=ti.f32, ndim=3)):
+                 prm: ti.types.ndarray(dtype=ti.f32, ndim=1), out: ti.types.ndarray(dtype=ti.f32, ndim=3),
+                 learned: ti.template(), shadows: ti.template()):
     """Shading only, as floats (the reference render of the undeformed gel that a real frame replaces)."""
     H, W = view.shape[0], view.shape[1]
     for r in range(H):
         for c in range(W):
-            col, s = _shade(surf, view, leds, coef, prm, r, c)
+            col, s = _shade(surf, view, leds, coef, prm, r, c, learned, shadows)
             for k in ti.static(range(3)):
                 out[r, c, k] = col[k]
 
@@ -387,30 +396,32 @@ def render_linear(surf: ti.types.ndarray(dtype=ti.f32, ndim=3), view: ti.types.n
 def render_image(surf: ti.types.ndarray(dtype=ti.f32, ndim=3), view: ti.types.ndarray(dtype=ti.f32, ndim=3),
                  leds: ti.types.ndarray(dtype=ti.f32, ndim=2), coef: ti.types.ndarray(dtype=ti.f32, ndim=2),
                  prm: ti.types.ndarray(dtype=ti.f32, ndim=1), offset: ti.types.ndarray(dtype=ti.f32, ndim=3), noise_seed: ti.i32,
-                 out: ti.types.ndarray(dtype=ti.u8, ndim=3)):
+                 out: ti.types.ndarray(dtype=ti.u8, ndim=3),
+                 learned: ti.template(), shadows: ti.template(), markers: ti.template()):
     """The final image: shading + background offset, markers, noise (std prm[P_NOISE], drawn from noise_seed;
     noise_seed < 0: none), rounded to uint8 RGB."""
     H, W = view.shape[0], view.shape[1]
     for r in range(H):
         for c in range(W):
-            col, s = _shade(surf, view, leds, coef, prm, r, c)
+            col, s = _shade(surf, view, leds, coef, prm, r, c, learned, shadows)
             col += ti.Vector([offset[r, c, 0], offset[r, c, 1], offset[r, c, 2]])
-            if prm[P_HAS_MARKERS] > 0.5 and view[r, c, 7] > 0.5:
-                # The deformed membrane lies uz closer to the camera: slide along the pixel's ray to it (p), then
-                # invert the forward map m -> m + u(m) by fixed-point steps m = p - u(m) to get the material point
-                # the pixel sees (channels 4, 5 hold the marker field: smooth enough to be one-to-one).
-                depth = view[r, c, 4] + prm[P_CAMD]
-                scale = (depth - s[3]) / depth
-                px, py = view[r, c, 2] * scale, view[r, c, 3] * scale
-                mx, my = px - s[4], py - s[5]
-                for _ in ti.static(range(MARKER_INVERSE_STEPS - 1)):
-                    i0, j0, a, b = _cell(surf, view[r, c, 0] + (my - view[r, c, 3]) / prm[P_DX],
-                                         view[r, c, 1] + (mx - view[r, c, 2]) / prm[P_DX])
-                    mx = px - _lerp(surf, i0, j0, a, b, 4)
-                    my = py - _lerp(surf, i0, j0, a, b, 5)
-                cover = _marker_ink(mx, my, prm, view[r, c, 5])
-                ink = ti.Vector([prm[P_MARKER], prm[P_MARKER + 1], prm[P_MARKER + 2]]) * (255.0 * view[r, c, 6])
-                col = col * (1.0 - cover) + ink * cover
+            if ti.static(markers):
+                if view[r, c, 7] > 0.5:
+                    # The deformed membrane lies uz closer to the camera: slide along the pixel's ray to it (p), then
+                    # invert the forward map m -> m + u(m) by fixed-point steps m = p - u(m) to get the material point
+                    # the pixel sees (channels 4, 5 hold the marker field: smooth enough to be one-to-one).
+                    depth = view[r, c, 4] + prm[P_CAMD]
+                    scale = (depth - s[3]) / depth
+                    px, py = view[r, c, 2] * scale, view[r, c, 3] * scale
+                    mx, my = px - s[4], py - s[5]
+                    for _ in ti.static(range(MARKER_INVERSE_STEPS - 1)):
+                        i0, j0, a, b = _cell(surf, view[r, c, 0] + (my - view[r, c, 3]) / prm[P_DX],
+                                             view[r, c, 1] + (mx - view[r, c, 2]) / prm[P_DX])
+                        mx = px - _lerp(surf, i0, j0, a, b, 4)
+                        my = py - _lerp(surf, i0, j0, a, b, 5)
+                    cover = _marker_ink(mx, my, prm, view[r, c, 5])
+                    ink = ti.Vector([prm[P_MARKER], prm[P_MARKER + 1], prm[P_MARKER + 2]]) * (255.0 * view[r, c, 6])
+                    col = col * (1.0 - cover) + ink * cover
             if noise_seed >= 0:
                 col += _gauss3(r, c, noise_seed) * prm[P_NOISE]
             for k in ti.static(range(3)):

@@ -111,11 +111,11 @@ class Randomizer:
             radius = min(o.marker_radius_mm * d["marker_radius"], 0.45 * o.marker_pitch_mm / (1 + o.marker_size_jitter))
             mk = dict(marker_radius_mm=radius, marker_grey_jitter=min(1.0, o.marker_grey_jitter + d["marker_grey"]),
                       marker_rgb=np.clip(o.marker_rgb + np.array(d["marker_colour"]), 0, 1))
-        s.set_optics(dataclasses.replace(
+        optics = dataclasses.replace(
             o, led_xyz=xyz, led_rgb=rgb, albedo=np.clip(o.albedo * np.array(d["albedo"]), 0, 1),
             specular=o.specular * d["specular"], ambient=np.clip(o.ambient + np.array(d["ambient"]), 0, 1),
-            vignetting=min(0.95, o.vignetting + d["vignetting"]), **mk))
-        s.set_background_frame(self._background(d))
+            vignetting=min(0.95, o.vignetting + d["vignetting"]), **mk)
+        s.set_background_frame(self._background(d), optics)
         return s
 
     def _background(self, d):

@@ -117,12 +117,22 @@ class Sensor:
             # A real frame replaces the rendered background: out = frame + render(deformed) - render(undeformed).
             self._offset = self._frame - self._linear(None)
 
-    def set_background_frame(self, frame):
+    def _flags(self):
+        """The render kernels' compile-time switches: (learned shading, cast shadows)."""
+        return self.optics.learned is not None, bool(self.optics.shadows)
+
+    def _render_packed(self, offset, noise_seed, out):
+        """The image kernel on the surface packed last (uint8 [H, W, 3] into `out`; noise_seed < 0: no noise)."""
+        optics_mod.render_image(self._surf, self._view, self._leds, self._coef, self._prm, offset, noise_seed, out,
+                                *self._flags(), self.optics.marker_pitch_mm > 0)
+
+    def set_background_frame(self, frame, optics=None):
         """Use this real no-contact frame (float RGB [H, W, 3], 0..255) as the background from now on (None: the
-        rendered background); the randomiser's background draws go through here."""
+        rendered background), with new optics if given (one rebuild of the background reference for both); the
+        randomiser's draws go through here."""
         self._frame = None if frame is None else torch.as_tensor(
             np.ascontiguousarray(frame, dtype=np.float32)).to(self.device)
-        self.set_optics(self.optics)
+        self.set_optics(self.optics if optics is None else optics)
 
     def _fields(self, res):
         if res is None:
@@ -173,7 +183,7 @@ class Sensor:
     def _linear(self, res):
         self._pack(res)
         out = torch.empty((*self.image_size, 3), dtype=torch.float32, device=self.device)
-        optics_mod.render_linear(self._surf, self._view, self._leds, self._coef, self._prm, out)
+        optics_mod.render_linear(self._surf, self._view, self._leds, self._coef, self._prm, out, *self._flags())
         return out
 
     # -- rendering ----------------------------------------------------------------------------------------------
@@ -189,8 +199,7 @@ class Sensor:
             # One draw from rng seeds the counter-based noise generator inside the kernel (fast, same on GPU).
             seed = int(np.random.default_rng(rng).integers(0, 2**31 - 1))
         out = torch.empty((*self.image_size, 3), dtype=torch.uint8, device=self.device)
-        optics_mod.render_image(self._surf, self._view, self._leds, self._coef, self._prm, self._offset_for(res), seed,
-                                out)
+        self._render_packed(self._offset_for(res), seed, out)
         image = out.cpu().numpy()
         if jpeg_quality is not None:
             image = optics_mod.jpeg_roundtrip(image, jpeg_quality)

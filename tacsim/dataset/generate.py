@@ -6,6 +6,7 @@ chunk id), so workers may finish chunks in any order, a rerun with the same argu
 committed (resume after Ctrl-C or kill -9), `--part I/N` runs every N-th chunk only (N array jobs together
 write what one run writes), and the same seed gives the same bytes whatever --workers is.
 """
+import contextlib
 import multiprocessing as mp
 import os
 import sys
@@ -13,7 +14,7 @@ import time
 from pathlib import Path
 
 from tacsim.cli import seed_arg
-from tacsim.dataset.jobs import GenerateParams, init_worker, make_job, run_chunk_in_worker
+from tacsim.dataset.jobs import GenerateParams, init_worker, make_job, run_chunk_in_worker, surely_chunks
 from tacsim.dataset.lock import take_lock
 from tacsim.errors import UserError
 from tacsim.progress import note
@@ -101,18 +102,61 @@ def run_local(job, todo, workers):
         for c in todo:
             yield c, job.run_chunk(c)
         return
-    import signal
-
-    ctx = mp.get_context("spawn")  # Taichi and pybullet state must not be forked
-    # Workers start with SIGINT ignored (kept across exec, so Python installs no KeyboardInterrupt handler in
-    # them): a Ctrl-C while they are still importing would otherwise print one traceback per worker.
-    parent_handler = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        pool = ctx.Pool(workers, initializer=_pool_init, initargs=(job.params,))
-    finally:
-        signal.signal(signal.SIGINT, parent_handler)
+    with _sigint_ignored():
+        pool = worker_context().Pool(workers, initializer=_pool_init, initargs=(job.params,))
     with pool:
         yield from pool.imap_unordered(_pool_run, [(job.params, c) for c in todo])
+
+
+def worker_context():
+    """The multiprocessing context of the worker pool: a fork server where the platform has one (it imports
+    tacsim.dataset.preload once and forks every worker from there), else spawn. Never a fork of this process:
+    its Taichi runtime (and a Franka job's pybullet) must not be forked; each worker initialises its own."""
+    if "forkserver" not in mp.get_all_start_methods():
+        return mp.get_context("spawn")
+    ctx = mp.get_context("forkserver")
+    ctx.set_forkserver_preload(["tacsim.dataset.preload"])
+    return ctx
+
+
+def prestart_workers(workers, ray, params_list):
+    """Start the fork server now (returns at once) if a pool will surely run: its imports then overlap this
+    process's planning. (Not for a job of one chunk, which runs here: the server would only hold the terminal.)"""
+    if (workers > 1 and not ray and any(surely_chunks(p) > 1 for p in params_list)
+            and worker_context().get_start_method() == "forkserver"):
+        from multiprocessing import forkserver
+
+        with _sigint_ignored():
+            forkserver.ensure_running()
+
+
+def stop_worker_server():
+    """End a fork server that no pool used (after an error): it would hold stdout/stderr open until its imports end."""
+    from multiprocessing import forkserver
+
+    pid = getattr(forkserver._forkserver, "_forkserver_pid", None)
+    if pid:
+        import signal
+
+        with contextlib.suppress(OSError):
+            os.kill(pid, signal.SIGKILL)
+            os.waitpid(pid, 0)
+        forkserver._forkserver._forkserver_pid = None
+        forkserver._forkserver._forkserver_address = None
+
+
+@contextlib.contextmanager
+def _sigint_ignored():
+    """Processes started meanwhile begin with SIGINT ignored (kept across exec, so Python installs no
+    KeyboardInterrupt handler in them): a Ctrl-C while they are still importing would otherwise print one traceback
+    per process. The parent reports the Ctrl-C and stops the pool."""
+    import signal
+
+    handler = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, handler)
 
 
 def _pool_init(params):
@@ -161,9 +205,10 @@ def generate(params: GenerateParams, out, workers=1, overwrite=False, part=None,
     Locks (OUT/.<name>.lock): a whole run holds its datasets' locks throughout; a part holds its own
     (OUT/.<name>.part-I-of-N.lock) throughout and the dataset's only while opening the folder, so the N parts
     of an array job run side by side but never beside a whole run or a second copy of themselves."""
-    job = make_job(params)
+    prestart_workers(workers, ray, [params])
     locks = []
     try:
+        job = make_job(params)
         for name in job.datasets:
             if part:
                 locks.append(take_lock(out, f"{name}.part-{part[0]}-of-{part[1]}"))
@@ -173,6 +218,9 @@ def generate(params: GenerateParams, out, workers=1, overwrite=False, part=None,
             for lock in locks[1::2]:  # (part lock, dataset lock) per dataset: the folder is open, let others in
                 lock.release()
         return _generate_locked(job, writers, out, workers, part, ray, log)
+    except BaseException:  # a bad probe, a held lock, Ctrl-C: no server left holding the terminal
+        stop_worker_server()
+        raise
     finally:
         for lock in locks:
             lock.release()
@@ -277,6 +325,7 @@ def run(args):
         safe_name(load_spec(p.sensor, dict(p.overrides) or None)["name"], f"sensor {p.sensor}: name", dots=False)
     if args.plan:
         plans.check_names(jobs)
+    prestart_workers(args.workers, args.ray, [p for p, _, _ in jobs])  # its imports overlap the planning
     made = []
     for p, folder, _ in jobs:
         made += generate(p, folder, workers=args.workers, overwrite=args.overwrite, part=part, ray=args.ray).items()

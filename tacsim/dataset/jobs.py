@@ -305,6 +305,15 @@ class FrankaJob(Job):
 JOBS = {"gantry": GantryJob, "franka": FrankaJob}
 
 
+def surely_chunks(params: GenerateParams) -> int:
+    """A lower bound on the chunks of a job, from its parameters alone (no planning): whether a worker pool will
+    be needed is known before the sensor is built."""
+    if params.protocol == "franka":
+        return max(1, -(-params.frames // max(params.steps, 1))) * len(params.tools) * len(params.init_poses)
+    per_sequence = params.approach_frames + 1 + params.shear  # the most frames one sequence records
+    return -(-(-(-params.frames // per_sequence)) // GANTRY_CHUNK_SEQUENCES)
+
+
 def make_job(params: GenerateParams) -> Job:
     params.validate()
     return JOBS[params.protocol](params)
