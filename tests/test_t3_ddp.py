@@ -50,7 +50,12 @@ def test_two_process_ddp_keeps_weights_identical(tmp_path):
         {"folder": "gantry_mini", "sensor": "mini", "task": "pose_estimation_3d"}], phase="multitask", steps=4,
         grad_accum=2)
     raw["data"]["batch_size"] = 2
-    mp.spawn(_rank, args=(2, _free_port(), raw, str(tmp_path), str(tmp_path / "cache")), nprocs=2, join=True)
+    # the ranks fork from a fork server that imported the trainer once (spawn: each rank imported torch, timm and
+    # torchvision itself, ~10 s of CPU apiece); a fork server, unlike a fork of this process, holds no OpenMP pool
+    # (t3/data/batches.py). One already running here (a loader's) only leaves the trainer for each rank to import.
+    mp.get_context("forkserver").set_forkserver_preload(["tacsim.t3.train.trainer", "t3_shards", __name__])
+    mp.start_processes(_rank, args=(2, _free_port(), raw, str(tmp_path), str(tmp_path / "cache")), nprocs=2,
+                       join=True, start_method="forkserver")
     r0, r1 = (torch.load(tmp_path / f"rank{r}.pt", weights_only=False) for r in (0, 1))
     assert r0["seen"] == r1["seen"]                  # the same dataset (decoder) at every micro-step
     assert len({d for d, _ in r0["seen"]}) == 2      # and both decoders were trained
