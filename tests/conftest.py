@@ -9,6 +9,29 @@ import yaml
 REPO = Path(__file__).resolve().parents[1]
 
 MAX_XDIST_WORKERS = 4
+RAM_TEMP_ROOT = Path("/dev/shm")
+RAM_TEMP_MIN_FREE = 4 * 2**30  # bytes; a whole run's tmp_path folders peak at ~2 GB (T3 checkpoints with the MAE decoder)
+
+
+def _temp_root_in_ram():
+    """tmp_path folders on a RAM file system (Linux's /dev/shm) unless the user chose a root (PYTEST_DEBUG_TEMPROOT,
+    pytest's documented variable; --basetemp wins over both): the code under test fsyncs every file it commits
+    (checkpoints, shards), which on a disk made the T3 tests wait ~40 % of their time (76 s -> 47 s for four T3
+    modules, the same CPU). Passed tests' folders are removed as they finish (pyproject: tmp_path_retention_policy
+    = failed), so the RAM holds only the folders of running and failed tests."""
+    if os.environ.get("PYTEST_DEBUG_TEMPROOT") or not RAM_TEMP_ROOT.is_dir() or not os.access(RAM_TEMP_ROOT, os.W_OK):
+        return
+    try:
+        import shutil
+
+        if shutil.disk_usage(RAM_TEMP_ROOT).free < RAM_TEMP_MIN_FREE:
+            return
+    except OSError:
+        return
+    os.environ["PYTEST_DEBUG_TEMPROOT"] = str(RAM_TEMP_ROOT)
+
+
+_temp_root_in_ram()
 
 
 @pytest.hookimpl(optionalhook=True)  # pytest-xdist's hook (a test dependency); no error without it
