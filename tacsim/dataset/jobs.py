@@ -17,6 +17,7 @@ from tacsim.errors import UserError
 from tacsim.io import encode_jpeg
 
 GANTRY_CHUNK_SEQUENCES = 25
+MAX_BATCH = 1024  # presses solved together (memory: ~B x 4 window-sized FFT buffers)
 PROTOCOLS = ("gantry", "franka")
 
 
@@ -52,6 +53,7 @@ class GenerateParams:
     fields: tuple = ()
     fields_format: str = "npy"
     fields_view: str = "grid"        # grid: the mechanics grid; image: sampled at every camera pixel (fields.VIEWS)
+    batch: int = 0                   # > 1: gantry presses solved this many at a time (tacsim.mechanics.batch)
 
     @classmethod
     def from_args(cls, args, sensor):
@@ -68,7 +70,7 @@ class GenerateParams:
                    shear=args.shear, friction=args.friction, randomize=args.randomize,
                    tools=tuple(args.tools), init_poses=tuple(args.init_poses), steps=args.steps,
                    grip_force=args.grip_force, fields=parse_fields(args.fields) if args.fields else (),
-                   fields_format=args.fields_format, fields_view=args.fields_view)
+                   fields_format=args.fields_format, fields_view=args.fields_view, batch=args.batch)
 
     def replace(self, **changes):
         return dataclasses.replace(self, **changes)
@@ -98,6 +100,10 @@ class GenerateParams:
             raise UserError(f"--fields-format {self.fields_format!r}: allowed {', '.join(FORMATS)}")
         if self.fields_view not in VIEWS:
             raise UserError(f"--fields-view {self.fields_view!r}: allowed {', '.join(VIEWS)}")
+        if not 0 <= self.batch <= MAX_BATCH:
+            raise UserError(f"--batch {self.batch}: allowed 0..{MAX_BATCH} (0 or 1: one press at a time)")
+        if self.batch > 1 and self.protocol != "gantry":
+            raise UserError("--batch: only the gantry protocol batches its presses (use --protocol gantry)")
         if self.shard_size is not None and not 1 <= self.shard_size <= 10000:
             raise UserError(f"--shard-size {self.shard_size}: must be 1..10000 (FoTa shards hold at most 10,000)")
 
@@ -183,6 +189,10 @@ class GantryJob(Job):
 
             randomizer = Randomizer(self.sensor, p.seed)
         self.gantry = g = Gantry(self.sensor, probes or gantry_probes(), self.gantry_params, randomizer)
+        if p.batch > 1 and not g.batchable:
+            raise UserError(f"--batch {p.batch}: batched presses are frictionless and force-controlled, one per "
+                            "sequence; drop --approach-frames, --shear and --depth-range (or the spec's "
+                            "mechanics.interface), or --batch")
         n_seq, total = 0, 0  # sequences until the frame count is reached (placements draw, nothing simulated)
         while total < p.frames:
             total += g.frames_per_sequence if g.placement(n_seq).contact else 1
@@ -201,7 +211,7 @@ class GantryJob(Job):
                 "params": self.gantry_params.to_dict(), "force_range_N": list(g.force_range),
                 "probes": [{"obj_idx": int(pr.obj_idx), "name": pr.name,
                             **({"spec": pr.shape} if hasattr(pr, "shape") else {})} for pr in g.probes],
-                "split": "by press sequence", **fields_meta(p),
+                "split": "by press sequence", **fields_meta(p), **({"batch": p.batch} if p.batch > 1 else {}),
                 **({"randomize": g.sensor.spec["randomize"]} if p.randomize else {})}
 
     def extra_meta(self, dataset):
@@ -215,9 +225,14 @@ class GantryJob(Job):
         g, p = self.gantry, self.params
         k = GANTRY_CHUNK_SEQUENCES
         out = []
-        for seq in range(chunk_id * k, min((chunk_id + 1) * k, self.n_sequences)):
+        sequences = range(chunk_id * k, min((chunk_id + 1) * k, self.n_sequences))
+        if p.batch > 1:  # one press per sequence (checked in plan): group them by sequence
+            batched = {}
+            for image, labels, res in g.frames_batched(sequences, p.batch):
+                batched.setdefault(labels["sequence"], []).append((image, labels, res))
+        for seq in sequences:
             split = assign_split(seq, p.seed, p.val_fraction)
-            frames = list(g.frames(seq, with_result=True))
+            frames = batched[seq] if p.batch > 1 else list(g.frames(seq, with_result=True))
             if seq == self.n_sequences - 1 and self.excess:
                 frames = frames[self.excess:]  # keep the threshold frame, drop early approach frames
             for image, labels, res in frames:

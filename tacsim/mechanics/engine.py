@@ -143,12 +143,38 @@ def press(sensor, probe_z, force=None, depth=None, shear=(0.0, 0.0), tol=DEFAULT
     """
     if (force is None) == (depth is None):
         raise UserError("press: give exactly one of force (N) or depth (mm)")
+    check_finite("press: twist (deg)", twist_deg)
+    iface = interface_of(sensor, interface, mu)
+    setup = press_setup(sensor, probe_z, force, depth, shear, tol, stride)
+    if isinstance(setup, PressResult):
+        return setup  # no contact
+    solver, hc = setup.solver, setup.hc
+    sol = solver.solve(hc, force=force, depth=depth)
+    tang = None
+    if iface.kind != "frictionless" or any(float(v) for v in shear) or twist_deg:
+        shift = _probe_shift(sol, solver.dx, hc.shape, shear, twist_deg)
+        sol, tang = solve_interface(solver, hc, sol, force, depth, shift, iface, tol=tol)
+    return press_result(sensor, setup, sol, force, tang, iface)
+
+
+@dataclass
+class PressSetup:
+    """A press before its contact solve: the gap on the solve grid and what turns the solution into a result."""
+    probe_z: torch.Tensor   # probe underside on the sensor grid (float32, the grid's device)
+    first: float            # first-touch height offset (mm)
+    h0: torch.Tensor        # gap from first touch on the sensor grid
+    hc: torch.Tensor        # the gap on the solve grid (stride x stride blocks)
+    stride: int
+    solver: ContactSolver
+
+
+def press_setup(sensor, probe_z, force=None, depth=None, shear=(0.0, 0.0), tol=DEFAULT_TOL, stride=None):
+    """Check a press's arguments and build its gap on the solve grid (a PressSetup), or the PressResult itself
+    when there is no contact (the probe nowhere above the gel, or a zero target)."""
     check_press_args(sensor, force, depth, shear)  # finite numbers; a prescribed depth inside the gel
     target = force if force is not None else depth
     if not (math.isfinite(target) and target >= 0):
         raise UserError(f"press: {'force' if force is not None else 'depth'} must be a finite number >= 0, got {target}")
-    check_finite("press: twist (deg)", twist_deg)
-    iface = interface_of(sensor, interface, mu)
     grid = sensor.grid
     probe_z = probe_z.to(grid.surface_z.device, torch.float32)
     if tuple(probe_z.shape) != (grid.ny, grid.nx):
@@ -161,20 +187,19 @@ def press(sensor, probe_z, force=None, depth=None, shear=(0.0, 0.0), tol=DEFAULT
         return _no_contact(grid, probe_z, first)
     h0 = (gap - first).clamp(max=NO_PROBE).contiguous()
     stride = solve_stride(sensor) if stride is None else int(stride)
-    solver = solver_for(sensor, tol, stride)
-    hc = block_mean(h0, stride)
-    sol = solver.solve(hc, force=force, depth=depth)
-    coarse_shape = hc.shape
-    tang = None
-    if iface.kind != "frictionless" or any(float(v) for v in shear) or twist_deg:
-        shift = _probe_shift(sol, solver.dx, coarse_shape, shear, twist_deg)
-        sol, tang = solve_interface(solver, hc, sol, force, depth, shift, iface, tol=tol)
+    return PressSetup(probe_z, first, h0, block_mean(h0, stride), stride, solver_for(sensor, tol, stride))
+
+
+def press_result(sensor, setup, sol, force=None, tang=None, iface=Interface("frictionless")):
+    """The PressResult of a solved press: the displacement fields on the sensor grid, the pressure and labels."""
+    grid, solver, stride, h0 = sensor.grid, setup.solver, setup.stride, setup.h0
+    coarse_shape = setup.hc.shape
     uz, ux, uy = (upsample(f, stride, h0.shape) for f in _fields(solver, sol, coarse_shape, tang, iface))
     pc = torch.zeros(coarse_shape, dtype=torch.float32, device=h0.device)
     i0, i1, j0, j1 = sol.window
     pc[i0:i1, j0:j1] = sol.pressure
-    offset = first + sol.approach
-    final_probe = probe_z - offset
+    offset = setup.first + sol.approach
+    final_probe = setup.probe_z - offset
     if stride == 1:
         p = pc
     else:

@@ -164,6 +164,13 @@ def probes_from_args(items, units="mm"):
     return out
 
 
+def press_labels(base, res, stiff, frame, sensor):
+    """The labels of a normal press frame (a drawn stiffness s scales the force and pressure back to the drawn gel)."""
+    return dict(base, z_mm=-res.probe_offset_mm, force_N=res.force_N * stiff, depth_mm=res.depth_mm,
+                contact_area_mm2=res.contact_area_mm2, max_pressure_kPa=res.max_pressure_kPa * stiff,
+                has_contact=res.force_N > 0, frame=frame, **label_fields(sensor, res.depth_mm))
+
+
 class Gantry:
     """Draws and simulates press sequences for one sensor and a list of probes."""
 
@@ -196,14 +203,12 @@ class Gantry:
 
         pl = self.placement(sequence)
         probe = self.probes[pl.probe_index]
-        base = {"x_mm": pl.x, "y_mm": pl.y, "obj_idx": int(probe.obj_idx), "probe": probe.name,
-                "rot_deg": pl.rot, "sensor": self.sensor.name, "sequence": int(sequence)}
         noise_rng = np.random.default_rng([self.params.seed, sequence, 1])
         sensor, drawn, stiff = self.sensor, None, 1.0
         if self.randomizer is not None:
             drawn = self.randomizer.draw(sequence)
             sensor, stiff = self.randomizer.sensor_for(drawn), drawn["stiffness"]
-            base["randomization"] = drawn
+        base = self._base(pl, probe, drawn)
 
         def image(res):
             if drawn is None:
@@ -221,11 +226,65 @@ class Gantry:
         for frame, level in enumerate(pl.forces(self.params.approach_frames)):
             # a drawn stiffness s: the nominal gel at force F/s deforms as the drawn one at F (linear elasticity)
             res = press(sensor, probe_z, depth=level) if by_depth else press(sensor, probe_z, force=level / stiff)
-            labels = dict(base, z_mm=-res.probe_offset_mm, force_N=res.force_N * stiff, depth_mm=res.depth_mm,
-                          contact_area_mm2=res.contact_area_mm2, max_pressure_kPa=res.max_pressure_kPa * stiff,
-                          has_contact=res.force_N > 0, frame=frame, **label_fields(sensor, res.depth_mm))
+            labels = press_labels(base, res, stiff, frame, sensor)
             yield (image(res), labels, res) if with_result else (image(res), labels)
         yield from self._shear_frames(sensor, stiff, image, pl, probe_z, res, base, with_result)
+
+    @property
+    def batchable(self):
+        """Whether sequences are one frictionless force-controlled press each (what `frames_batched` solves)."""
+        from tacsim.mechanics.engine import interface_of
+
+        p = self.params
+        return (p.approach_frames == 0 and p.shear_frames == 0 and p.depth_range_mm is None
+                and interface_of(self.sensor).kind == "frictionless")
+
+    def frames_batched(self, sequences, batch):
+        """frames(seq, with_result=True) for each of `sequences`, flattened, with the presses of up to `batch`
+        sequences of one gel solved together (tacsim.mechanics.batch: the GPU path; the same frames within the
+        solver tolerance). Needs `batchable`."""
+        from tacsim.mechanics.batch import press_batch
+
+        jobs = []  # (sequence, placement, probe, sensor, stiffness, draw, probe_z) of the contact sequences
+        for seq in sequences:
+            pl = self.placement(seq)
+            if not pl.contact:
+                jobs.append((seq, None))
+                continue
+            probe = self.probes[pl.probe_index]
+            sensor, drawn, stiff = self.sensor, None, 1.0
+            if self.randomizer is not None:
+                drawn = self.randomizer.draw(seq)
+                sensor, stiff = self.randomizer.sensor_for(drawn), drawn["stiffness"]
+            jobs.append((seq, (pl, probe, sensor, stiff, drawn, probe_heightfield(sensor.grid, probe, pl.x, pl.y,
+                                                                                   pl.rot))))
+        results = {}
+        contact = [(seq, j) for seq, j in jobs if j is not None]
+        for gel in {id(j[2]) for _, j in contact}:  # randomised thickness variants are separate gels
+            group = [(seq, j) for seq, j in contact if id(j[2]) == gel]
+            for k in range(0, len(group), batch):
+                part = group[k:k + batch]
+                solved = press_batch(part[0][1][2], [j[5] for _, j in part], [j[0].force / j[3] for _, j in part])
+                results.update((seq, r) for (seq, _), r in zip(part, solved))
+        for seq, j in jobs:
+            if j is None:
+                yield from self.frames(seq, with_result=True)
+                continue
+            pl, probe, sensor, stiff, drawn, _ = j
+            base = self._base(pl, probe, drawn)
+            noise_rng = np.random.default_rng([self.params.seed, seq, 1])
+            res = results[seq]
+            if drawn is None:
+                image = sensor.render(res, rng=noise_rng)
+            else:
+                sensor = self.randomizer.sensor_for(drawn)  # this sequence's look (the variant is shared)
+                image = self.randomizer.finish(sensor.render(res, noise=False), drawn, noise_rng)
+            yield image, press_labels(base, res, stiff, 0, sensor), res
+
+    def _base(self, pl, probe, drawn):
+        base = {"x_mm": pl.x, "y_mm": pl.y, "obj_idx": int(probe.obj_idx), "probe": probe.name,
+                "rot_deg": pl.rot, "sensor": self.sensor.name, "sequence": int(pl.sequence)}
+        return base if drawn is None else dict(base, randomization=drawn)
 
     def _shear_frames(self, sensor, stiff, image, pl, probe_z, res, base, with_result=False):
         """At the threshold force, shift the probe tangentially in even steps (direction drawn per sequence) until

@@ -1,0 +1,154 @@
+"""Batched frictionless force-controlled presses of one sensor: the GPU path of `tacsim generate --batch N`.
+
+The single press (tacsim.mechanics.contact) runs one Polonsky-Keer conjugate-gradient solve at a time, its
+pointwise work in Taichi kernels launched from Python: on a GPU each press is then a few hundred tiny launches.
+Here B presses share one window size (the largest of the batch; each window centred on its own contact) and every
+step of the iteration is one torch operation over the whole batch [B, wy, wx]: batched FFT convolutions and
+masked reductions, on CUDA when torch has it (`tacsim.runtime.device()`), else on the CPU. It is the same
+algorithm and stopping rule, so a batched press agrees with the single press within the solver tolerance (a
+test checks forces, depths, fields and rendered frames); a press whose contact reaches its window's edge is
+solved again alone. Presses without contact, depth control, shear or friction go the single-press way.
+"""
+import math
+
+import torch
+
+from tacsim.mechanics.contact import ContactSolution, _window_for, winkler_approach
+from tacsim.mechanics.engine import PressResult, press, press_result, press_setup
+
+
+def press_batch(sensor, probe_zs, forces, tol=None):
+    """PressResults of frictionless presses of `probe_zs` (height fields on sensor.grid) at `forces` (N), solved
+    together; the same results as `press(sensor, z, force=f)` within the solver tolerance."""
+    from tacsim.mechanics.engine import DEFAULT_TOL
+
+    tol = DEFAULT_TOL if tol is None else tol
+    forces = [float(f) for f in forces]
+    if len(probe_zs) != len(forces):
+        raise ValueError(f"press_batch: {len(probe_zs)} height fields but {len(forces)} forces")
+    out = [None] * len(forces)
+    setups, todo = {}, []
+    for k, (z, f) in enumerate(zip(probe_zs, forces)):
+        setup = press_setup(sensor, z, force=f, tol=tol)
+        if isinstance(setup, PressResult):
+            out[k] = setup  # no contact
+        else:
+            setups[k] = setup
+            todo.append(k)
+    if todo:
+        solver = setups[todo[0]].solver
+        sols = _solve(solver, [setups[k].hc for k in todo], [forces[k] for k in todo])
+        for k, sol in zip(todo, sols):
+            # a contact at its window's edge (the shared window was too small for it): solve it alone
+            out[k] = press(sensor, probe_zs[k], force=forces[k], tol=tol) if sol is None else \
+                press_result(sensor, setups[k], sol, forces[k])
+    return out
+
+
+def _windows(solver, hcs, forces):
+    """One window size for the batch and each press's window of that size around its own contact."""
+    dA = solver.dx ** 2
+    wins = []
+    for hc, f in zip(hcs, forces):
+        start = winkler_approach(hc, f, dA, solver.layer.winkler_k)
+        wins.append(_window_for(hc, 3.0 * start + 2 * solver.dx))
+    wy = max(w[1] - w[0] for w in wins)
+    wx = max(w[3] - w[2] for w in wins)
+    ny, nx = hcs[0].shape
+    out = []
+    for i0, i1, j0, j1 in wins:
+        ci, cj = (i0 + i1) // 2, (j0 + j1) // 2
+        r = max(0, min(ci - wy // 2, ny - wy))
+        c = max(0, min(cj - wx // 2, nx - wx))
+        out.append((r, r + wy, c, c + wx))
+    return out
+
+
+def _solve(solver, hcs, forces):
+    """The batched CG (the steps of contact_kernels.gap_and_direction / step_and_project as torch operations over
+    the batch). Returns a ContactSolution per press, or None where the contact touches an inner window edge."""
+    wins = _windows(solver, hcs, forces)
+    (i0, i1, j0, j1) = wins[0]
+    wy, wx = i1 - i0, j1 - j0
+    H0 = torch.stack([hc[a:b, c:d] for hc, (a, b, c, d) in zip(hcs, wins)])
+    B = H0.shape[0]
+    dA = solver.dx ** 2
+    dev = H0.device
+    F = torch.tensor(forces, dtype=torch.float64, device=dev)
+    fshape, spec = solver.conv._spec((wy, wx), (wy, wx), ("n",))
+    K = spec["n"]
+
+    def conv(a):
+        return torch.fft.irfft2(torch.fft.rfft2(a, s=fshape) * K, s=fshape)[..., :wy, :wx]
+
+    def total(a):  # float64 sums over each window, as the Taichi kernels accumulate
+        return a.double().sum(dim=(-2, -1))
+
+    starts = torch.tensor([winkler_approach(hc, f, dA, solver.layer.winkler_k) for hc, f in zip(hcs, forces)],
+                          dtype=torch.float32, device=dev).clamp(min=1e-6)
+    inside = H0 < starts[:, None, None]
+    empty = ~inside.any(dim=(-2, -1))
+    if bool(empty.any()):
+        inside = torch.where(empty[:, None, None], H0 <= H0.amin(dim=(-2, -1), keepdim=True), inside)
+    P = inside.float()
+    P = P * (F / (dA * total(P))).float()[:, None, None]
+    T = torch.zeros_like(P)
+    g_old = torch.zeros(B, dtype=torch.float64, device=dev)
+    flag = torch.zeros(B, dtype=torch.float64, device=dev)
+    active = torch.ones(B, dtype=torch.bool, device=dev)
+    iters = torch.zeros(B, dtype=torch.int64, device=dev)
+    for it in range(1, solver.max_iter + 1):
+        U = conv(P)
+        c = P > 0
+        n = total(c.float())
+        shift = torch.where(n > 0, total((U + H0) * c) / n.clamp(min=1), torch.zeros_like(n)).float()
+        G = U + H0 - shift[:, None, None]
+        g = total(G * G * c)
+        beta = torch.where(g_old > 0, flag * g / g_old.clamp(min=1e-300), torch.zeros_like(g))
+        T_new = torch.where(c, G + beta.float()[:, None, None] * T, torch.zeros_like(T))
+        R = conv(T_new)
+        rbar = torch.where(n > 0, total(R * c) / n.clamp(min=1), torch.zeros_like(n)).float()
+        sgt = total(G * T_new * c)
+        srt = total((R - rbar[:, None, None]) * T_new * c)
+        tau = torch.where(srt != 0, sgt / torch.where(srt != 0, srt, torch.ones_like(srt)), torch.zeros_like(srt))
+        tauf = tau.float()[:, None, None]
+        Pn = (P - tauf * T_new).clamp(min=0)
+        overlap = (Pn == 0) & (G < 0)
+        Pn = torch.where(overlap, -tauf * G, Pn)
+        sp = total(Pn)
+        scale = torch.where(sp > 0, F / (dA * sp.clamp(min=1e-300)), torch.ones_like(sp)).float()
+        Pn = Pn * scale[:, None, None]
+        eps = total((Pn - P).abs()) / total(Pn).clamp(min=1e-300)
+        # converged presses keep their state; the others step
+        a3 = active[:, None, None]
+        P, T = torch.where(a3, Pn, P), torch.where(a3, T_new, T)
+        g_old = torch.where(active, g, g_old)
+        flag = torch.where(active, (~overlap.any(dim=(-2, -1))).double(), flag)
+        iters = torch.where(active, torch.full_like(iters, it), iters)
+        active = active & ~((eps < solver.tol) & (it > 1))
+        if not bool(active.any()):
+            break
+    U = conv(P)
+    out = []
+    for b in range(B):
+        p, win = P[b], wins[b]
+        cb = p > 0
+        approach = float((U[b] + H0[b])[cb].double().mean()) if bool(cb.any()) else 0.0
+        sol = ContactSolution(p.clone(), win, approach, float(p.double().sum()) * dA, int(iters[b]),
+                              not bool(active[b]))
+        out.append(None if _at_edge(hcs[b], sol) else sol)
+    return out
+
+
+def _at_edge(hc, sol):
+    """The contact touches a window edge that is not the grid's, or cells outside the window are below the approach
+    (ContactSolver._needs_bigger's test)."""
+    i0, i1, j0, j1 = sol.window
+    ny, nx = hc.shape
+    c = sol.pressure > 0
+    if (c[0].any() and i0 > 0) or (c[-1].any() and i1 < ny) or (c[:, 0].any() and j0 > 0) or \
+            (c[:, -1].any() and j1 < nx):
+        return True
+    outside = (hc < sol.approach).clone()
+    outside[i0:i1, j0:j1] = False
+    return bool(outside.any()) or not math.isfinite(sol.approach)
