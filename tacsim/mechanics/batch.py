@@ -2,8 +2,8 @@
 
 The single press (tacsim.mechanics.contact) runs one Polonsky-Keer conjugate-gradient solve at a time, its
 pointwise work in Taichi kernels launched from Python: on a GPU each press is then a few hundred tiny launches.
-Here B presses share one window size (the largest of the batch; each window centred on its own contact) and every
-step of the iteration is one torch operation over the whole batch [B, wy, wx]: batched FFT convolutions and
+Here the presses whose solve windows have one shape (the same window as the single press's) are solved together:
+every step of the iteration is one torch operation over the whole group [B, wy, wx]: batched FFT convolutions and
 masked reductions, on CUDA when torch has it (`tacsim.runtime.device()`), else on the CPU. It is the same
 algorithm and stopping rule, so a batched press agrees with the single press within the solver tolerance (a
 test checks forces, depths, fields and rendered frames); a press whose contact reaches its window's edge is
@@ -37,37 +37,39 @@ def press_batch(sensor, probe_zs, forces, tol=None):
             todo.append(k)
     if todo:
         solver = setups[todo[0]].solver
-        sols = _solve(solver, [setups[k].hc for k in todo], [forces[k] for k in todo])
-        for k, sol in zip(todo, sols):
+        # presses whose windows have one shape are solved together (windows are rounded to 16 cells, so a batch has
+        # few shapes): a shared larger window would cost FFT work and change nothing
+        starts = {k: _window(solver, setups[k].hc, forces[k]) for k in todo}
+
+        def shape(k):
+            i0, i1, j0, j1 = starts[k][1]
+            return i1 - i0, j1 - j0
+
+        sols = {}
+        for sh in sorted({shape(k) for k in todo}):
+            group = [k for k in todo if shape(k) == sh]
+            sols.update(zip(group, _solve(solver, [setups[k].hc for k in group], [forces[k] for k in group],
+                                          [starts[k] for k in group])))
+        for k in todo:
+            sol = sols[k]
             # a contact at its window's edge (the shared window was too small for it): solve it alone
             out[k] = press(sensor, probe_zs[k], force=forces[k], tol=tol) if sol is None else \
                 press_result(sensor, setups[k], sol, forces[k])
     return out
 
 
-def _windows(solver, hcs, forces):
-    """One window size for the batch and each press's window of that size around its own contact."""
-    dA = solver.dx ** 2
-    wins = []
-    for hc, f in zip(hcs, forces):
-        start = winkler_approach(hc, f, dA, solver.layer.winkler_k)
-        wins.append(_window_for(hc, 3.0 * start + 2 * solver.dx))
-    wy = max(w[1] - w[0] for w in wins)
-    wx = max(w[3] - w[2] for w in wins)
-    ny, nx = hcs[0].shape
-    out = []
-    for i0, i1, j0, j1 in wins:
-        ci, cj = (i0 + i1) // 2, (j0 + j1) // 2
-        r = max(0, min(ci - wy // 2, ny - wy))
-        c = max(0, min(cj - wx // 2, nx - wx))
-        out.append((r, r + wy, c, c + wx))
-    return out
+def _window(solver, hc, force):
+    """(start approach, solve window) of a press: ContactSolver.solve's first window, the cells within reach of
+    the Winkler start."""
+    start = winkler_approach(hc, force, solver.dx ** 2, solver.layer.winkler_k)
+    return start, _window_for(hc, 3.0 * start + 2 * solver.dx)
 
 
-def _solve(solver, hcs, forces):
-    """The batched CG (the steps of contact_kernels.gap_and_direction / step_and_project as torch operations over
-    the batch). Returns a ContactSolution per press, or None where the contact touches an inner window edge."""
-    wins = _windows(solver, hcs, forces)
+def _solve(solver, hcs, forces, starts_wins):
+    """The batched CG on windows of one shape (the steps of contact_kernels.gap_and_direction / step_and_project
+    as torch operations over the batch). Returns a ContactSolution per press, or None where the contact touches an
+    inner window edge."""
+    wins = [w for _, w in starts_wins]
     (i0, i1, j0, j1) = wins[0]
     wy, wx = i1 - i0, j1 - j0
     H0 = torch.stack([hc[a:b, c:d] for hc, (a, b, c, d) in zip(hcs, wins)])
@@ -84,8 +86,7 @@ def _solve(solver, hcs, forces):
     def total(a):  # float64 sums over each window, as the Taichi kernels accumulate
         return a.double().sum(dim=(-2, -1))
 
-    starts = torch.tensor([winkler_approach(hc, f, dA, solver.layer.winkler_k) for hc, f in zip(hcs, forces)],
-                          dtype=torch.float32, device=dev).clamp(min=1e-6)
+    starts = torch.tensor([st for st, _ in starts_wins], dtype=torch.float32, device=dev).clamp(min=1e-6)
     inside = H0 < starts[:, None, None]
     empty = ~inside.any(dim=(-2, -1))
     if bool(empty.any()):
