@@ -89,3 +89,44 @@ def device():
     import torch
 
     return torch.device("cuda" if ti_init() == "cuda" else "cpu")
+
+
+def worker_context():
+    """The multiprocessing context of the worker pool: a fork server where the platform has one (it imports
+    tacsim.dataset.preload once and forks every worker from there), else spawn. Never a fork of this process:
+    its Taichi runtime (and a Franka job's pybullet) must not be forked; each worker initialises its own."""
+    import multiprocessing as mp
+
+    if "forkserver" not in mp.get_all_start_methods():
+        return mp.get_context("spawn")
+    ctx = mp.get_context("forkserver")
+    ctx.set_forkserver_preload(["tacsim.dataset.preload"])
+    return ctx
+
+
+def parent_state():
+    """What a pool initialiser passes to `adopt_parent_state` in each worker: this process's folder and environment."""
+    return os.getcwd(), dict(os.environ)
+
+
+def adopt_parent_state(state):
+    """In a worker: take the parent's folder and environment (relative spec paths, TACSIM_* settings), as a spawned
+    worker would have; one forked from the fork server has those of when the server started."""
+    cwd, environ = state
+    os.chdir(cwd)
+    os.environ.clear()
+    os.environ.update(environ)
+
+
+@contextlib.contextmanager
+def sigint_ignored():
+    """Processes started meanwhile begin with SIGINT ignored (kept across exec, so Python installs no
+    KeyboardInterrupt handler in them): a Ctrl-C while they are still importing would otherwise print one traceback
+    per process. The parent reports the Ctrl-C and stops the pool."""
+    import signal
+
+    handler = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, handler)

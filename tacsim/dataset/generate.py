@@ -7,7 +7,6 @@ committed (resume after Ctrl-C or kill -9), `--part I/N` runs every N-th chunk o
 write what one run writes), and the same seed gives the same bytes whatever --workers is.
 """
 import contextlib
-import multiprocessing as mp
 import os
 import sys
 import time
@@ -16,6 +15,7 @@ from pathlib import Path
 from tacsim.cli import seed_arg
 from tacsim.dataset.jobs import GenerateParams, init_worker, make_job, run_chunk_in_worker, surely_chunks
 from tacsim.dataset.lock import take_lock
+from tacsim.runtime import adopt_parent_state, parent_state, sigint_ignored, worker_context
 from tacsim.errors import UserError
 from tacsim.progress import note
 
@@ -106,21 +106,11 @@ def run_local(job, todo, workers):
         for c in todo:
             yield c, job.run_chunk(c)
         return
-    with _sigint_ignored():
-        pool = worker_context().Pool(workers, initializer=_pool_init, initargs=(job.params,))
+    with sigint_ignored():
+        pool = worker_context().Pool(workers, initializer=_pool_init,
+                                     initargs=(job.params, parent_state()))
     with pool:
         yield from pool.imap_unordered(_pool_run, [(job.params, c) for c in todo])
-
-
-def worker_context():
-    """The multiprocessing context of the worker pool: a fork server where the platform has one (it imports
-    tacsim.dataset.preload once and forks every worker from there), else spawn. Never a fork of this process:
-    its Taichi runtime (and a Franka job's pybullet) must not be forked; each worker initialises its own."""
-    if "forkserver" not in mp.get_all_start_methods():
-        return mp.get_context("spawn")
-    ctx = mp.get_context("forkserver")
-    ctx.set_forkserver_preload(["tacsim.dataset.preload"])
-    return ctx
 
 
 def prestart_workers(workers, ray, params_list):
@@ -130,7 +120,7 @@ def prestart_workers(workers, ray, params_list):
             and worker_context().get_start_method() == "forkserver"):
         from multiprocessing import forkserver
 
-        with _sigint_ignored():
+        with sigint_ignored():
             forkserver.ensure_running()
 
 
@@ -149,26 +139,13 @@ def stop_worker_server():
         forkserver._forkserver._forkserver_address = None
 
 
-@contextlib.contextmanager
-def _sigint_ignored():
-    """Processes started meanwhile begin with SIGINT ignored (kept across exec, so Python installs no
-    KeyboardInterrupt handler in them): a Ctrl-C while they are still importing would otherwise print one traceback
-    per process. The parent reports the Ctrl-C and stops the pool."""
-    import signal
-
-    handler = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, handler)
-
-
-def _pool_init(params):
+def _pool_init(params, parent):
     import signal
 
     # Ctrl-C reaches the whole process group: the parent reports it in one line and stops the pool; a worker's
     # own KeyboardInterrupt traceback would only add noise
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    adopt_parent_state(parent)
     init_worker(params)
 
 

@@ -4,7 +4,6 @@
     tacsim design --spec a.yaml b.yaml --out out/design --json
 """
 import json
-import multiprocessing as mp
 import sys
 import time
 
@@ -34,11 +33,12 @@ def add_arguments(p):
     p.add_argument("--json", action="store_true", help="print the metrics as JSON on stdout")
 
 
-def _init():
+def _init(parent):
     import torch
 
     from tacsim import runtime
 
+    runtime.adopt_parent_state(parent)
     runtime.ti_init(threads=1)
     torch.set_num_threads(1)
 
@@ -59,7 +59,9 @@ def _measured(items, workers):
     if workers == 1 or len(items) <= 1:
         yield from map(_measure_indexed, items)
         return
-    with mp.get_context("spawn").Pool(min(workers, len(items)), initializer=_init) as pool:
+    from tacsim.runtime import parent_state, worker_context  # forked from a server that imported everything once
+
+    with worker_context().Pool(min(workers, len(items)), initializer=_init, initargs=(parent_state(),)) as pool:
         yield from pool.imap_unordered(_measure_indexed, items)
 
 
