@@ -34,6 +34,8 @@ P_PITCH, P_RADIUS, P_JITTER, P_SEED, P_HAS_MARKERS, P_SHADOWS, P_DX, P_NOISE, P_
 # P_BOX..P_BOX+3: grid rows/cols (i0, i1, j0, j1) within shadow reach of any deformation
 P_MK_SOFT, P_MK_SIZE, P_MK_GREY = 29, 30, 31  # marker edge softness, size and grey-level variation
 P_LEARNED = 32          # 1 = learned shading (see LearnedShading)
+# (P_HAS_MARKERS, P_SHADOWS and P_LEARNED describe the optics to readers of the vector; the render kernels take
+# them as compile-time switches, Sensor._flags)
 N_PARAMS = 33
 MARKER_INVERSE_STEPS = 4  # fixed-point steps inverting m -> m + u(m) (|du/dm| < 0.5: error < 0.5^4 of u)
 SHADOW_STEPS = 24       # shadow rays march this many steps of SHADOW_STEP_CELLS grid cells towards each light

@@ -110,12 +110,16 @@ def test_progress_is_plain_lines_without_a_terminal_and_silent_when_quiet():
 
 
 def test_version_help_defaults_and_quiet(capsys):
+    from tacsim import __version__ as tacsim_version
     from tacsim.t3.cli import main as t3
+
+    assert tacsim_version == tomllib.loads((Path(__file__).parent.parent / "pyproject.toml").read_text())[
+        "project"]["version"]
 
     for tool in (main, t3):
         with pytest.raises(SystemExit) as e:
             tool(["--version"])
-        assert e.value.code == 0 and "0.1.0" in capsys.readouterr().out
+        assert e.value.code == 0 and tacsim_version in capsys.readouterr().out
     with pytest.raises(SystemExit):
         main(["--help"])
     text = capsys.readouterr().out
