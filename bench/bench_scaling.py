@@ -3,6 +3,10 @@ workers (`--ray`), and the projected wall time for FoTa's 3M frames on N such ma
 or a Ray cluster: chunks are independent, so throughput adds up per machine).
 
     .venv/bin/python bench/bench_scaling.py [--frames 200] [--sensor mini] [--skip-ray]
+    .venv/bin/python bench/bench_scaling.py --dataset-time [--sensors mini svelte wedge digit densetact]
+
+--dataset-time: instead, the "how long will my dataset take" table: steady frames/s of each sensor, plain and
+`--randomize`, with 1 and 2 workers, and the hours that gives for 100k and 3M frames on one machine.
 
 Each mode runs the same job's chunks through generate's own runners (tacsim.dataset.generate.run_local,
 tacsim.dataset.ray_launch.run_ray). "wall" includes starting the workers (and Ray); "steady" counts only the
@@ -20,6 +24,7 @@ from tacsim.dataset.generate import run_local
 from tacsim.dataset.jobs import GenerateParams, make_job
 
 FOTA_FRAMES = 3_000_000
+DATASET_SIZES = (100_000, FOTA_FRAMES)
 
 
 def time_runner(results, workers):
@@ -39,12 +44,40 @@ def fmt_time(seconds):
     return f"{seconds / 3600:.1f} h" if seconds >= 3600 else f"{seconds / 60:.1f} min"
 
 
+def dataset_time(sensors, frames):
+    """Steady frames/s per sensor x (plain, randomised) x (1, 2 workers), and hours for DATASET_SIZES."""
+    rows = []
+    for name in sensors:
+        for randomize in (False, True):
+            job = make_job(GenerateParams(sensor=name, probes=6, frames=frames, randomize=randomize))
+            job.run_chunk(0)  # warms the Taichi offline cache and this process's caches
+            todo = list(range(job.n_chunks))
+            rates = []
+            for workers in (1, 2):
+                n, wall, steady = time_runner(run_local(job, todo, workers), workers)
+                rates.append(steady or n / wall)
+            rows.append((name, "randomised" if randomize else "plain", *rates))
+    print(f"\nHow long will my dataset take: gantry, 6 probes, steady frames/s over {frames} frames per run; "
+          f"{os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f} at the end\n")
+    sizes = " | ".join(f"{n // 1000}k frames, 2 workers" if n < 10 ** 6 else f"{n // 10 ** 6}M frames, 2 workers"
+                       for n in DATASET_SIZES)
+    print(f"| sensor | look | frames/s, 1 worker | frames/s, 2 workers | {sizes} |\n|---|---|---|---|"
+          + "---|" * len(DATASET_SIZES))
+    for name, look, r1, r2 in rows:
+        print(f"| {name} | {look} | {r1:.1f} | {r2:.1f} | " + " | ".join(fmt_time(n / r2) for n in DATASET_SIZES)
+              + " |")
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=200)
     ap.add_argument("--sensor", default="mini")
     ap.add_argument("--skip-ray", action="store_true")
+    ap.add_argument("--dataset-time", action="store_true", help="the per-sensor 'how long' table instead")
+    ap.add_argument("--sensors", nargs="+", default=["mini", "svelte", "wedge", "digit", "densetact"])
     a = ap.parse_args()
+    if a.dataset_time:
+        return dataset_time(a.sensors, a.frames)
     params = GenerateParams(sensor=a.sensor, probes=6, frames=a.frames)
     job = make_job(params)  # also warms the Taichi offline cache in this process
     job.run_chunk(0)
