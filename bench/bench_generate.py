@@ -100,15 +100,19 @@ def run_command(root, argv):
 
 
 def end_to_end(cases, engines, rounds):
-    results = {(c[0], e): [] for c in cases for e in engines}
+    """cases: (label, argv, whether an older checkout has the options too)."""
+    results = {(c[0], e): [] for c in cases for e in engines if c[2] or e == "now"}
     for _ in range(rounds):
-        for label, argv in cases:
+        for label, argv, _old_too in cases:
             for engine, root in engines.items():
-                results[(label, engine)].append(run_command(root, argv))
+                if (label, engine) in results:
+                    results[(label, engine)].append(run_command(root, argv))
     print("\n## End-to-end `tacsim generate` (median of rounds; wall includes start-up and shard assembly)")
     print(f"{'case':44s}{'engine':>8s}{'frames':>8s}{'wall s':>9s}{'frames/s wall':>15s}{'frames/s loop':>15s}")
-    for label, _ in cases:
+    for label, _, _ in cases:
         for engine in engines:
+            if (label, engine) not in results:
+                continue
             r = np.array(results[(label, engine)])
             wall, frames, loop = np.median(r[:, 0]), int(r[0, 1]), np.median(r[:, 2])
             print(f"{label:44s}{engine:>8s}{frames:>8d}{wall:>9.1f}{frames / wall:>15.1f}{loop:>15.1f}")
@@ -121,22 +125,29 @@ def main():
     ap.add_argument("--old", metavar="DIR", help="a checkout of an earlier commit to compare with")
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--skip-franka", action="store_true")
+    ap.add_argument("--only", metavar="TEXT", help="only the end-to-end cases whose label contains TEXT")
     ap.add_argument("--quick", action="store_true", help="small sizes: a check that the bench runs")
     a = ap.parse_args()
     if a.old and not os.path.isdir(os.path.join(a.old, "tacsim")):
         sys.exit(f"bench_generate: --old {a.old}: not a tacsim checkout (no tacsim/ folder in it)")
     n = 12 if a.quick else a.frames
-    stage_split(a.sensor, min(n, 60))
+    if not a.only:
+        stage_split(a.sensor, min(n, 60))
     engines = {"now": ROOT, **({"old": os.path.realpath(a.old)} if a.old else {})}
     base = ["--sensor", a.sensor, "-n", str(n), "--seed", "0"]
-    cases = [(f"gantry {a.sensor}, 1 worker", base + ["--workers", "1"]),
-             (f"gantry {a.sensor}, 2 workers", base + ["--workers", "2"]),
-             (f"gantry {a.sensor} --randomize, 2 workers", base + ["--workers", "2", "--randomize"])]
+    cases = [(f"gantry {a.sensor}, 1 worker", base + ["--workers", "1"], True),
+             (f"gantry {a.sensor}, 2 workers", base + ["--workers", "2"], True),
+             (f"gantry {a.sensor} --batch 25, 2 workers", base + ["--workers", "2", "--batch", "25"], False),
+             (f"gantry {a.sensor} --randomize, 2 workers", base + ["--workers", "2", "--randomize"], True),
+             (f"gantry {a.sensor} --randomize --batch 25, 2 workers",
+              base + ["--workers", "2", "--randomize", "--batch", "25"], False)]
     if not a.skip_franka and not a.quick:
         steps = 10  # n frames: 2 tools x 2 fingertips x trajectories of `steps` steps
         cases.append((f"franka {a.sensor}, 2 tools, 2 workers",
                       ["--protocol", "franka", "--sensor", a.sensor, "--tools", "screwdriver", "wrench",
-                       "-n", str(max(steps, n // 4)), "--steps", str(steps), "--workers", "2", "--seed", "0"]))
+                       "-n", str(max(steps, n // 4)), "--steps", str(steps), "--workers", "2", "--seed", "0"], True))
+    if a.only:
+        cases = [c for c in cases if a.only in c[0]]
     end_to_end(cases, engines, 1 if a.quick else a.rounds)
 
 

@@ -58,27 +58,6 @@ def children(pid):
     return [int(x) for x in out.split()]
 
 
-def descendants(pid):
-    out = []
-    for c in children(pid):
-        out += [c] + descendants(c)
-    return out
-
-
-def workers_of(pid):
-    """Pool workers: children of the fork server (itself a child), or direct children under spawn."""
-    kids = children(pid)
-    forked = [g for c in kids for g in children(c)]
-    return forked if forked else [c for c in kids if "resource_tracker" not in cmdline(c)]
-
-
-def cmdline(pid):
-    try:
-        return open(f"/proc/{pid}/cmdline").read()
-    except OSError:
-        return ""
-
-
 def cmdline(pid):
     try:
         return open(f"/proc/{pid}/cmdline", "rb").read().replace(b"\0", b" ").decode(errors="replace")

@@ -125,7 +125,8 @@ def prestart_workers(workers, ray, params_list):
 
 
 def stop_worker_server():
-    """End a fork server that no pool used (after an error): it would hold stdout/stderr open until its imports end."""
+    """End a fork server that no pool used (after an error): it would hold stdout/stderr open until its imports end.
+    (multiprocessing reaps it and starts a new one if a later pool in this process needs one.)"""
     from multiprocessing import forkserver
 
     pid = getattr(forkserver._forkserver, "_forkserver_pid", None)
@@ -134,9 +135,6 @@ def stop_worker_server():
 
         with contextlib.suppress(OSError):
             os.kill(pid, signal.SIGKILL)
-            os.waitpid(pid, 0)
-        forkserver._forkserver._forkserver_pid = None
-        forkserver._forkserver._forkserver_address = None
 
 
 def _pool_init(params, parent):
