@@ -7,6 +7,7 @@ import numpy as np
 from tacsim.errors import UserError
 from tacsim.io import load_yaml, short_repr
 
+from . import PROBE_FORMS
 from .build import build_gantry_mesh, build_tool_mesh
 from .probe import Probe
 
@@ -95,11 +96,6 @@ def get_probe(name_or_idx, units="mm"):
                     f"or a mesh file ({', '.join(sorted(MESH_SUFFIXES))})")
 
 
-# One naming scheme for every --probe: each form is unambiguous; a bare name is accepted when only one form has it.
-PROBE_FORMS = ("SHAPE:PARAMS analytic (sphere:r=2, paraboloid:r=6, cylinder:r=3,l=10, punch:r=2, cone:r=3,angle=60, "
-               "edge:l=10, dimples:r=4), gantry:NAME|IDX a gantry probe (gantry:letters_t3, gantry:1), tool:NAME a "
-               "Franka tool object (tool:punch), or a mesh file (.stl .obj .ply ...; --units); a bare name or index "
-               "works when only one of these has it")
 
 
 def resolve_probe(text, units="mm"):

@@ -12,7 +12,7 @@ def add_arguments(p):
     p.add_argument("--sensor", required=True, help="built-in sensor name or path to a sensor spec .yaml")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a spec field for this run, e.g. --set gel.thickness_mm=2 (repeatable)")
-    from tacsim.probes.library import PROBE_FORMS
+    from tacsim.probes import PROBE_FORMS  # the package alone: no trimesh for a help string
 
     p.add_argument("--probe", default="sphere:r=2", help=PROBE_FORMS.replace("%", "%%") + " (default: sphere:r=2)")
     g = p.add_mutually_exclusive_group(required=True)
