@@ -192,3 +192,32 @@ def test_every_analytic_shape_parses_and_touches_at_zero():
         spec = name + (":" + ",".join(f"{k}=2" for k in sorted(required)) if required else "")
         z = shapes.heightfield(s.grid, spec)
         assert float(z.min()) == pytest.approx(0.0, abs=1e-6), spec
+
+
+def test_warm_started_solves_agree_with_cold_solves_in_fewer_iterations(small_spec):
+    """Issue 19: an approach frame's solve starts from the previous frame's pressure (scaled to its force): the same
+    press within the solver tolerance, in fewer CG iterations; and a gantry sequence with approach frames uses it."""
+    from tacsim.probes import gantry_probes
+    from tacsim.protocols.gantry import Gantry, GantryParams, probe_heightfield
+    from tacsim.sensors import load_sensor
+
+    s = load_sensor(small_spec)
+    g = Gantry(s, gantry_probes(), GantryParams(n_probes=6, seed=1, approach_frames=3))
+    cold_iters = warm_iters = 0
+    for seq in range(4):
+        pl = g.placement(seq)
+        z = probe_heightfield(s.grid, g.probes[pl.probe_index], pl.x, pl.y, pl.rot)
+        prev = None
+        for level in pl.forces(3):
+            cold = press(s, z, force=level)
+            warm = press(s, z, force=level, warm=prev)
+            assert warm.force_N == pytest.approx(cold.force_N, rel=1e-5)
+            assert warm.depth_mm == pytest.approx(cold.depth_mm, rel=2e-3)
+            assert float((warm.uz - cold.uz).abs().max()) <= 2e-3 * float(cold.uz.abs().max())
+            if prev is not None:
+                cold_iters, warm_iters = cold_iters + cold.iterations, warm_iters + warm.iterations
+            prev = warm
+        frames = list(g.frames(seq))
+        assert [lab["depth_mm"] for _, lab in frames] == pytest.approx(
+            [press(s, z, force=f).depth_mm for f in pl.forces(3)], rel=2e-3)
+    assert warm_iters < 0.8 * cold_iters, (warm_iters, cold_iters)

@@ -33,6 +33,7 @@ class PressResult:
     stick_ratio: float = 1.0            # stick area / contact area
     slip_state: str = "none"            # none (no contact or no tangential solve) | stick | partial | gross
     interface: str = "frictionless"
+    solve_pressure: torch.Tensor = None  # MPa on the contact solve's grid (stride blocks): a warm start's guess
 
     def summary(self):
         out = {k: getattr(self, k) for k in ("force_N", "depth_mm", "contact_area_mm2", "max_pressure_kPa",
@@ -124,7 +125,7 @@ def interface_of(sensor, interface=None, mu=None):
 
 
 def press(sensor, probe_z, force=None, depth=None, shear=(0.0, 0.0), tol=DEFAULT_TOL, stride=None,
-          interface=None, mu=None, twist_deg=0.0):
+          interface=None, mu=None, twist_deg=0.0, warm=None):
     """Press `probe_z` (underside height field on sensor.grid) into the gel, force- or depth-controlled.
 
     force: target normal force (N); depth: rigid approach from first touch (mm). shear: a tangential probe
@@ -140,6 +141,8 @@ def press(sensor, probe_z, force=None, depth=None, shear=(0.0, 0.0), tol=DEFAULT
     to the grid and the gel then follows the probe's fine shape wherever it is in contact, so textures finer
     than a block still print into the image (their effect on the force-depth relation is averaged: a few %
     in depth for textures of ~2 blocks).
+    warm: a PressResult of the same probe height field (the previous frame of a press sequence): its pressure,
+    scaled to `force`, starts the contact solve (force control; the same result within `tol`, fewer iterations).
     """
     if (force is None) == (depth is None):
         raise UserError("press: give exactly one of force (N) or depth (mm)")
@@ -149,7 +152,11 @@ def press(sensor, probe_z, force=None, depth=None, shear=(0.0, 0.0), tol=DEFAULT
     if isinstance(setup, PressResult):
         return setup  # no contact
     solver, hc = setup.solver, setup.hc
-    sol = solver.solve(hc, force=force, depth=depth)
+    p0 = None
+    if warm is not None and force is not None and warm.force_N > 0 and warm.solve_pressure is not None \
+            and tuple(warm.solve_pressure.shape) == tuple(hc.shape):
+        p0 = warm.solve_pressure * (force / warm.force_N)
+    sol = solver.solve(hc, force=force, depth=depth, p0=p0)
     tang = None
     if iface.kind != "frictionless" or any(float(v) for v in shear) or twist_deg:
         shift = _probe_shift(sol, solver.dx, hc.shape, shear, twist_deg)
@@ -218,7 +225,8 @@ def press_result(sensor, setup, sol, force=None, tang=None, iface=Interface("fri
         pressure=p, uz=uz, ux=ux, uy=uy, contact=contact, surface_z=grid.surface_z - uz,
         probe_z=final_probe, force_N=sol.force, depth_mm=sol.approach,
         contact_area_mm2=float(contact.sum()) * dA, max_pressure_kPa=float(p.max()) * 1e3,
-        probe_offset_mm=offset, iterations=sol.iterations, converged=sol.converged, interface=iface.kind)
+        probe_offset_mm=offset, iterations=sol.iterations, converged=sol.converged, interface=iface.kind,
+        solve_pressure=pc)
     if tang is not None:
         _shear_labels(res, sol, tang, solver.dx, coarse_shape, stride, h0.shape)
     return check_result(sensor, res, force)

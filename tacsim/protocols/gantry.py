@@ -223,9 +223,12 @@ class Gantry:
             yield (image(None), labels, None) if with_result else (image(None), labels)
             return
         by_depth = self.params.depth_range_mm is not None
+        res = None
         for frame, level in enumerate(pl.forces(self.params.approach_frames)):
-            # a drawn stiffness s: the nominal gel at force F/s deforms as the drawn one at F (linear elasticity)
-            res = press(sensor, probe_z, depth=level) if by_depth else press(sensor, probe_z, force=level / stiff)
+            # a drawn stiffness s: the nominal gel at force F/s deforms as the drawn one at F (linear elasticity);
+            # each approach frame's solve starts from the previous frame's pressure
+            res = press(sensor, probe_z, depth=level) if by_depth else \
+                press(sensor, probe_z, force=level / stiff, warm=res)
             labels = press_labels(base, res, stiff, frame, sensor)
             yield (image(res), labels, res) if with_result else (image(res), labels)
         yield from self._shear_frames(sensor, stiff, image, pl, probe_z, res, base, with_result)
