@@ -94,12 +94,17 @@ class Randomizer:
         return d
 
     # -- applying it --------------------------------------------------------------------------------------------
-    def sensor_for(self, d):
-        """The sensor to press and render this sequence with (thickness variant, optics and background set)."""
+    def gel_for(self, d):
+        """The sensor of this draw's gel (its thickness variant, shared by the draws of that thickness): what a press
+        needs; its optics are whatever the last `sensor_for` set."""
         t = d["thickness"]
         if t not in self._variants:
             self._variants[t] = self.base.with_overrides({"gel.thickness_mm": self.base.gel.thickness_mm * t})
-        s = self._variants[t]
+        return self._variants[t]
+
+    def sensor_for(self, d):
+        """The sensor to press and render this sequence with (thickness variant, optics and background set)."""
+        s = self.gel_for(d)
         o = self.optics
         xyz = o.led_xyz.copy()
         for k in range(len(xyz)):

@@ -104,6 +104,28 @@ def worker_context():
     return ctx
 
 
+def start_worker_server():
+    """Start the fork server of `worker_context` now, in the background (returns at once; no-op without one)."""
+    if worker_context().get_start_method() == "forkserver":
+        from multiprocessing import forkserver
+
+        with sigint_ignored():
+            forkserver.ensure_running()
+
+
+def stop_worker_server():
+    """End the fork server (after an error, when no pool used it: it would hold stdout/stderr open until its
+    imports end). multiprocessing reaps it and starts a new one if a later pool in this process needs one."""
+    from multiprocessing import forkserver
+
+    pid = getattr(forkserver._forkserver, "_forkserver_pid", None)
+    if pid:
+        import signal
+
+        with contextlib.suppress(OSError):
+            os.kill(pid, signal.SIGKILL)
+
+
 def parent_state():
     """What a pool initialiser passes to `adopt_parent_state` in each worker: this process's folder and environment."""
     return os.getcwd(), dict(os.environ)

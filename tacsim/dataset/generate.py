@@ -6,7 +6,6 @@ chunk id), so workers may finish chunks in any order, a rerun with the same argu
 committed (resume after Ctrl-C or kill -9), `--part I/N` runs every N-th chunk only (N array jobs together
 write what one run writes), and the same seed gives the same bytes whatever --workers is.
 """
-import contextlib
 import os
 import sys
 import time
@@ -15,7 +14,8 @@ from pathlib import Path
 from tacsim.cli import seed_arg
 from tacsim.dataset.jobs import GenerateParams, init_worker, make_job, run_chunk_in_worker, surely_chunks
 from tacsim.dataset.lock import take_lock
-from tacsim.runtime import adopt_parent_state, parent_state, sigint_ignored, worker_context
+from tacsim.runtime import (adopt_parent_state, parent_state, sigint_ignored, start_worker_server,
+                            stop_worker_server, worker_context)
 from tacsim.errors import UserError
 from tacsim.progress import note
 
@@ -116,25 +116,8 @@ def run_local(job, todo, workers):
 def prestart_workers(workers, ray, params_list):
     """Start the fork server now (returns at once) if a pool will surely run: its imports then overlap this
     process's planning. (Not for a job of one chunk, which runs here: the server would only hold the terminal.)"""
-    if (workers > 1 and not ray and any(surely_chunks(p) > 1 for p in params_list)
-            and worker_context().get_start_method() == "forkserver"):
-        from multiprocessing import forkserver
-
-        with sigint_ignored():
-            forkserver.ensure_running()
-
-
-def stop_worker_server():
-    """End a fork server that no pool used (after an error): it would hold stdout/stderr open until its imports end.
-    (multiprocessing reaps it and starts a new one if a later pool in this process needs one.)"""
-    from multiprocessing import forkserver
-
-    pid = getattr(forkserver._forkserver, "_forkserver_pid", None)
-    if pid:
-        import signal
-
-        with contextlib.suppress(OSError):
-            os.kill(pid, signal.SIGKILL)
+    if workers > 1 and not ray and any(surely_chunks(p) > 1 for p in params_list):
+        start_worker_server()
 
 
 def _pool_init(params, parent):

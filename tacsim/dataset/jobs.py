@@ -199,7 +199,7 @@ class GantryJob(Job):
             n_seq += 1
         self.n_sequences = n_seq
         self.excess = total - p.frames  # frames cut from the last sequence's approach
-        self.n_chunks = -(-n_seq // GANTRY_CHUNK_SEQUENCES)
+        self.n_chunks = ceil_div(n_seq, GANTRY_CHUNK_SEQUENCES)
         self.name = f"cnc_{g.sensor.name}"
         self.datasets = {self.name: self.meta()}
 
@@ -262,7 +262,7 @@ class FrankaJob(Job):
         for k in p.init_poses:
             if k not in INIT_POSES:
                 raise UserError(f"--init-poses {k}: allowed values are {sorted(INIT_POSES)}")
-        n_traj = max(1, -(-p.frames // p.steps))
+        n_traj = franka_trajectories(p)
         self.chunks = [(t, k, j) for t in p.tools for k in p.init_poses for j in range(n_traj)]
         self.n_chunks = len(self.chunks)
         s = self.sensor
@@ -320,13 +320,22 @@ class FrankaJob(Job):
 JOBS = {"gantry": GantryJob, "franka": FrankaJob}
 
 
+def ceil_div(a, b):
+    return -(-a // b)
+
+
+def franka_trajectories(params: GenerateParams) -> int:
+    """Trajectories per (tool, init pose) of a Franka job: enough of `steps` steps for the frames asked."""
+    return max(1, ceil_div(params.frames, max(params.steps, 1)))
+
+
 def surely_chunks(params: GenerateParams) -> int:
     """A lower bound on the chunks of a job, from its parameters alone (no planning): whether a worker pool will
     be needed is known before the sensor is built."""
     if params.protocol == "franka":
-        return max(1, -(-params.frames // max(params.steps, 1))) * len(params.tools) * len(params.init_poses)
+        return franka_trajectories(params) * len(params.tools) * len(params.init_poses)
     per_sequence = params.approach_frames + 1 + params.shear  # the most frames one sequence records
-    return -(-(-(-params.frames // per_sequence)) // GANTRY_CHUNK_SEQUENCES)
+    return ceil_div(ceil_div(params.frames, per_sequence), GANTRY_CHUNK_SEQUENCES)
 
 
 def make_job(params: GenerateParams) -> Job:

@@ -1,6 +1,6 @@
 """What the worker server of `tacsim generate --workers N` loads once before it forks the workers (see
-generate.worker_context): the heavy imports, the built-in probe meshes and the layer kernel's Hankel tables for the
-built-in gels. Spawned workers each redid this, ~5-8 s apiece before their first frame (measured on 2 cores).
+tacsim.runtime.worker_context): the heavy imports, the built-in probe meshes and the layer kernel's Hankel tables
+for the built-in gels. Spawned workers each redid this, ~5-8 s apiece before their first frame (measured on 2 cores).
 
 Nothing here may start Taichi's runtime or any thread: the server forks after importing this module, and each
 worker initialises Taichi itself."""

@@ -13,16 +13,13 @@ import math
 
 import torch
 
-from tacsim.mechanics.contact import ContactSolution, _window_for, winkler_approach
-from tacsim.mechanics.engine import PressResult, press, press_result, press_setup
+from tacsim.mechanics.contact import ContactSolution, _window_for
+from tacsim.mechanics.engine import DEFAULT_TOL, PressResult, press, press_result, press_setup
 
 
-def press_batch(sensor, probe_zs, forces, tol=None):
+def press_batch(sensor, probe_zs, forces, tol=DEFAULT_TOL):
     """PressResults of frictionless presses of `probe_zs` (height fields on sensor.grid) at `forces` (N), solved
     together; the same results as `press(sensor, z, force=f)` within the solver tolerance."""
-    from tacsim.mechanics.engine import DEFAULT_TOL
-
-    tol = DEFAULT_TOL if tol is None else tol
     forces = [float(f) for f in forces]
     if len(probe_zs) != len(forces):
         raise ValueError(f"press_batch: {len(probe_zs)} height fields but {len(forces)} forces")
@@ -52,17 +49,16 @@ def press_batch(sensor, probe_zs, forces, tol=None):
                                           [starts[k] for k in group])))
         for k in todo:
             sol = sols[k]
-            # a contact at its window's edge (the shared window was too small for it): solve it alone
+            # a contact at its window's edge (its first window was too small): the single press grows the window
             out[k] = press(sensor, probe_zs[k], force=forces[k], tol=tol) if sol is None else \
                 press_result(sensor, setups[k], sol, forces[k])
     return out
 
 
 def _window(solver, hc, force):
-    """(start approach, solve window) of a press: ContactSolver.solve's first window, the cells within reach of
-    the Winkler start."""
-    start = winkler_approach(hc, force, solver.dx ** 2, solver.layer.winkler_k)
-    return start, _window_for(hc, 3.0 * start + 2 * solver.dx)
+    """(start approach, solve window) of a press: ContactSolver.solve's start and first window."""
+    start, reach = solver.start(hc, force)
+    return start, _window_for(hc, reach)
 
 
 def _solve(solver, hcs, forces, starts_wins):
@@ -137,19 +133,7 @@ def _solve(solver, hcs, forces, starts_wins):
         approach = float((U[b] + H0[b])[cb].double().mean()) if bool(cb.any()) else 0.0
         sol = ContactSolution(p.clone(), win, approach, float(p.double().sum()) * dA, int(iters[b]),
                               not bool(active[b]))
-        out.append(None if _at_edge(hcs[b], sol) else sol)
+        at_edge = not math.isfinite(approach) or solver._needs_bigger(hcs[b], sol, approach)
+        out.append(None if at_edge else sol)
     return out
 
-
-def _at_edge(hc, sol):
-    """The contact touches a window edge that is not the grid's, or cells outside the window are below the approach
-    (ContactSolver._needs_bigger's test)."""
-    i0, i1, j0, j1 = sol.window
-    ny, nx = hc.shape
-    c = sol.pressure > 0
-    if (c[0].any() and i0 > 0) or (c[-1].any() and i1 < ny) or (c[:, 0].any() and j0 > 0) or \
-            (c[:, -1].any() and j1 < nx):
-        return True
-    outside = (hc < sol.approach).clone()
-    outside[i0:i1, j0:j1] = False
-    return bool(outside.any()) or not math.isfinite(sol.approach)

@@ -134,15 +134,7 @@ class ContactSolver:
         solution within the tolerance in ~40 % fewer iterations (measured on gantry approach frames)."""
         if (force is None) == (depth is None):
             raise ValueError("give exactly one of force, depth")
-        dA = self.dx * self.dx
-        if force is not None:
-            # the start's approach; every cell below it lies inside any window searched, so it is final
-            start = winkler_approach(h0, force, dA, self.layer.winkler_k)
-            # a softer layer penetrates deeper than the constrained-compression estimate: look further
-            reach = 3.0 * start + 2 * self.dx
-        else:
-            start = depth
-            reach = 1.5 * depth + 2 * self.dx
+        start, reach = self.start(h0, force, depth)
         for _attempt in range(6):
             win = _window_for(h0, reach)
             if win is None:
@@ -156,6 +148,16 @@ class ContactSolver:
                 return sol
             reach = max(reach * 1.5, 1.3 * delta + 2 * self.dx)
         return sol
+
+    def start(self, h0, force=None, depth=None):
+        """(start approach, reach) of a solve: the CG starts with the cells below the start approach in contact, and
+        its first window holds the cells whose gap is below the reach (`_window_for`)."""
+        if force is not None:
+            # the start's approach; every cell below it lies inside any window searched, so it is final
+            start = winkler_approach(h0, force, self.dx * self.dx, self.layer.winkler_k)
+            # a softer layer penetrates deeper than the constrained-compression estimate: look further
+            return start, 3.0 * start + 2 * self.dx
+        return depth, 1.5 * depth + 2 * self.dx
 
     def _needs_bigger(self, h0, sol, delta):
         i0, i1, j0, j1 = sol.window

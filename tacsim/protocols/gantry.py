@@ -211,9 +211,7 @@ class Gantry:
         base = self._base(pl, probe, drawn)
 
         def image(res):
-            if drawn is None:
-                return sensor.render(res, rng=noise_rng)
-            return self.randomizer.finish(sensor.render(res, noise=False), drawn, noise_rng)
+            return self._image(sensor, drawn, res, noise_rng)
 
         probe_z = probe_heightfield(sensor.grid, probe, pl.x, pl.y, pl.rot)
         if not pl.contact:
@@ -248,19 +246,18 @@ class Gantry:
         solver tolerance). Needs `batchable`."""
         from tacsim.mechanics.batch import press_batch
 
-        jobs = []  # (sequence, placement, probe, sensor, stiffness, draw, probe_z) of the contact sequences
+        jobs = []  # (sequence, placement, probe, gel, stiffness, draw, probe_z) of the contact sequences
         for seq in sequences:
             pl = self.placement(seq)
             if not pl.contact:
                 jobs.append((seq, None))
                 continue
             probe = self.probes[pl.probe_index]
-            sensor, drawn, stiff = self.sensor, None, 1.0
-            if self.randomizer is not None:
+            gel, drawn, stiff = self.sensor, None, 1.0
+            if self.randomizer is not None:  # the press needs the drawn gel only; the look is set before rendering
                 drawn = self.randomizer.draw(seq)
-                sensor, stiff = self.randomizer.sensor_for(drawn), drawn["stiffness"]
-            jobs.append((seq, (pl, probe, sensor, stiff, drawn, probe_heightfield(sensor.grid, probe, pl.x, pl.y,
-                                                                                   pl.rot))))
+                gel, stiff = self.randomizer.gel_for(drawn), drawn["stiffness"]
+            jobs.append((seq, (pl, probe, gel, stiff, drawn, probe_heightfield(gel.grid, probe, pl.x, pl.y, pl.rot))))
         results = {}
         contact = [(seq, j) for seq, j in jobs if j is not None]
         for gel in {id(j[2]) for _, j in contact}:  # randomised thickness variants are separate gels
@@ -274,15 +271,17 @@ class Gantry:
                 yield from self.frames(seq, with_result=True)
                 continue
             pl, probe, sensor, stiff, drawn, _ = j
-            base = self._base(pl, probe, drawn)
-            noise_rng = np.random.default_rng([self.params.seed, seq, 1])
+            if drawn is not None:
+                sensor = self.randomizer.sensor_for(drawn)  # this sequence's look on its gel
             res = results[seq]
-            if drawn is None:
-                image = sensor.render(res, rng=noise_rng)
-            else:
-                sensor = self.randomizer.sensor_for(drawn)  # this sequence's look (the variant is shared)
-                image = self.randomizer.finish(sensor.render(res, noise=False), drawn, noise_rng)
-            yield image, press_labels(base, res, stiff, 0, sensor), res
+            image = self._image(sensor, drawn, res, np.random.default_rng([self.params.seed, seq, 1]))
+            yield image, press_labels(self._base(pl, probe, drawn), res, stiff, 0, sensor), res
+
+    def _image(self, sensor, drawn, res, noise_rng):
+        """A frame of a press (None: no contact): rendered with camera noise, or randomised with the draw's camera."""
+        if drawn is None:
+            return sensor.render(res, rng=noise_rng)
+        return self.randomizer.finish(sensor.render(res, noise=False), drawn, noise_rng)
 
     def _base(self, pl, probe, drawn):
         base = {"x_mm": pl.x, "y_mm": pl.y, "obj_idx": int(probe.obj_idx), "probe": probe.name,
