@@ -6,8 +6,11 @@ odd index): `tacsim calibrate`'s fit (learned shading + press depth) and every o
 half only; the table scores the odd half. Rendered side by side for each held-out press:
   calibrated  the learned shading model fitted on the training half (press depth = the fitted global depth scale
               times the depth that matches the labelled contact radius; no per-press tuning on held-out frames)
-  parametric  the built-in spec's LED model (its LEDs were least-squared on the same training half earlier)
-              on the same press fields
+  parametric  the built-in spec's LED model (`optics.calibration: none`; its LEDs were least-squared on the same
+              training half earlier) on the same press fields
+  built-in    the built-in spec as shipped (sensors/calibrate_builtins.py: the learned model fitted on the even
+              half with the ball centres *detected*, no labels), each held-out press simulated at its detected
+              centre and radius with the shipped depth scale (the built-in's own protocol, no label used)
   taxim       taxim's own renderer (jax backend, shadows on) of a 2 mm sphere at the labelled centre, its press
               depth = k * a^2 / (2 R), and either its raw image or its change put on the real frame,
               f0 + (render - taxim's own no-contact render) (the Mini's own background is ~18 grey levels off
@@ -21,6 +24,7 @@ contact-disk MAE inside 1.5 contact radii and corr(render - background, real - b
     python bench/bench_fidelity.py --no-taxim       # without taxim's renderer (pip install "tacsim[bench]" for it)
 """
 import argparse
+import json
 import sys
 import time
 
@@ -111,9 +115,15 @@ def main(argv=None):
         scale = report["depth_scale"]
         sims = cal.ball_presses(learned, presses, BALL_RADIUS_MM, test, (scale,))[scale]
         H, W = presses.frame.shape[:2]
-        param = load_sensor(spec_name, {"camera.resolution": [H, W]})
+        param = load_sensor(spec_name, {"camera.resolution": [H, W], "optics.calibration": None})
+        shipped = load_sensor(spec_name, {"camera.resolution": [H, W]})
+        with np.load(shipped.spec["optics"]["calibration"]) as fit:
+            shipped_scale = json.loads(str(fit["meta"]))["depth_scale"]
+        detected = cal.with_detected(presses, test)
+        shipped_sims = cal.ball_presses(shipped, detected, BALL_RADIUS_MM, test, (shipped_scale,))[shipped_scale]
         renders = {"calibrated": [learned.render(r, noise=False) for r in sims],
-                   "parametric": [param.render(r, noise=False) for r in sims]}
+                   "parametric": [param.render(r, noise=False) for r in sims],
+                   "built-in (shipped fit)": [shipped.render(r, noise=False) for r in shipped_sims]}
         print(f"  {spec_name}: calibrated on {len(train)} presses (depth scale {scale}, rms {report['rms_residual']}) "
               f"in {time.time() - t0:.0f} s", file=sys.stderr)
         if not args.no_taxim:

@@ -1,20 +1,18 @@
-"""The README's picture, docs/real_vs_tacsim.png: one real GelSight R1.5 frame of a 2 mm-radius ball press (the
+"""The README's pictures. docs/builtin_presses.png: a sphere press on every built-in sensor (`gallery`).
+docs/real_vs_tacsim.png: one real GelSight R1.5 frame of a 2 mm-radius ball press (the
 calibration data pack the PyPI package taxim ships) beside tacsim's render of a sphere:r=2 press at the same
-place, with the calibrated optics `tacsim calibrate` fits and with the built-in `gelsight_r15` spec.
+place with the built-in `gelsight_r15` as shipped (its learned shading, sensors/calibrate_builtins.py, fitted on
+the even presses) and with its parametric LED model (`--set optics.calibration=none`).
 
-    .venv/bin/python docs/make_figures.py                 # runs tacsim calibrate (about 1-5 min on 2 cores)
-    .venv/bin/python docs/make_figures.py --spec r15cal.yaml --depth-scale 0.8   # reuse a calibration
+    .venv/bin/python docs/make_figures.py        # ~1 min on 2 cores
 
-The calibration is the documented command, `tacsim calibrate taxim:gelsight --base gelsight_r15 --ball-radius 2
---out DIR/r15cal.yaml --holdout 0.5 --json`: it fits on the even presses, so the odd press shown is one the fit
-never saw. Each render is the press whose contact radius matches the real press's labelled radius (times the
-fitted depth scale for the calibrated spec), as `tacsim calibrate` simulates it.
+The press shown is an odd one, which no fit saw. The built-in's render is simulated as its calibration was fitted:
+at the ball centre and contact radius detected in the real frame, times the shipped depth scale; the LED model's
+at the labelled centre and radius.
 """
 import argparse
 import json
-import subprocess
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -24,19 +22,6 @@ BALL_MM = 2.0
 CROP = 190  # px, square crop around the press (full frames are 480 x 640)
 
 
-def calibrate(out_dir):
-    """Run the documented `tacsim calibrate` command; returns (spec path, fitted depth scale)."""
-    spec = Path(out_dir) / "r15cal.yaml"
-    cmd = [sys.executable, "-m", "tacsim", "calibrate", "taxim:gelsight", "--base", "gelsight_r15",
-           "--ball-radius", str(BALL_MM), "--out", str(spec), "--holdout", "0.5", "--json", "--quiet"]
-    print("running:", " ".join(cmd[2:]), file=sys.stderr)
-    done = subprocess.run(cmd, capture_output=True, text=True)
-    if done.returncode:
-        sys.exit(f"tacsim calibrate failed (exit {done.returncode}): {done.stderr.strip()[-2000:]}")
-    report = json.loads(done.stdout)
-    return spec, float(report["depth_scale"])
-
-
 def crop(img, centre, size=CROP):
     H, W = img.shape[:2]
     u0 = int(np.clip(round(centre[0]) - size // 2, 0, W - size))
@@ -44,19 +29,52 @@ def crop(img, centre, size=CROP):
     return img[v0:v0 + size, u0:u0 + size]
 
 
+def gallery(out):
+    """docs/builtin_presses.png: a 2 mm sphere pressed at mid force range into every built-in sensor as shipped,
+    cropped to 3 contact radii around it (the learned shading on gelsight_r15 / mini / mini_nomarkers, extended
+    LEDs elsewhere), beside the Mini's LED model with point lights (tacsim 0.2.0's look)."""
+    import matplotlib.pyplot as plt
+
+    from tacsim.mechanics import shapes
+    from tacsim.mechanics.engine import press
+    from tacsim.sensors import list_sensors, load_sensor
+
+    cases = [(name, name, {}) for name in list_sensors()]
+    cases += [("mini_nomarkers, LED model", "mini_nomarkers", {"optics.calibration": None}),
+              ("mini_nomarkers, point LEDs (0.2.0)", "mini_nomarkers",
+               {"optics.calibration": None, "optics.light_spread_deg": 0.0})]
+    cols = 5
+    rows = -(-len(cases) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(2.2 * cols, 2.4 * rows), dpi=80)
+    for ax, (title, name, over) in zip(axes.flat, cases):
+        sensor = load_sensor(name, over)
+        lo, hi = sensor.spec["mechanics"]["force_range_N"]
+        res = press(sensor, shapes.heightfield(sensor.grid, "sphere:r=2", x=0.0, y=0.0), force=(lo + hi) / 2)
+        img = np.clip(sensor.render(res, rng=np.random.default_rng(0)), 0, 255).astype(np.uint8)
+        u, v = sensor.sensor_to_pixel(np.array([0.0, 0.0, 0.0]))
+        a = np.sqrt(res.contact_area_mm2 / np.pi) / float(sensor.view.footprint_mm[int(v), int(u)])
+        ax.imshow(crop(img, (u, v), size=int(min(6 * a, *img.shape[:2]))))
+        ax.set_title(f"{title}\n{(lo + hi) / 2:.2g} N", fontsize=8)
+    for ax in axes.flat:
+        ax.set_axis_off()
+    fig.suptitle("A 2 mm-radius sphere pressed into every built-in sensor (crops of 6 contact radii)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(out, dpi=80, pil_kwargs={"optimize": True})
+    print(f"wrote {out} ({Path(out).stat().st_size // 1024} KB)", file=sys.stderr)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--spec", help="a spec written by tacsim calibrate on taxim:gelsight (default: calibrate now)")
-    ap.add_argument("--depth-scale", type=float, default=None,
-                    help="with --spec: the depth_scale its calibration report gave (default 1.0)")
     ap.add_argument("--press", type=int, default=None,
                     help="which real press (default: the held-out (odd) press nearest the image centre)")
     ap.add_argument("--out", default=str(HERE / "real_vs_tacsim.png"))
+    ap.add_argument("--gallery", default=str(HERE / "builtin_presses.png"), help="the built-in sensors' figure")
     args = ap.parse_args(argv)
 
     import matplotlib
 
     matplotlib.use("Agg")
+    gallery(args.gallery)
     import matplotlib.pyplot as plt
 
     from tacsim.sensors import calibrate as cal
@@ -70,23 +88,21 @@ def main(argv=None):
         k = min(odd, key=lambda i: np.hypot(*(presses.centres[i] - [(W - 1) / 2, (H - 1) / 2])))
     else:
         k = args.press
-    with tempfile.TemporaryDirectory() as tmp:
-        if args.spec:
-            spec, scale = Path(args.spec), (args.depth_scale or 1.0)
-        else:
-            spec, scale = calibrate(tmp)
-        calibrated = load_sensor(str(spec))
-        builtin = load_sensor("gelsight_r15")
-        real = presses.images[k]
-        mask = cal.disk(real.shape[:2], presses.centres[k], 1.5 * presses.radii[k])
-        panels = [("real GelSight R1.5 frame\n(taxim data pack, press %d)" % k, real, presses.frame, None)]
-        for label, sensor, s in ((f"tacsim, calibrated optics\n(tacsim calibrate, depth x{scale:g})", calibrated,
-                                  scale),
-                                 ("tacsim, built-in gelsight_r15\n(parametric LEDs)", builtin, 1.0)):
-            res = cal.ball_presses(sensor, presses, BALL_MM, [k], (s,))[s][0]
-            img = sensor.render(res, rng=np.random.default_rng(0)).astype(np.float32)
-            mae = float(np.abs(img - real)[mask].mean())
-            panels.append((f"{label}\ncontact-disk MAE {mae:.1f} grey levels", img, sensor.background(), res))
+    shipped = load_sensor("gelsight_r15")
+    with np.load(shipped.spec["optics"]["calibration"]) as fit:
+        shipped_scale = json.loads(str(fit["meta"]))["depth_scale"]
+    leds = load_sensor("gelsight_r15", {"optics.calibration": None})
+    real = presses.images[k]
+    mask = cal.disk(real.shape[:2], presses.centres[k], 1.5 * presses.radii[k])
+    panels = [("real GelSight R1.5 frame\n(taxim data pack, press %d)" % k, real, presses.frame, None)]
+    for label, sensor, where, s in (
+            (f"tacsim, built-in gelsight_r15\n(shipped learned shading, depth x{shipped_scale:g})", shipped,
+             cal.with_detected(presses, [k]), shipped_scale),
+            ("tacsim, gelsight_r15 LED model\n(optics.calibration=none)", leds, presses, 1.0)):
+        res = cal.ball_presses(sensor, where, BALL_MM, [k], (s,))[s][0]
+        img = sensor.render(res, rng=np.random.default_rng(0)).astype(np.float32)
+        mae = float(np.abs(img - real)[mask].mean())
+        panels.append((f"{label}\ncontact-disk MAE {mae:.1f} grey levels", img, sensor.background(), res))
 
     fig, axes = plt.subplots(2, 3, figsize=(3 * CROP / 80, 2 * CROP / 80 + 1.1), dpi=80)
     for j, (title, img, bg, res) in enumerate(panels):
@@ -102,7 +118,7 @@ def main(argv=None):
     for ax in axes.flat:
         ax.set_axis_off()
     fig.suptitle("A 2 mm-radius ball pressed into a GelSight R1.5: real frame and tacsim renders of the same "
-                 f"press\n({CROP} x {CROP} px crops of 480 x 640 frames; the calibrated spec never saw this press)",
+                 f"press\n({CROP} x {CROP} px crops of 480 x 640 frames; no fit saw this press)",
                  fontsize=8)
     fig.tight_layout()
     fig.savefig(args.out, dpi=80, pil_kwargs={"optimize": True})

@@ -33,6 +33,7 @@ RIDGE = 1e-4            # ridge weight relative to the mean diagonal of the norm
 MAX_DEPTH_FRACTION = 0.9  # candidate press depths stay below this fraction of the gel thickness
 REFINE_FACTORS = (0.9, 0.95, 1.05, 1.1)  # per-press depth multipliers tried around the current depth
 BACKGROUND_CLEAR = 3.0  # press frames count towards the background this many contact radii from the contact
+BRACKET_STEPS = 4       # extra depth scales tried past the end of the list while the best is at an end
 SATURATED = 253         # real values at or above this are clipped by the camera: left out of the fit
 
 
@@ -113,11 +114,22 @@ def load_presses(source):
                        source, detected)
 
 
+def with_detected(presses, idx=None):
+    """The presses with each centre and contact radius in `idx` (default all) found by `detect_ball` instead of
+    read: a fit that uses the frames but none of their labels."""
+    idx = range(len(presses.images)) if idx is None else idx
+    centres, radii = presses.centres.copy(), presses.radii.copy()
+    for k in idx:
+        u, v, r = detect_ball(presses.images[k], presses.frame)
+        centres[k], radii[k] = (u, v), r
+    return dataclasses.replace(presses, centres=centres, radii=radii, detected=True)
+
+
 def detect_ball(image, frame, fraction=0.4):
     """Pixel centre (u, v) and contact radius of a ball press: the largest blob (holes filled: a ball's apex
     looks like the background) where the blurred colour change exceeds `fraction` of its range, its centroid
-    and its equal-area radius. On taxim's real R1.5 / Mini presses: centres within 3.8 / 6 px on average of
-    the data's own labels, radii +14 / -9 px (about 0.4 / 0.3 mm) off."""
+    and its equal-area radius. On taxim's real R1.5 / Mini presses (the even halves): centres 5.8 / 9.6 px
+    on average from the data's own labels, radii +14 / -10 px (about 0.4 / 0.3 mm) off."""
     import cv2
     from scipy import ndimage
 
@@ -159,18 +171,16 @@ def press_matching_radius(sensor, probe_z, radius_mm, ball_radius_mm, iterations
     return best
 
 
-def ball_presses(sensor, presses, ball_radius_mm, idx, depth_scales=(1.0,), progress=False):
-    """{scale: [PressResult per press in idx]}: the press matching each measured contact radius, then the same
-    ball at `scale` times that depth."""
+def matched_presses(sensor, presses, ball_radius_mm, idx, progress=False):
+    """[PressResult per press in idx]: the ball press matching each measured contact radius."""
     from tacsim.mechanics import shapes
-    from tacsim.mechanics.engine import press
 
-    out = {s: [] for s in depth_scales}
     it = idx
     if progress:
         from tacsim.progress import tqdm
 
         it = tqdm(idx, desc="simulating presses", unit="press", leave=False)
+    out = []
     for k in it:
         u, v = presses.centres[k]
         (x, y, _), ok = sensor.pixel_to_sensor(u, v)
@@ -178,17 +188,35 @@ def ball_presses(sensor, presses, ball_radius_mm, idx, depth_scales=(1.0,), prog
             raise UserError(f"{presses.names[k]}: press centre ({u:.0f}, {v:.0f}) px does not see the gel")
         radius_mm = presses.radii[k] * float(sensor.view.footprint_mm[int(round(v)), int(round(u))])
         probe_z = shapes.heightfield(sensor.grid, f"sphere:r={ball_radius_mm}", x=float(x), y=float(y))
-        base = press_matching_radius(sensor, probe_z, radius_mm, ball_radius_mm)
-        for s in list(out):
-            if s == 1.0:
-                out[s].append(base)
-            elif base.depth_mm * s < MAX_DEPTH_FRACTION * sensor.gel.thickness_mm:
-                out[s].append(press(sensor, probe_z, depth=base.depth_mm * s))
-            else:  # deeper than the layer model holds for: this scale is out for every press
-                del out[s]
+        out.append(press_matching_radius(sensor, probe_z, radius_mm, ball_radius_mm))
+    return out
+
+
+def scaled_presses(sensor, bases, scale):
+    """The same balls at `scale` times the depths of `bases`, or None when one would be deeper than the layer
+    model holds for (that scale is out for every press)."""
+    from tacsim.mechanics.engine import press
+
+    if scale == 1.0:
+        return list(bases)
+    if any(b.depth_mm * scale >= MAX_DEPTH_FRACTION * sensor.gel.thickness_mm for b in bases):
+        return None
+    return [press(sensor, b.probe_z, depth=b.depth_mm * scale) for b in bases]
+
+
+def _no_scale(sensor):
+    return UserError(f"no depth scale keeps every press shallower than {MAX_DEPTH_FRACTION} x the gel thickness "
+                     f"({sensor.gel.thickness_mm:g} mm); try smaller --depth-scales")
+
+
+def ball_presses(sensor, presses, ball_radius_mm, idx, depth_scales=(1.0,), progress=False):
+    """{scale: [PressResult per press in idx]}: the press matching each measured contact radius, then the same
+    ball at `scale` times that depth (scales too deep for the layer model left out)."""
+    bases = matched_presses(sensor, presses, ball_radius_mm, idx, progress)
+    out = {s: scaled_presses(sensor, bases, s) for s in depth_scales}
+    out = {s: v for s, v in out.items() if v is not None}
     if not out:
-        raise UserError(f"no depth scale keeps every press shallower than {MAX_DEPTH_FRACTION} x the gel thickness "
-                        f"({sensor.gel.thickness_mm:g} mm); try smaller --depth-scales")
+        raise _no_scale(sensor)
     return out
 
 
@@ -276,12 +304,13 @@ def background_pool(presses, idx, background, clear=BACKGROUND_CLEAR):
 
 
 def sensor_for(base, presses):
-    """The base sensor at the frames' resolution, showing the real no-contact frame as its background."""
+    """The base sensor at the frames' resolution, showing the real no-contact frame as its background (and
+    without the base's own calibration, if it has one: the fit replaces it)."""
     from tacsim.sensors import load_sensor
 
     H, W = presses.frame.shape[:2]
     tmp = _frame_file(presses.frame)
-    return load_sensor(base, {"camera.resolution": [H, W], "optics.background": tmp})
+    return load_sensor(base, {"camera.resolution": [H, W], "optics.background": tmp, "optics.calibration": None})
 
 
 def _frame_file(frame):
@@ -300,19 +329,38 @@ def calibrate(presses, base, ball_radius_mm, idx=None, depth_scales=(0.8, 1.0, 1
     idx = list(range(len(presses.images))) if idx is None else list(idx)
     presses = dataclasses.replace(presses, frame=background_estimate(presses, idx))
     sensor = sensor_for(base, presses)
-    sims = ball_presses(sensor, presses, ball_radius_mm, idx, depth_scales, progress)
-    best = None
-    for s in sims:  # one global depth scale first (a bias of the radius -> depth relation) ...
-        rows = design(sensor, sims[s], presses, idx)
-        coef, rms = fit_shading(*_stack(rows))
-        if best is None or rms < best[2]:
-            best = (s, coef, rms, rows)
-    scale, coef, rms, rows = best
+    bases = matched_presses(sensor, presses, ball_radius_mm, idx, progress)
+    tried = {}   # scale -> (coef, rms, rows, sims)
+
+    def score(s):
+        sims = scaled_presses(sensor, bases, s)
+        if sims is None:
+            return False
+        rows = design(sensor, sims, presses, idx)
+        tried[s] = (*fit_shading(*_stack(rows)), rows, sims)
+        return True
+
+    for s in depth_scales:   # one global depth scale first (a bias of the radius -> depth relation) ...
+        score(float(s))
+    if not tried:
+        raise _no_scale(sensor)
+    # ... bracketed: while the best is the smallest or largest scale tried, one more step past it
+    for _ in range(BRACKET_STEPS):
+        order = sorted(tried)
+        best = min(tried, key=lambda s: tried[s][1])
+        if len(order) < 2 or best not in (order[0], order[-1]):
+            break
+        nxt = round(best * order[0] / order[1], 4) if best == order[0] else round(best * order[-1] / order[-2], 4)
+        if not score(nxt):
+            break
+    scale = min(tried, key=lambda s: tried[s][1])
+    coef, rms, rows, _ = tried[scale]
+    rows = list(rows)
     # ... then each press's own depth (radius labels are whole pixels, the mechanics grid is coarse): a few
     # nearby depths scored under the current model, the best kept, and the model refitted on them
     from tacsim.mechanics.engine import press
 
-    chosen = list(sims[scale])
+    chosen = list(tried[scale][3])
     for rnd in range(refine_rounds):
         for n, k in enumerate(idx):
             res0 = chosen[n]
@@ -325,11 +373,16 @@ def calibrate(presses, base, ball_radius_mm, idx=None, depth_scales=(0.8, 1.0, 1
                     chosen[n], rows[n] = cand, r
         coef, rms = fit_shading(*_stack(rows))
     n = shading.LearnedShading.N_FEATURES
-    sensor.set_optics(dataclasses.replace(sensor.optics, learned=shading.LearnedShading(coef[:n], coef[n:])))
+    # the range the fit saw: deeper presses saturate at its deepest look (LearnedShading.normal_limit)
+    limit = min(1.0, max(float(np.hypot(nm[..., 0], nm[..., 1]).max()) for nm in map(sensor.pixel_normals, chosen)))
+    uz_limit = max(float(r.uz.abs().max()) for r in chosen)
+    sensor.set_optics(dataclasses.replace(sensor.optics, learned=shading.LearnedShading(coef[:n], coef[n:], limit,
+                                                                                        uz_limit)))
     depths = [round(r.depth_mm, 4) for r in chosen]
     report = {"source": presses.source, "base": str(base), "presses": len(idx), "ball_radius_mm": ball_radius_mm,
               "centres_detected": presses.detected, "depth_scale": scale, "rms_residual": round(rms, 3),
-              "depth_scales_tried": list(sims), "press_depths_mm": depths,
+              "depth_scales_tried": sorted(tried), "press_depths_mm": depths, "normal_limit": round(limit, 4),
+              "uz_limit_mm": round(uz_limit, 4),
               "image_size": list(presses.frame.shape[:2])}
     return sensor, report
 

@@ -13,7 +13,11 @@ def add_arguments(p):
                                                 "go beside it)")
     p.add_argument("--name", help="sensor name in the spec (default: the file name)")
     p.add_argument("--depth-scales", type=float, nargs="+", default=[0.8, 1.0, 1.25, 1.5],
-                   help="press depth multipliers tried (of the depth that matches each contact radius)")
+                   help="press depth multipliers tried (of the depth that matches each contact radius); while the "
+                        "best is the smallest or largest, up to 4 more steps past it are tried")
+    p.add_argument("--detect", action="store_true",
+                   help="find every press's ball centre and contact radius in its frame instead of reading them "
+                        "(labels off by a few pixels cost more than detection's own error: taxim's Mini set)")
     p.add_argument("--holdout", type=float, default=0.0,
                    help="fraction of presses (every k-th) kept out of the fit and scored (contact-disk MAE)")
     p.add_argument("--json", action="store_true", help="print the report as one JSON object")
@@ -52,6 +56,8 @@ def _calibrate(args):
     cal.spec_outputs(args.out)   # a bad --out fails now, not after the fit
     base = cal.base_spec_path(args.base)
     presses = cal.load_presses(args.data)
+    if args.detect:
+        presses = cal.with_detected(presses)
     n = len(presses.images)
     test = list(range(1, n, max(2, int(round(1 / args.holdout))))) if args.holdout > 0 else []
     train = [k for k in range(n) if k not in test]

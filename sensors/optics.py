@@ -2,11 +2,16 @@
 paint the markers and add noise, and the JPEG round trip.
 
 Image model, per pixel p seeing membrane point P (normal n pointing into the gel, towards the camera):
-    I(p) = vignette(p) * 255 * (ambient * albedo + sum_k rgb_k * att_k * vis_k * (albedo * max(0, n.L_k)
-                                                                                  + specular * D(max(0, n.H_k))))
-with L_k the direction to LED k, att_k = 1 / (1 + falloff_k * distance^2) for point lights (1 for distant ones),
+    I(p) = vignette(p) * 255 * (ambient * albedo + sum_k rgb_k * att_k * vis_k * (albedo * E(n.L_k)
+                                                                                  + specular * w(n.L_k) D(max(0, n.H_k))))
+with L_k the direction to LED k, E the irradiance of a light of angular radius a (`light_spread_deg`: the LEDs
+light the membrane through the gel, whose scattering spreads each into an extended source): E(t) = t where the
+whole source is above the surface's horizon (t >= sin a), 0 where none is (t <= -sin a), and (t + sin a)^2 /
+(4 sin a) between (the standard sphere-light approximation, continuous in value and slope: no hard terminator
+line across a dent); w the smoothstep of the same band, so the highlight fades out with its light, att_k = 1 / (1 + falloff_k * distance^2) for point lights (1 for distant ones),
 H_k the Blinn half vector between L_k and the direction to the camera, D(x) = x / (s - s x + x) Schlick's
-rational approximation of x^s (s = shininess), vis_k the shadow term (1 without shadows).
+rational approximation of x^s (s = shininess), vis_k the shadow term (1 without shadows; its penumbra grows
+with the distance to the occluder as the source's angular size makes it).
 A real no-contact frame F replaces the rendered background: out = F + I(deformed) - I(undeformed).
 Markers are painted over that: each pixel's material point (the seen point with the surface displacement taken
 back out: the inverse of m -> m + u(m) for a smoothed, one-to-one u, see `markers.py`) is tested against the
@@ -34,9 +39,11 @@ P_PITCH, P_RADIUS, P_JITTER, P_SEED, P_HAS_MARKERS, P_SHADOWS, P_DX, P_NOISE, P_
 # P_BOX..P_BOX+3: grid rows/cols (i0, i1, j0, j1) within shadow reach of any deformation
 P_MK_SOFT, P_MK_SIZE, P_MK_GREY = 29, 30, 31  # marker edge softness, size and grey-level variation
 P_LEARNED = 32          # 1 = learned shading (see LearnedShading)
+P_SPREAD = 33           # sin of the lights' angular radius (light_spread_deg)
+P_NLIM = 34             # the learned model's normal_limit
 # (P_HAS_MARKERS, P_SHADOWS and P_LEARNED describe the optics to readers of the vector; the render kernels take
 # them as compile-time switches, Sensor._flags)
-N_PARAMS = 33
+N_PARAMS = 35
 MARKER_INVERSE_STEPS = 4  # fixed-point steps inverting m -> m + u(m) (|du/dm| < 0.5: error < 0.5^4 of u)
 SHADOW_STEPS = 24       # shadow rays march this many steps of SHADOW_STEP_CELLS grid cells towards each light
 SHADOW_STEP_CELLS = 2.0
@@ -69,6 +76,7 @@ class Optics:
     marker_size_jitter: float = 0.0  # each dot's radius varies by up to this fraction
     marker_grey_jitter: float = 0.0  # each dot's ink is up to this fraction lighter (less opaque)
     learned: "LearnedShading | None" = None  # a calibrated shading model replaces the LEDs (sensors/calibrate.py)
+    light_spread_deg: float = 0.0  # angular radius of each light as the membrane sees it (0 = point sources)
 
     VECTOR_FIELDS = ("led_xyz", "led_rgb", "led_falloff", "albedo", "ambient", "specular", "shininess",
                      "vignetting", "noise_std", "marker_rgb")
@@ -101,7 +109,7 @@ class Optics:
             specular=float(opt["specular"]), shininess=float(opt["shininess"]), vignetting=float(opt["vignetting"]),
             noise_std=float(opt["noise_std"]), housing_rgb=np.array(opt["housing_colour"], dtype=np.float64),
             marker_rgb=np.array(mk["colour"] if mk else [0.0, 0.0, 0.0], dtype=np.float64),
-            shadows=bool(opt["shadows"]),
+            shadows=bool(opt["shadows"]), light_spread_deg=float(opt["light_spread_deg"]),
             learned=None if opt.get("calibration") is None else load_learned(opt["calibration"]),
             **({} if mk is None else dict(marker_pitch_mm=float(mk["pitch_mm"]), marker_radius_mm=float(mk["radius_mm"]),
                                           marker_jitter=float(mk["jitter"]), marker_seed=int(mk["seed"]),
@@ -160,6 +168,8 @@ class Optics:
         p[P_NOISE] = self.noise_std
         p[P_MK_SOFT], p[P_MK_SIZE], p[P_MK_GREY] = self.marker_softness, self.marker_size_jitter, self.marker_grey_jitter
         p[P_LEARNED] = 0.0 if self.learned is None else 1.0
+        p[P_SPREAD] = np.sin(np.radians(self.light_spread_deg))
+        p[P_NLIM] = 1.0 if self.learned is None else self.learned.normal_limit
         return p
 
     def coef_table(self):
@@ -231,9 +241,13 @@ def _height(surf: ti.template(), gi: ti.f32, gj: ti.f32):
 @ti.func
 def _visibility(surf: ti.template(), prm: ti.template(), gi: ti.f32, gj: ti.f32, P, L, dx: ti.f32, hmin: ti.f32):
     """1 if the ray from membrane point P towards the light (direction L, going down into the gel) stays inside
-    the gel, falling to 0 where the deformed membrane dips below the ray (soft over SHADOW_PENUMBRA_MM). Only the
-    deformation can shade, so pixels farther than a full march from any of it skip the march."""
+    the gel, falling to 0 where the deformed membrane dips below the ray (soft over SHADOW_PENUMBRA_MM plus the
+    distance travelled times the tangent of the light's angular radius: an extended source's penumbra widens
+    away from the occluder). Only the deformation can shade, so pixels farther than a full march from any of it
+    skip the march."""
     vis = 1.0
+    sa = prm[P_SPREAD]
+    ta = sa / ti.sqrt(ti.max(1.0 - sa * sa, 1e-6))
     lxy = ti.sqrt(L[0] * L[0] + L[1] * L[1])
     near = prm[P_BOX] <= gi and gi <= prm[P_BOX + 1] and prm[P_BOX + 2] <= gj and gj <= prm[P_BOX + 3]
     if lxy > 1e-3 and near:
@@ -244,7 +258,7 @@ def _visibility(surf: ti.template(), prm: ti.template(), gi: ti.f32, gj: ti.f32,
             if qz < hmin or vis < 0.01:  # below the deepest dent: nothing left to hit
                 break
             h = _height(surf, gi + t * L[1] / dx, gj + t * L[0] / dx)
-            vis = ti.min(vis, ti.max(0.0, 1.0 - (qz - h) / SHADOW_PENUMBRA_MM))
+            vis = ti.min(vis, ti.max(0.0, 1.0 - (qz - h) / (SHADOW_PENUMBRA_MM + t * ta)))
     return vis
 
 
@@ -344,8 +358,12 @@ def _shade(surf: ti.template(), view: ti.template(), leds: ti.template(), coef: 
         if view[r, c, 7] > 0.5:
             s = _sample(surf, view[r, c, 0], view[r, c, 1])
             H, W = view.shape[0], view.shape[1]
+            a, b = s[0], s[1]
+            ab = ti.sqrt(a * a + b * b)
+            if ab > prm[P_NLIM]:   # steeper than the fit saw: its steepest look (LearnedShading.normal_limit)
+                a, b = a * prm[P_NLIM] / ab, b * prm[P_NLIM] / ab
             # grey levels already (vignetting included: the model is per pixel); undo the scaling applied below
-            col = _learned(coef, s[0], s[1], (2.0 * c - (W - 1)) / (W - 1), (2.0 * r - (H - 1)) / (H - 1)) \
+            col = _learned(coef, a, b, (2.0 * c - (W - 1)) / (W - 1), (2.0 * r - (H - 1)) / (H - 1)) \
                 / (255.0 * view[r, c, 6])
     elif view[r, c, 7] > 0.5:
         s = _sample(surf, view[r, c, 0], view[r, c, 1])
@@ -363,7 +381,13 @@ def _shade(surf: ti.template(), view: ti.template(), leds: ti.template(), coef: 
                 d2 = d.dot(d)
                 L = d * ti.rsqrt(d2)
                 att = 1.0 / (1.0 + leds[k, 7] * d2)
-            lam = n.dot(L)
+            t = n.dot(L)
+            sa = prm[P_SPREAD]
+            lam = t
+            if t < sa:   # part of the extended source below the horizon (sa = 0: a point light's max(0, t))
+                lam = 0.0
+                if t > -sa:
+                    lam = (t + sa) * (t + sa) / (4.0 * sa)
             if lam > 0:
                 Hv = L + V
                 Hv = Hv * ti.rsqrt(Hv.dot(Hv))
@@ -372,6 +396,9 @@ def _shade(surf: ti.template(), view: ti.template(), leds: ti.template(), coef: 
                     # Schlick's rational stand-in for x^shininess (pow costs several times the whole shading).
                     x = ti.max(n.dot(Hv), 0.0)
                     spec = prm[P_SPEC] * x / (prm[P_SHIN] - prm[P_SHIN] * x + x)
+                    if t < sa:   # the highlight fades with its light over the same band
+                        h = (t + sa) / (2.0 * sa)
+                        spec *= h * h * (3.0 - 2.0 * h)
                 vis = 1.0
                 if ti.static(shadows):
                     vis = _visibility(surf, prm, view[r, c, 0], view[r, c, 1], P, L, prm[P_DX], prm[P_HMIN])

@@ -171,7 +171,8 @@ class Sensor:
         """The per-pixel additive term of a press: the background offset, plus the learned shadow term."""
         if self._shadow_kernels is None or res is None:
             return self._offset
-        uz = self._fields(res)[0]
+        lim = self.optics.learned.uz_limit_mm
+        uz = self._fields(res)[0].clamp(-lim, lim)   # the deepest the fit saw (LearnedShading.uz_limit_mm)
         return self._offset + shadows.to_pixels(self._shadow_features().colour(uz, self._shadow_kernels), self._view)
 
     def shadow_features(self, res):

@@ -31,6 +31,12 @@ class LearnedShading:
 
     coef: np.ndarray            # [len(NORMAL_TERMS) * len(POSITION_TERMS), 3] grey levels
     shadow: np.ndarray = None   # [shadows.N_FEATURES, 3] grey levels per mm of displacement (None: zeros)
+    # The range the fit saw, so that a press deeper than any calibration press saturates at the fit's deepest
+    # look instead of following a degree-6 polynomial (and a linear shadow term) out of its data: the steepest
+    # membrane as |(a, b)| (steeper normals are shortened to it; 1 = no limit for a unit normal) and the largest
+    # displacement (the shadow term reads uz clipped to it; inf = no limit). Files before 0.3.0 have neither.
+    normal_limit: float = 1.0
+    uz_limit_mm: float = float("inf")
 
     def __post_init__(self):
         if self.shadow is None:
@@ -57,6 +63,8 @@ def load_learned(path):
             # files written before the shadow term have none: they render as they did
             shadow = np.asarray(data["shadow_coef"], dtype=np.float64) if "shadow_coef" in data else None
             shadow_terms = data["shadow_terms"].tolist() if "shadow_terms" in data else None
+            limit = float(data["normal_limit"]) if "normal_limit" in data else 1.0   # older files: none
+            uz_limit = float(data["uz_limit_mm"]) if "uz_limit_mm" in data else float("inf")
     except (OSError, ValueError, KeyError) as e:
         raise UserError(f"{path}: not a tacsim calibration file ({e})") from None
     if shadow is not None and (shadow_terms != shadows.TERMS
@@ -68,7 +76,9 @@ def load_learned(path):
                         f"position degree {DEGREE_POSITION}); rerun tacsim calibrate")
     if coef.shape != (LearnedShading.N_FEATURES, 3) or not np.isfinite(coef).all():
         raise UserError(f"{path}: 'coef' must be finite [{LearnedShading.N_FEATURES}, 3], got {coef.shape}")
-    return LearnedShading(coef, shadow)
+    if not 0 < limit <= 1 or not uz_limit > 0:
+        raise UserError(f"{path}: 'normal_limit' {limit} / 'uz_limit_mm' {uz_limit}: allowed (0, 1] / > 0")
+    return LearnedShading(coef, shadow, limit, uz_limit)
 
 
 def save_learned(path, learned, meta):
@@ -81,5 +91,6 @@ def save_learned(path, learned, meta):
     buf = io.BytesIO()
     np.savez(buf, coef=learned.coef, normal_terms=np.array(NORMAL_TERMS), position_terms=np.array(POSITION_TERMS),
              shadow_coef=learned.shadow, shadow_terms=np.array(shadows.TERMS),
+             normal_limit=np.array(learned.normal_limit), uz_limit_mm=np.array(learned.uz_limit_mm),
              meta=np.array(json.dumps(meta)))
     atomic_write(path, buf.getvalue())   # never through a link at `path`

@@ -47,6 +47,8 @@ gel surface, x right in the image, y down in the image, z out of the gel towards
       ambient: [r, g, b]           # ambient light (default [0, 0, 0])
       vignetting: float            # brightness loss at the image corner, in [0, 1) (default 0)
       shadows: bool                # cast shadows of the deformed membrane (default false)
+      light_spread_deg: float      # 0..60: angular radius of each light as the membrane sees it through the
+                                   # scattering gel (default 25; 0 = point lights with hard terminators)
       noise_std: float             # camera noise, std in grey levels 0..255, >= 0 (default 0)
       jpeg_quality: int            # 1..100: the quality the data writer uses (default 90)
       housing_colour: [r, g, b]    # what the camera sees outside the gel (default [0.03, 0.03, 0.03])
@@ -54,8 +56,10 @@ gel surface, x right in the image, y down in the image, z out of the gel towards
                                    # render = the render of the undeformed gel; otherwise a real no-contact frame
                                    # (an image file, RGB .npy, or taxim's bundled frame); the image is then
                                    # frame + (render(deformed) - render(undeformed))
-      calibration: PATH            # optional: a learned shading model (.npz written by `tacsim calibrate`, path
-                                   # relative to the spec file) used instead of the LEDs; needs a real background
+      calibration: PATH | tacsim:gelsight_r15 | tacsim:mini
+                                   # optional: a learned shading model (.npz written by `tacsim calibrate`, path
+                                   # relative to the spec file; tacsim:NAME = the fit a built-in ships,
+                                   # sensors/calibrate_builtins.py) used instead of the LEDs; needs a real background
     randomize:                     # ranges `tacsim generate --randomize` draws from per press sequence; every key
                                    # optional, the defaults suit every built-in sensor (see class Randomize)
       led_intensity, led_colour, led_position_mm, albedo, specular, ambient, vignetting   # optics
@@ -86,6 +90,8 @@ from typing import Annotated, Literal, Optional
 from tacsim.errors import UserError
 from tacsim.io import load_yaml, set_dotted
 from tacsim.schema import RGB, Field, Schema, Vec3, check
+
+LIGHT_SPREAD_DEG = 25.0  # choice: smooth shading across a 2 mm-ball dent on every built-in (tests/test_optics_render)
 
 Pos = Annotated[float, Field(gt=0.0)]
 Pos2 = Annotated[list[Pos], Field(min_length=2, max_length=2)]
@@ -142,6 +148,8 @@ class Optics(Schema):
     ambient: RGB = Field([0.0, 0.0, 0.0], description="ambient light")
     vignetting: float = Field(0.0, ge=0.0, lt=1.0, description="corner brightness loss")
     shadows: bool = Field(False, description="cast shadows")
+    light_spread_deg: float = Field(LIGHT_SPREAD_DEG, ge=0.0, le=60.0,
+                                    description="angular radius of each light as the membrane sees it, degrees")
     noise_std: float = Field(0.0, ge=0.0, le=50.0, description="camera noise std (grey levels)")
     jpeg_quality: int = Field(90, ge=1, le=100, description="JPEG quality")
     housing_colour: RGB = Field([0.03, 0.03, 0.03], description="colour outside the gel")
@@ -324,10 +332,16 @@ def _cross_checks(src, s):
     cal = opt.get("calibration")
     if cal is not None:
         base = Path(src).parent if Path(src).is_file() else Path.cwd()
-        path = Path(cal) if os.path.isabs(cal) else base / cal
+        specs = Path(__file__).parent / "specs"   # the built-ins' folder (tacsim.sensors.SPEC_DIR)
+        shipped = sorted(p.name.removesuffix(".calib.npz") for p in specs.glob("*.calib.npz"))
+        if cal.startswith("tacsim:"):
+            path = specs / f"{cal.removeprefix('tacsim:')}.calib.npz"
+        else:
+            path = Path(cal) if os.path.isabs(cal) else base / cal
         if not path.is_file() or path.suffix.lower() != ".npz":
             _fail(src, "optics.calibration", f"{cal!r}: no such .npz file; allowed: the path (relative to the spec "
-                                             "file) of a calibration written by `tacsim calibrate`")
+                                             f"file) of a calibration written by `tacsim calibrate`, or "
+                                             f"{', '.join('tacsim:' + n for n in shipped)}")
         if opt["background"] == "render":
             _fail(src, "optics.calibration", "a learned shading model needs a real no-contact frame; allowed: "
                                              "optics.background set to an image file or taxim frame")

@@ -27,6 +27,7 @@ def known(tmp_path_factory):
     spec["mechanics"]["dx_mm"] = 0.118
     spec["optics"]["background"] = "render"
     spec["optics"]["noise_std"] = 0.0
+    spec["optics"]["calibration"] = None    # the LED model is the "real" sensor here
     base = root / "base.yaml"
     base.write_text(yaml.safe_dump(spec))
     sensor = load_sensor(str(base))
@@ -141,3 +142,58 @@ def test_calibrate_recovers_a_shadow_tail(known, tmp_path):
     again.set_optics(no_shadow)
     err0 = np.abs(again.render(press(again, res.probe_z, depth=depth), noise=False)[..., 0] - target[..., 0])[ring]
     assert tail > 8 and err.max() < 0.25 * tail and err0.max() > 0.5 * tail, (tail, err.max(), err0.max())
+
+
+@pytest.mark.parametrize("name,source", [("gelsight_r15", "taxim:gelsight"), ("mini_nomarkers", "taxim:gelsight_mini")])
+def test_builtin_calibration_beats_the_led_model_on_held_out_real_presses(name, source):
+    """The built-ins render with the fit shipped in sensors/specs (even presses, detected centres): on odd
+    presses it never saw, rendered at a quarter of the pixels, its contact-disk error is well below the LED
+    model's (`--set optics.calibration=none`)."""
+    import dataclasses
+
+    presses = cal.load_presses(source)
+    small = dataclasses.replace(presses, frame=cv2.resize(presses.frame, (160, 120), interpolation=cv2.INTER_AREA),
+                                images=np.stack([cv2.resize(im, (160, 120), interpolation=cv2.INTER_AREA)
+                                                 for im in presses.images]), centres=presses.centres / 4,
+                                radii=presses.radii / 4)
+    odd = [1, 5, 9]
+    small = cal.with_detected(small, odd)
+    over = {"camera.resolution": [120, 160], "mechanics.dx_mm": 0.118}
+    shipped, leds = load_sensor(name, over), load_sensor(name, {**over, "optics.calibration": None})
+    assert shipped.optics.learned is not None and leds.optics.learned is None
+    with np.load(shipped.spec["optics"]["calibration"]) as fit:
+        scale = json.loads(str(fit["meta"]))["depth_scale"]
+    sims = cal.ball_presses(shipped, small, BALL, odd, (scale,))[scale]
+    mae = {}
+    for label, sensor in (("shipped", shipped), ("leds", leds)):
+        mae[label] = np.mean([np.abs(sensor.render(r, noise=False).astype(float) - small.images[k])[
+            cal.disk((120, 160), small.centres[k], 1.5 * small.radii[k])].mean() for r, k in zip(sims, odd)])
+    assert mae["shipped"] < 0.75 * mae["leds"], mae
+
+
+def test_learned_shading_saturates_beyond_the_presses_it_was_fitted_on(tmp_path):
+    """The shipped Mini fit saw presses 0.12-0.20 mm deep: a 1.2 mm press (the gantry's range) saturates at
+    the fit's steepest look instead of following the polynomial and the linear shadow term out of the data."""
+    import dataclasses
+
+    from tacsim.mechanics import shapes
+    from tacsim.sensors import shading
+
+    s = load_sensor("mini_nomarkers", {"camera.resolution": [120, 160], "mechanics.dx_mm": 0.12})
+    fit = s.optics.learned
+    assert 0.1 < fit.normal_limit < 0.5 and 0.1 < fit.uz_limit_mm < 0.3
+    z = shapes.heightfield(s.grid, "sphere:r=2", x=0.0, y=0.0)
+    bg = s.render_float(None)
+
+    def change(depth):
+        return float(np.abs(s.render_float(press(s, z, depth=depth)) - bg).max())
+
+    fitted, deep = change(0.2), change(1.2)
+    s.set_optics(dataclasses.replace(s.optics, learned=dataclasses.replace(fit, normal_limit=1.0,
+                                                                         uz_limit_mm=float("inf"))))
+    unlimited = change(1.2)
+    assert deep < 2.0 * fitted and unlimited > 5.0 * fitted, (fitted, deep, unlimited)
+    # the limits travel with the calibration file
+    shading.save_learned(tmp_path / "x.calib.npz", fit, {})
+    again = shading.load_learned(tmp_path / "x.calib.npz")
+    assert (again.normal_limit, again.uz_limit_mm) == (fit.normal_limit, fit.uz_limit_mm)

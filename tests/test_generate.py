@@ -129,9 +129,9 @@ def test_bad_input_gets_one_clear_message(small_spec, dataset, capsys):
         (["generate", "--sensor", "no_such_sensor", "-n", "5", "--out", "/tmp/x"], "unknown sensor 'no_such_sensor'"),
         (["generate", "--sensor", str(small_spec), "-n", "0", "--out", "/tmp/x"], "-n 0"),
         (["generate", "--sensor", str(small_spec), "--probes", "7", "-n", "5", "--out", "/tmp/x"], "--probes 7"),
-        # a finished dataset is never silently overwritten
+        # a finished dataset is never silently overwritten (the same arguments keep it: test_plan_...)
         (["generate", "--sensor", str(small_spec), "--probes", "3", "-n", "30", "--out", str(dataset),
-          "--seed", "3"], "complete"),
+          "--seed", "5"], "complete"),
         (["press", "--sensor", str(small_spec), "--probe", "/nonexistent/part.stl", "--force", "1"], "part.stl"),
     ]
     for argv, expected in cases:
@@ -299,6 +299,21 @@ def test_plan_makes_a_collection_and_its_index(small_spec, dataset, tmp_path, ca
     meta = json.loads((out / "spheres/cnc_mini_small/metadata.json").read_text())
     assert [p["name"] for p in meta["generation"]["probes"]] == ["sphere_r2"]
     assert tacsim(["check", str(out)]) == 0
+    # a plan stopped after its first dataset resumes: the finished one is kept as it is, the rest is made
+    import shutil
+
+    first = (out / "cnc_mini_small" / "metadata.json").stat().st_mtime_ns
+    shutil.rmtree(out / "spheres")
+    (out / "index.json").unlink()
+    capsys.readouterr()
+    assert tacsim(["generate", "--plan", str(plan), "--out", str(out)]) == 0
+    assert "cnc_mini_small: already complete with these arguments" in capsys.readouterr().err
+    assert (out / "cnc_mini_small" / "metadata.json").stat().st_mtime_ns == first
+    assert json.loads((out / "index.json").read_text()) == index
+    # ... but a finished dataset made with other arguments is never silently kept
+    assert tacsim(["generate", "--sensor", str(small_spec), "--probes", "3", "-n", "30", "--out", str(out),
+                   "--seed", "4"]) == 2
+    assert "dataset is complete; use --overwrite" in capsys.readouterr().err
     # two entries writing one folder, an unknown key: one line each, nothing written
     clash = tmp_path / "clash.yaml"
     clash.write_text(yaml.safe_dump({"entries": [{"sensors": [str(small_spec)], "probe_sets": [1, 2]}]}))

@@ -135,14 +135,20 @@ def test_ready_configs_validate(tmp_path, monkeypatch):
     cfg_dir = Path(__file__).resolve().parents[1] / "configs"
     files = sorted(cfg_dir.glob("*.yaml"))
     assert len(files) >= 7
-    monkeypatch.setenv("FOTA_ROOT", str(tmp_path / "fota"))
-    monkeypatch.setenv("TACSIM_DATA", str(tmp_path / "tacsim"))
+    import re
+
     for f in files:
         raw = yaml.safe_load(f.read_text())
-        base = Path(str(raw["data"]["root"]).replace("${FOTA_ROOT:-data/FoundationTactile}", str(tmp_path / "fota"))
-                    .replace("${TACSIM_DATA:-out/data}", str(tmp_path / "tacsim")))
+        root = str(raw["data"]["root"])
+        for var in re.findall(r"\$\{(\w+)(?::-[^}]*)?\}", root):   # ${FOTA_ROOT:-...}, ${TACSIM_DATA:-...}, ...
+            monkeypatch.setenv(var, str(tmp_path / var))
+            root = re.sub(r"\$\{" + var + r"(?::-[^}]*)?\}", str(tmp_path / var), root)
+        base = Path(root)
         for d in raw["data"]["datasets"]:
             (base / d["folder"].replace("*", "x") / "train").mkdir(parents=True, exist_ok=True)
-        cfg = load_config(f, overrides=["model.init=null"])
+        # without an init checkpoint, norm_from: init has nothing to take the normalisation from
+        overrides = ["model.init=null"] + [f"data.datasets.{i}.norm_from=null"
+                                           for i, d in enumerate(raw["data"]["datasets"]) if d.get("norm_from") == "init"]
+        cfg = load_config(f, overrides=overrides)
         assert cfg.datasets, f
         assert cfg.train["phase"] in ("mae", "multitask", "finetune")

@@ -14,7 +14,7 @@ entries:
     fields_format: png16
     set: {camera.resolution: [120, 160], mechanics.dx_mm: 0.118}
     folder: gantry
-  - sensors: [gelsight_r15, mini_nomarkers, wedge]
+  - sensors: [gelsight_r15, wedge]
     probe_sets: [[sphere:r=1.5, sphere:r=2, sphere:r=3]]
     frames: [400]
     randomize: true
@@ -22,6 +22,18 @@ entries:
     fields_view: image
     fields_format: png16
     set: {camera.resolution: [120, 160], mechanics.dx_mm: 0.118}
+    folder: spheres
+  # The Mini's spheres at the depths of its real presses: the shipped calibration (sensors/calibrate_builtins.py)
+  # fits taxim's real Mini presses as 0.12-0.20 mm deep in tacsim's mechanics (0.07-0.17 N); its gantry range
+  # (1.5-5 N, the paper's) is 5-8x deeper than anything the real data shows, where the learned shading saturates.
+  - sensors: [mini_nomarkers]
+    probe_sets: [[sphere:r=1.5, sphere:r=2, sphere:r=3]]
+    frames: [400]
+    randomize: true
+    fields: [uz]
+    fields_view: image
+    fields_format: png16
+    set: {camera.resolution: [120, 160], mechanics.dx_mm: 0.118, mechanics.force_range_N: [0.05, 0.4]}
     folder: spheres
   - sensors: [svelte, digit]                              # portrait cameras
     probe_sets: [6]

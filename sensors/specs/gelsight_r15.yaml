@@ -43,3 +43,5 @@ optics:
   noise_std: 1.0                 # estimate
   jpeg_quality: 90               # choice
   background: taxim:gelsight     # real no-contact frame (taxim calibration data, MIT licence)
+  calibration: tacsim:gelsight_r15  # learned shading, fitted on taxim's even presses
+                                 # (sensors/calibrate_builtins.py); --set optics.calibration=none: the LED model above

@@ -42,6 +42,8 @@ optics:
   noise_std: 1.5                 # estimate: grey-level noise of the real frames' flat regions
   jpeg_quality: 90               # choice
   background: taxim:gelsight_mini  # real no-contact frame (taxim calibration data, MIT licence)
+  calibration: tacsim:mini       # learned shading, fitted on taxim's even presses
+                                 # (sensors/calibrate_builtins.py); --set optics.calibration=none: the LED model above
 markers:
   pitch_mm: 2.0                  # estimate: the Mini marker gel's dot grid (about 9 x 7 dots over the window)
   radius_mm: 0.25                # estimate

@@ -42,3 +42,5 @@ optics:
   noise_std: 1.5                 # estimate: grey-level noise of the real frames' flat regions
   jpeg_quality: 90               # choice
   background: taxim:gelsight_mini  # real no-contact frame (taxim calibration data, MIT licence)
+  calibration: tacsim:mini       # learned shading, fitted on taxim's even presses
+                                 # (sensors/calibrate_builtins.py); --set optics.calibration=none: the LED model above

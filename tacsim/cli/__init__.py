@@ -20,6 +20,7 @@ COMMANDS = {
     "check": ("tacsim.dataset.check", "validate a FoTa-format dataset"),
     "flat-filter": ("tacsim.dataset.flatfilter", "score frames for contact / no contact"),
     "calibrate": ("tacsim.sensors.calibrate_cli", "fit a sensor's appearance to real ball presses (writes a spec)"),
+    "import": ("tacsim.dataset.real_frames", "a folder of real frames + a CSV of labels -> a FoTa-format dataset"),
 }
 
 

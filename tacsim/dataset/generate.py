@@ -167,10 +167,16 @@ def generate(params: GenerateParams, out, workers=1, overwrite=False, part=None,
     Locks (OUT/.<name>.lock): a whole run holds its datasets' locks throughout; a part holds its own
     (OUT/.<name>.part-I-of-N.lock) throughout and the dataset's only while opening the folder, so the N parts
     of an array job run side by side but never beside a whole run or a second copy of themselves."""
-    prestart_workers(workers, ray, [params])
+    from tacsim.dataset.shards import DatasetWriter
+
     locks = []
     try:
         job = make_job(params)
+        if not overwrite and not part and all(DatasetWriter.complete_with(out, name, meta)
+                                              for name, meta in job.datasets.items()):
+            log(f"{', '.join(job.datasets)}: already complete with these arguments; nothing to do")
+            return {name: Path(out) / name for name in job.datasets}
+        prestart_workers(workers, ray, [params])
         for name in job.datasets:
             if part:
                 locks.append(take_lock(out, f"{name}.part-{part[0]}-of-{part[1]}"))

@@ -219,6 +219,19 @@ class DatasetWriter:
             self._remove_previous()
         self._open()
 
+    @staticmethod
+    def complete_with(root, dataset_name, meta):
+        """True when OUT/<dataset_name> is a finished dataset made with exactly these generation arguments (a
+        rerun of the same command, e.g. a plan resumed after its third dataset, has nothing left to do)."""
+        path = Path(root) / dataset_name / META_FILE
+        if not path.is_file() or (Path(root) / dataset_name / PARTS_DIR).exists():
+            return False
+        try:
+            done = json.loads(path.read_text()).get("generation")
+        except (OSError, ValueError, AttributeError):
+            return False
+        return done == canonical_json(meta, f"{path.parent}: meta")
+
     # ---- opening / resuming
     def _remove_previous(self):
         ours = (self.dir / META_FILE).exists() or (self.parts / RUN_FILE).exists()
