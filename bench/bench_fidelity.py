@@ -91,6 +91,65 @@ class TaximRender:
         return {"raw": np.clip(img, 0, 255), "on f0": np.clip(self.frame + img - self.own_bg, 0, 255)}
 
 
+FIT_FIELDS = ("led_xyz", "led_rgb", "specular", "shininess")   # what --fit refits (the rest stays the spec's)
+
+
+def fit_leds(spec_name, presses, train, scale=4, max_nfev=60):
+    """Least squares of the LED model's light positions, colours x intensities, specular weight and shininess
+    on the training presses (contact-disk residuals at 1/scale of the pixels, press depth matching each labelled
+    radius), from the spec's values. -> the fitted Optics (resolution-free: positions in mm)."""
+    import dataclasses
+
+    import cv2
+    from scipy.optimize import least_squares
+
+    H, W = presses.frame.shape[:2]
+    h, w = H // scale, W // scale
+    small = dataclasses.replace(
+        presses, frame=cv2.resize(presses.frame, (w, h), interpolation=cv2.INTER_AREA),
+        images=np.stack([cv2.resize(im, (w, h), interpolation=cv2.INTER_AREA) for im in presses.images]),
+        centres=presses.centres / scale, radii=presses.radii / scale)
+    sensor = load_sensor(spec_name, {"camera.resolution": [h, w], "optics.calibration": None,
+                                     "mechanics.dx_mm": 0.118})
+    sims = cal.ball_presses(sensor, small, BALL_RADIUS_MM, train, (1.0,))[1.0]
+    masks = [cal.disk((h, w), small.centres[k], 1.5 * small.radii[k]) for k in train]
+    start = sensor.optics
+    names = [n for n in start.vector_names() if n.split("[")[0] in FIT_FIELDS]
+    pick = np.array([n.split("[")[0] in FIT_FIELDS for n in start.vector_names()])
+    full = start.to_vector()
+    lo = np.where([n.startswith(("led_rgb", "specular")) for n in names], 0.0,
+                  np.where([n == "shininess" for n in names], 1.0, -np.inf))
+
+    def optics(x):
+        v = full.copy()
+        v[pick] = x
+        return start.from_vector(v)
+
+    def residual(x):
+        sensor.set_optics(optics(x))
+        return np.concatenate([(sensor.render_float(r)[m] - small.images[k][m]).ravel()
+                               for r, m, k in zip(sims, masks, train)])
+
+    x0 = np.maximum(full[pick], lo)
+    fit = least_squares(residual, x0, bounds=(lo, np.full(len(x0), np.inf)), max_nfev=max_nfev, diff_step=1e-3,
+                        x_scale="jac")
+    print(f"  {spec_name}: LED refit rms {np.sqrt(np.mean(residual(x0) ** 2)):.2f} -> "
+          f"{np.sqrt(np.mean(fit.fun ** 2)):.2f} grey levels on {len(train)} presses ({fit.nfev} evaluations)",
+          file=sys.stderr)
+    return optics(fit.x)
+
+
+def led_yaml(optics):
+    """The refitted values as the spec's `optics.leds` entries (colour normalised to a max of 1 x intensity)."""
+    lines = []
+    for xyz, rgb in zip(optics.led_xyz, optics.led_rgb):
+        peak = float(max(rgb.max(), 1e-9))
+        lines.append(f"    - colour: {[round(float(c) / peak, 3) for c in rgb]}  intensity: {peak:.3f}  "
+                     f"position_mm: {[round(float(c), 2) for c in xyz]}")
+    lines.append(f"  specular: {optics.specular:.3f}  shininess: {optics.shininess:.3f}")
+    return "\n".join(lines)
+
+
 def summarise(rows):
     return {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
 
@@ -100,6 +159,8 @@ def main(argv=None):
     ap.add_argument("--sensor", action="append", choices=[d[0] for d in DATASETS], help="only this one (repeatable)")
     ap.add_argument("--no-taxim", action="store_true", help="leave taxim's renderer out (it needs jax)")
     ap.add_argument("--taxim-fit-presses", type=int, default=6, help="training presses that choose taxim's depth")
+    ap.add_argument("--fit", action="store_true", help="also refit the LED model on the training half (a row "
+                                                        "'parametric (refitted)' and its values on stderr)")
     args = ap.parse_args(argv)
     print("| sensor (taxim set) | renderer | held-out presses | SSIM | PSNR (dB) | L1 | MSE | contact-disk MAE | "
           "corr |")
@@ -124,6 +185,10 @@ def main(argv=None):
         renders = {"calibrated": [learned.render(r, noise=False) for r in sims],
                    "parametric": [param.render(r, noise=False) for r in sims],
                    "built-in (shipped fit)": [shipped.render(r, noise=False) for r in shipped_sims]}
+        if args.fit:
+            param.set_optics(fit_leds(spec_name, presses, train))
+            print(led_yaml(param.optics), file=sys.stderr)
+            renders["parametric (refitted)"] = [param.render(r, noise=False) for r in sims]
         print(f"  {spec_name}: calibrated on {len(train)} presses (depth scale {scale}, rms {report['rms_residual']}) "
               f"in {time.time() - t0:.0f} s", file=sys.stderr)
         if not args.no_taxim:

@@ -172,29 +172,22 @@ def test_render_float_matches_render(wedge):
 
 
 def seam_ratio(sensor, force):
-    """Largest second difference (along rows or columns, any channel) of the rendered change inside 1.2 contact
-    radii of a 2 mm sphere pressed at the centre, over the change's largest magnitude there. A hard terminator
-    line or sector edge is a kink or a step across the dent: a large second difference at any resolution."""
-    from tacsim.mechanics import shapes
-    from tacsim.mechanics.engine import press
+    import importlib.util
+    from pathlib import Path
 
-    res = press(sensor, shapes.heightfield(sensor.grid, "sphere:r=2", x=0.0, y=0.0), force=force)
-    d = sensor.render_float(res).astype(np.float64) - np.asarray(sensor.background(), np.float64)
-    u, v = sensor.sensor_to_pixel(np.array([0.0, 0.0, 0.0]))
-    a = np.sqrt(res.contact_area_mm2 / np.pi) / float(sensor.view.footprint_mm[int(v), int(u)])
-    H, W = d.shape[:2]
-    yy, xx = np.mgrid[1:H - 1, 1:W - 1]
-    inside = (xx - u) ** 2 + (yy - v) ** 2 <= (1.2 * a) ** 2
-    c = d[1:-1, 1:-1]
-    d2 = np.maximum(np.abs(d[1:-1, 2:] - 2 * c + d[1:-1, :-2]), np.abs(d[2:, 1:-1] - 2 * c + d[:-2, 1:-1])).max(-1)
-    return float(d2[inside].max() / np.abs(c[inside]).max())
+    path = Path(__file__).resolve().parents[1] / "bench" / "bench_seams.py"
+    spec = importlib.util.spec_from_file_location("bench_seams", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod.seam_ratio(sensor, force)[0]
 
 
 @pytest.mark.parametrize("name,force", [("mini_nomarkers", 2.0), ("gelsight_r15", 1.2)])
 def test_parametric_sphere_press_is_seamless(name, force):
-    """The LED model (`optics.calibration: none`) at the sensors' own resolution: extended lights
-    (light_spread_deg, default 25) shade a sphere press smoothly (0.05 / 0.02 measured); point lights left
-    the hard seams and overlapping discs of issue 23 (0.31 / 0.36)."""
+    """The LED model (`optics.calibration: none`) at the sensors' own resolution, bench/bench_seams.py's measure
+    (the largest second difference of a sphere press's change over its amplitude): extended lights
+    (light_spread_deg, default 25) shade it smoothly (0.05 / 0.02 measured); point lights left the hard seams
+    and overlapping discs of issue 23 (0.31 / 0.36)."""
     over = {"optics.calibration": None}
     smooth = seam_ratio(load_sensor(name, over), force)
     hard = seam_ratio(load_sensor(name, {**over, "optics.light_spread_deg": 0.0}), force)

@@ -198,12 +198,12 @@ def plan(args):
 
 def run(args):
     import json
-    import sys
 
     import cv2
 
     from tacsim.dataset.shards import DatasetWriter
     from tacsim.io import encode_jpeg, output_path, safe_name
+    from tacsim.progress import note
 
     name = args.name or safe_name(f"real_{Path(args.folder).resolve().name}", "--name")
     output_path(args.out, kind="dir")
@@ -229,9 +229,8 @@ def run(args):
     counts = {s: sum(1 for _, split, _ in items if split == s) for s in SPLITS}
     result = {"dataset": str(writer.dir), "sensor": sensor.name, "encoder": sensor.encoder, **counts,
               "labels": schema["keys"]}
-    print(f"imported {len(items)} real frames ({counts['train']} train, {counts['val']} val) -> {writer.dir}; "
-          f"labels: {', '.join(schema['required'])}; in a T3 config: folder {name}, sensor {sensor.name}",
-          file=sys.stderr)
+    note(f"imported {len(items)} real frames ({counts['train']} train, {counts['val']} val) -> {writer.dir}; "
+         f"labels: {', '.join(schema['required'])}; in a T3 config: folder {name}, sensor {sensor.name}")
     if args.json:
         print(json.dumps(result))
     return 0
