@@ -421,6 +421,29 @@ def write_spec(sensor, presses, base_path, out_path, report, name=None, pool_idx
     return out, calib, bg
 
 
+def check_picture(sensor, presses, ball_radius_mm, idx, scale, path, size=(240, 320), rows_shown=4):
+    """The contact-disk mean absolute difference (grey levels) of each press in idx rendered at depth `scale`,
+    and OUT.check.png for a person to look at the fit: real | calibrated render | difference (x2 about mid grey)
+    of `rows_shown` of them spread over idx, each frame at `size`."""
+    import cv2
+
+    from tacsim.io import write_image
+
+    rows, maes = [], []
+    for res, k in zip(ball_presses(sensor, presses, ball_radius_mm, idx, (scale,))[scale], idx):
+        real = presses.images[k].astype(np.float32)
+        render = sensor.render(res, noise=False).astype(np.float32)
+        maes.append(float(np.abs(render - real)[disk(real.shape[:2], presses.centres[k], 1.5 * presses.radii[k])]
+                          .mean()))
+        if len(rows) >= rows_shown or k not in idx[::max(1, len(idx) // rows_shown)]:
+            continue
+        panels = [real, render, 128 + 2 * (render - real)]
+        rows.append(np.concatenate([cv2.resize(np.clip(p, 0, 255), size[::-1], interpolation=cv2.INTER_AREA)
+                                    for p in panels], axis=1))
+    write_image(path, np.round(np.concatenate(rows, axis=0)).astype(np.uint8), "--out (its .check.png)")
+    return maes
+
+
 def spec_outputs(out_path):
     """(OUT.yaml, OUT.calib.npz, OUT.background.png), each checked before any work (tacsim.io.output_path)."""
     out = output_path(out_path)
@@ -430,6 +453,7 @@ def spec_outputs(out_path):
     calib = output_path(f"{stem}.calib.npz", "--out (its .calib.npz)")
     bg = output_path(f"{stem}.background.png", "--out (its .background.png)")
     output_path(f"{stem}.backgrounds", "--out (its .backgrounds/)", kind="dir")
+    output_path(f"{stem}.check.png", "--out (its .check.png)")
     return out, calib, bg
 
 

@@ -42,6 +42,8 @@ def run(args):
 
 
 def _calibrate(args):
+    from pathlib import Path
+
     import numpy as np
 
     from tacsim.errors import UserError
@@ -65,19 +67,20 @@ def _calibrate(args):
         raise UserError(f"{args.data}: {n} presses; at least 2 are needed for the fit")
     sensor, report = cal.calibrate(presses, str(base), args.ball_radius, train, tuple(args.depth_scales),
                                    progress=not args.json)
+    # the held-out presses scored and shown (without a holdout, four of the fitted ones are shown)
+    shown = test or train[::max(1, len(train) // 4)][:4]
+    picture = Path(args.out).with_suffix("").as_posix() + ".check.png"
+    maes = cal.check_picture(sensor, presses, args.ball_radius, shown, report["depth_scale"], picture)
     if test:
-        sims = cal.ball_presses(sensor, presses, args.ball_radius, test, (report["depth_scale"],))
-        maes = [float(np.abs(sensor.render(res, noise=False).astype(float) - presses.images[k])[
-            cal.disk(presses.frame.shape[:2], presses.centres[k], 1.5 * presses.radii[k])].mean())
-            for res, k in zip(sims[report["depth_scale"]], test)]
         report["heldout_presses"] = len(test)
         report["heldout_contact_mae"] = round(float(np.mean(maes)), 3)
     spec, calib, bg = cal.write_spec(sensor, presses, base, args.out, report, args.name, pool_idx=train)
-    report.update(spec=str(spec), calibration=str(calib), background=str(bg))
+    report.update(spec=str(spec), calibration=str(calib), background=str(bg), picture=picture)
     if not args.json:
         print(f"calibrated {len(train)} presses from {args.data}: depth scale {report['depth_scale']}, "
               f"rms residual {report['rms_residual']:.2f} grey levels"
               + (f", held-out contact-disk MAE {report['heldout_contact_mae']:.2f} ({len(test)} presses)"
-                 if test else "") + f"\n  -> {spec} (+ {calib.name}, {bg.name}, the background pool); use --sensor {spec}",
+                 if test else "") + f"\n  -> {spec} (+ {calib.name}, {bg.name}, the background pool); use --sensor {spec}"
+              + f"\n  look at the fit: {picture} (real | render | difference x2, one press a row)",
               file=sys.stderr)
     return report

@@ -62,6 +62,9 @@ def test_calibrate_recovers_known_optics(known, tmp_path, capsys):
     report = json.loads(capsys.readouterr().out)
     assert report["presses"] == 8 and not report["centres_detected"] and report["rms_residual"] < 3.0
     assert (tmp_path / "cal" / "mine.calib.npz").is_file() and (tmp_path / "cal" / "mine.background.png").is_file()
+    # the picture to look at: four presses, real | render | difference, each at 240 x 320
+    check = cv2.imread(report["picture"])
+    assert check.shape == (4 * 240, 3 * 320, 3)
     learned = load_sensor(str(out))
     assert learned.optics.learned is not None and learned.name == "mine"
     # the background pool: every press frame with its contact blended into the background estimate
