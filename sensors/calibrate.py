@@ -34,6 +34,7 @@ MAX_DEPTH_FRACTION = 0.9  # candidate press depths stay below this fraction of t
 REFINE_FACTORS = (0.9, 0.95, 1.05, 1.1)  # per-press depth multipliers tried around the current depth
 BACKGROUND_CLEAR = 3.0  # press frames count towards the background this many contact radii from the contact
 BRACKET_STEPS = 4       # extra depth scales tried past the end of the list while the best is at an end
+MARKER_CONTRAST = 20.0  # a marker dot: this many grey levels darker than the median around it
 SATURATED = 253         # real values at or above this are clipped by the camera: left out of the fit
 
 
@@ -48,6 +49,7 @@ class RealPresses:
     names: list
     source: str
     detected: bool = False       # centres/radii found by detect_ball rather than read
+    dots: np.ndarray = None      # [N, H, W] bool: marker-dot pixels of each press image, left out of the fit
 
 
 def _read_image(path):
@@ -112,6 +114,42 @@ def load_presses(source):
         radii.append(r)
     return RealPresses(frame, np.stack(images), np.array(centres), np.array(radii), [p.name for p in files],
                        source, detected)
+
+
+def marker_dots(image, dot_px):
+    """Pixels of dark marker dots in a frame (bool [H, W]): darker by MARKER_CONTRAST than the median of a window
+    three dots wide, grown by a pixel (the soft ink edge)."""
+    import cv2
+
+    grey = np.clip(image.mean(axis=2), 0, 255).astype(np.uint8)
+    k = max(3, int(round(6 * dot_px)) | 1)   # odd, about three dot diameters
+    dots = grey.astype(np.float32) < cv2.medianBlur(grey, k).astype(np.float32) - MARKER_CONTRAST
+    return cv2.dilate(dots.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+
+
+def without_markers(presses, dot_px):
+    """The presses of a marker sensor made ready for the fit: every frame's dots found (`dots`, left out of the
+    fit) and filled in from around them (cv2.inpaint), so the background the spec shows carries no dots of its
+    own and the spec's marker model paints them over every render."""
+    import cv2
+
+    def fill(img, mask):
+        return cv2.inpaint(np.clip(np.round(img), 0, 255).astype(np.uint8), mask.astype(np.uint8), 3,
+                           cv2.INPAINT_TELEA).astype(np.float32)
+
+    frame_dots = marker_dots(presses.frame, dot_px)
+    dots = np.stack([marker_dots(img, dot_px) for img in presses.images])
+    return dataclasses.replace(presses, frame=fill(presses.frame, frame_dots),
+                               images=np.stack([fill(img, m) for img, m in zip(presses.images, dots)]), dots=dots)
+
+
+def ready_for_fit(presses, sensor):
+    """The presses as the fit (and the spec's background pool) use them: for a marker sensor, its dots found and
+    filled in (`without_markers`); the same presses otherwise."""
+    mk = sensor.spec["markers"]
+    if mk is None or presses.dots is not None:
+        return presses
+    return without_markers(presses, mk["radius_mm"] / float(np.median(sensor.view.footprint_mm[sensor.view.valid])))
 
 
 def with_detected(presses, idx=None):
@@ -250,7 +288,10 @@ def design(sensor, results, presses, idx, stride=FIT_STRIDE):
                             - shading.LearnedShading.features(n0[m, 0], n0[m, 1], u[m], v[m]),
                             sensor.shadow_features(res)[m]], axis=1)
         real = presses.images[k][m].astype(np.float64)
-        out.append((X, real - presses.frame[m], (real < SATURATED).astype(np.float64)))
+        weight = (real < SATURATED).astype(np.float64)
+        if presses.dots is not None:   # marker dots are the marker model's business, not the shading's
+            weight *= ~presses.dots[k][m][:, None]
+        out.append((X, real - presses.frame[m], weight))
     return out
 
 
@@ -327,6 +368,7 @@ def calibrate(presses, base, ball_radius_mm, idx=None, depth_scales=(0.8, 1.0, 1
               progress=False):
     """Fit the learned shading on the presses `idx` (default all): (sensor with the model set, report dict)."""
     idx = list(range(len(presses.images))) if idx is None else list(idx)
+    presses = ready_for_fit(presses, sensor_for(base, presses))
     presses = dataclasses.replace(presses, frame=background_estimate(presses, idx))
     sensor = sensor_for(base, presses)
     bases = matched_presses(sensor, presses, ball_radius_mm, idx, progress)
@@ -392,6 +434,7 @@ def write_spec(sensor, presses, base_path, out_path, report, name=None, pool_idx
     OUT.background.png and, for the presses `pool_idx`, OUT.backgrounds/*.png (the `randomize.background_pool`
     of the spec: `background_pool`) beside it; returns the paths of the first three."""
     out, calib, bg = spec_outputs(out_path)
+    presses = ready_for_fit(presses, sensor)
     out.parent.mkdir(parents=True, exist_ok=True)
     stem = out.with_suffix("")
     with open(base_path) as f:

@@ -2,13 +2,14 @@
 paint the markers and add noise, and the JPEG round trip.
 
 Image model, per pixel p seeing membrane point P (normal n pointing into the gel, towards the camera):
-    I(p) = vignette(p) * 255 * (ambient * albedo + sum_k rgb_k * att_k * vis_k * (albedo * E(n.L_k)
-                                                                                  + specular * w(n.L_k) D(max(0, n.H_k))))
+    I(p) = vignette(p) * 255 * (ambient * albedo
+                                + sum_k rgb_k * att_k * vis_k * (albedo * E(n.L_k) + specular * w(n.L_k) D(max(0, n.H_k))))
 with L_k the direction to LED k, E the irradiance of a light of angular radius a (`light_spread_deg`: the LEDs
 light the membrane through the gel, whose scattering spreads each into an extended source): E(t) = t where the
 whole source is above the surface's horizon (t >= sin a), 0 where none is (t <= -sin a), and (t + sin a)^2 /
 (4 sin a) between (the standard sphere-light approximation, continuous in value and slope: no hard terminator
-line across a dent); w the smoothstep of the same band, so the highlight fades out with its light, att_k = 1 / (1 + falloff_k * distance^2) for point lights (1 for distant ones),
+line across a dent); w the smoothstep of the same band, so the highlight fades out with its light;
+att_k = 1 / (1 + falloff_k * distance^2) for point lights (1 for distant ones),
 H_k the Blinn half vector between L_k and the direction to the camera, D(x) = x / (s - s x + x) Schlick's
 rational approximation of x^s (s = shininess), vis_k the shadow term (1 without shadows; its penumbra grows
 with the distance to the occluder as the source's angular size makes it).

@@ -200,3 +200,44 @@ def test_learned_shading_saturates_beyond_the_presses_it_was_fitted_on(tmp_path)
     shading.save_learned(tmp_path / "x.calib.npz", fit, {})
     again = shading.load_learned(tmp_path / "x.calib.npz")
     assert (again.normal_limit, again.uz_limit_mm) == (fit.normal_limit, fit.uz_limit_mm)
+
+
+def test_calibrate_a_marker_sensor_masks_its_dots(tmp_path, capsys):
+    """A sensor with markers (the Mini's LED model and dot grid as the 'real' one): the dots are left out of the
+    fit and filled in in the background, so the calibrated spec's marker model paints the only dots."""
+    with open(cal.base_spec_path("mini")) as f:
+        spec = yaml.safe_load(f)
+    spec["camera"]["resolution"] = [120, 160]
+    spec["mechanics"]["dx_mm"] = 0.12
+    spec["optics"].update(background="render", noise_std=0.0, calibration=None)
+    base = tmp_path / "base.yaml"
+    base.write_text(yaml.safe_dump(spec))
+    sensor = load_sensor(str(base))
+    data = tmp_path / "presses"
+    data.mkdir()
+    frame = sensor.background()
+    cv2.imwrite(str(data / "background.png"), frame[..., ::-1])
+    rows = []
+    for k, (x, y, depth) in enumerate([(-4, -2, 0.4), (3, 2, 0.5), (0, 0, 0.6), (-3, 3, 0.45), (4, -3, 0.55),
+                                       (1, -1, 0.35)]):
+        res = press(sensor, probe_heightfield(sensor, f"sphere:r={BALL}", x, y), depth=depth)
+        u, v = sensor.sensor_to_pixel(np.array([x, y, 0.0]))
+        r_px = np.sqrt(res.contact_area_mm2 / np.pi) / sensor.view.footprint_mm[int(v), int(u)]
+        cv2.imwrite(str(data / f"press_{k}.png"), sensor.render(res, noise=False)[..., ::-1])
+        rows.append({"file": f"press_{k}.png", "u": float(u), "v": float(v), "radius_px": float(r_px)})
+    with open(data / "presses.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=["file", "u", "v", "radius_px"])
+        w.writeheader()
+        w.writerows(rows)
+    out = tmp_path / "cal" / "mine.yaml"
+    assert main(["calibrate", str(data), "--base", str(base), "--ball-radius", str(BALL), "--out", str(out),
+                 "--depth-scales", "1.0", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["rms_residual"] < 4.0, report
+    dot_px = spec["markers"]["radius_mm"] / (18.88 / 160)
+    before = cal.marker_dots(frame.astype(np.float32), dot_px).sum()
+    background = cv2.imread(report["background"])[..., ::-1].astype(np.float32)
+    assert before > 500 and cal.marker_dots(background, dot_px).sum() < 0.05 * before
+    calibrated = load_sensor(str(out))
+    assert calibrated.spec["markers"] is not None     # ... and the marker model paints them back
+    assert cal.marker_dots(calibrated.background().astype(np.float32), dot_px).sum() > 0.5 * before

@@ -58,7 +58,8 @@ def _real_folder(tmp_path, n=8, size=(120, 160)):
         w = csv.writer(f)
         w.writerow(["file", "u", "v", "radius_px", "material", "split"])
         for k in range(n):
-            cv2.imwrite(str(folder / f"press_{k}.png"), cv2.resize(presses.images[k][..., ::-1], size[::-1]).astype(np.uint8))
+            small = cv2.resize(presses.images[k][..., ::-1], size[::-1]).astype(np.uint8)
+            cv2.imwrite(str(folder / f"press_{k}.png"), small)
             w.writerow([f"press_{k}.png", presses.centres[k, 0] * s, presses.centres[k, 1] * s, presses.radii[k] * s,
                         "steel" if k % 2 else "glass", "val" if k >= n - 2 else "train"])
     return folder, presses, s
