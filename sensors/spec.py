@@ -91,6 +91,8 @@ from tacsim.errors import UserError
 from tacsim.io import load_yaml, set_dotted
 from tacsim.schema import RGB, Field, Schema, Vec3, check
 
+# the LED model's fields: unused while optics.calibration names a learned model
+LED_MODEL_KEYS = ("leds", "albedo", "specular", "shininess", "ambient", "light_spread_deg", "shadows")
 LIGHT_SPREAD_DEG = 25.0  # choice: smooth shading across a 2 mm-ball dent on every built-in (tests/test_optics_render)
 
 Pos = Annotated[float, Field(gt=0.0)]
@@ -365,6 +367,13 @@ def validate(data, src="<spec>", overrides=None):
     data = _apply_overrides(copy.deepcopy(data), overrides)
     spec = check(SensorSpec, data, src).model_dump()
     _cross_checks(src, spec)
+    led_keys = [k for k in (overrides or {}) if k.split(".")[:2] != ["optics", "calibration"]
+                and k.split(".")[0] == "optics" and k.split(".")[1] in LED_MODEL_KEYS]
+    if led_keys and spec["optics"]["calibration"] is not None:
+        from tacsim.progress import note
+
+        note(f"note: {src}: {', '.join(led_keys)} set, but the sensor renders with its learned shading "
+             f"(optics.calibration); add --set optics.calibration=none for the LED model")
     return spec
 
 
