@@ -60,3 +60,17 @@ entries:
     steps: 20
     set: {camera.resolution: [120, 160], mechanics.dx_mm: 0.118}
     folder: franka
+  # The calibration ball of the two sensors whose real presses ship with taxim, at three times the frames: the
+  # real task of bench/bench_transfer.py is contact location on those presses (phase II weights these most).
+  - sensors: [gelsight_r15]
+    probe_sets: [[sphere:r=2]]
+    frames: [1200]
+    randomize: true
+    set: {camera.resolution: [120, 160], mechanics.dx_mm: 0.118}
+    folder: ball
+  - sensors: [mini_nomarkers]
+    probe_sets: [[sphere:r=2]]
+    frames: [1200]
+    randomize: true
+    set: {camera.resolution: [120, 160], mechanics.dx_mm: 0.118, mechanics.force_range_N: [0.05, 0.4]}
+    folder: ball

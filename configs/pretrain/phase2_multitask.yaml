@@ -5,8 +5,8 @@
 #   force         normal force (N)            depth   indentation depth (mm)
 #   cls_cnc       the six gantry probes       dense_uz   the indentation uz at every pixel (mm; a per-patch head)
 #   pose_estimation_6d_<sensor>   Franka: the relative 6D pose of two frames
-# Batch shares: equal per entry times `weight` (contact 4, dense 2, the rest 1: 60 % of the batches go to the
-# contact head). 32 pairs at equal shares and lr 1e-3 learnt nothing in 1,000 steps (every regression at its
+# Batch shares: equal per entry times `weight` (contact 4, dense 2, the rest 1; the calibration ball of the two
+# sensors with real data, ball/, 12 each: 26 % of the batches go to those two, 70 % to the contact head). 32 pairs at equal shares and lr 1e-3 learnt nothing in 1,000 steps (every regression at its
 # baseline; one pair alone learns in 200): each pair needs hundreds of batches. No crops or flips: locations are
 # labels.
 #   t3 pretrain --config configs/pretrain/phase2_multitask.yaml
@@ -35,12 +35,14 @@ data:
     - {folder: "gantry/cnc_gelsight_r15", sensor: gelsight_r15, task: depth, label: depth, name: gantry_gelsight_r15_depth}
     - {folder: "gantry/cnc_gelsight_r15", sensor: gelsight_r15, task: cls_cnc, name: gantry_gelsight_r15_cls}
     - {folder: "spheres/cnc_gelsight_r15", sensor: gelsight_r15, task: dense_uz, label: {field: uz, kind: dense}, weight: 2.0, name: spheres_gelsight_r15_uz}
+    - {folder: "ball/cnc_gelsight_r15", sensor: gelsight_r15, task: contact_xyr, label: contact_xyr, name: ball_gelsight_r15_xyr, weight: 12.0}
     - {folder: "gantry/cnc_mini_nomarkers", sensor: mini_nomarkers, task: contact_xyr, label: contact_xyr, name: gantry_mini_nomarkers_xyr, weight: 4.0}
     - {folder: "spheres/cnc_mini_nomarkers", sensor: mini_nomarkers, task: contact_xyr, label: contact_xyr, name: spheres_mini_nomarkers_xyr, weight: 4.0}
     - {folder: "spheres/cnc_mini_nomarkers", sensor: mini_nomarkers, task: force, label: force, name: spheres_mini_nomarkers_force}
     - {folder: "gantry/cnc_mini_nomarkers", sensor: mini_nomarkers, task: depth, label: depth, name: gantry_mini_nomarkers_depth}
     - {folder: "gantry/cnc_mini_nomarkers", sensor: mini_nomarkers, task: cls_cnc, name: gantry_mini_nomarkers_cls}
     - {folder: "spheres/cnc_mini_nomarkers", sensor: mini_nomarkers, task: dense_uz, label: {field: uz, kind: dense}, weight: 2.0, name: spheres_mini_nomarkers_uz}
+    - {folder: "ball/cnc_mini_nomarkers", sensor: mini_nomarkers, task: contact_xyr, label: contact_xyr, name: ball_mini_nomarkers_xyr, weight: 12.0}
     - {folder: "gantry/cnc_wedge", sensor: wedge, task: contact_xyr, label: contact_xyr, name: gantry_wedge_xyr, weight: 4.0}
     - {folder: "spheres/cnc_wedge", sensor: wedge, task: contact_xyr, label: contact_xyr, name: spheres_wedge_xyr, weight: 4.0}
     - {folder: "spheres/cnc_wedge", sensor: wedge, task: force, label: force, name: spheres_wedge_force}
