@@ -108,7 +108,7 @@ def tacsim(*args):
 @pytest.fixture(scope="module")
 def sim_root(tmp_path_factory):
     root = tmp_path_factory.mktemp("sim")
-    for folder in ("gantry", "spheres"):     # the recipe's two folders: here one small set of spheres
+    for folder in ("gantry", "spheres", "ball"):     # the recipe's folders: here one small set of spheres
         (root / folder).symlink_to(root / "sim")
     for sensor in ("gelsight_r15", "mini_nomarkers"):
         tacsim("generate", "--sensor", sensor, "-n", 16, "--out", root / "sim", "--probe", "sphere:r=2", "--probe",
@@ -231,8 +231,10 @@ def test_the_recipes_data_plan_expands(tmp_path):
     path = REPO / "configs" / "pretrain" / "data_plan.yaml"
     jobs = expand(load_plan(path), path, tmp_path)
     gantry = [p for p, _, _ in jobs if p.protocol == "gantry"]
-    assert len(gantry) == 10 and len(jobs) == 12            # 5 sensors x (6 probes, spheres) + 2 Franka sensors
-    assert all(p.randomize and p.fields == ("uz",) and p.fields_view == "image" for p in gantry)
+    # 5 sensors x (6 probes, spheres) + the calibration ball on the R1.5 and the Mini + 2 Franka sensors
+    assert len(gantry) == 12 and len(jobs) == 14
+    dense = [p for p in gantry if p.frames != 1200]
+    assert len(dense) == 10 and all(p.randomize and p.fields == ("uz",) and p.fields_view == "image" for p in dense)
     assert all(dict(p.overrides)["camera.resolution"] in ([120, 160], [160, 120]) for p, _, _ in jobs)
 
 
