@@ -77,10 +77,11 @@ def _calibrate(args):
     spec, calib, bg = cal.write_spec(sensor, presses, base, args.out, report, args.name, pool_idx=train)
     report.update(spec=str(spec), calibration=str(calib), background=str(bg), picture=picture)
     if not args.json:
-        print(f"calibrated {len(train)} presses from {args.data}: depth scale {report['depth_scale']}, "
-              f"rms residual {report['rms_residual']:.2f} grey levels"
-              + (f", held-out contact-disk MAE {report['heldout_contact_mae']:.2f} ({len(test)} presses)"
-                 if test else "") + f"\n  -> {spec} (+ {calib.name}, {bg.name}, the background pool); use --sensor {spec}"
-              + f"\n  look at the fit: {picture} (real | render | difference x2, one press a row)",
-              file=sys.stderr)
+        from tacsim.progress import note
+
+        note(f"calibrated {len(train)} presses from {args.data}: depth scale {report['depth_scale']}, "
+             f"rms residual {report['rms_residual']:.2f} grey levels"
+             + (f", held-out contact-disk MAE {report['heldout_contact_mae']:.2f} ({len(test)} presses)"
+                if test else "") + f"\n  -> {spec} (+ {calib.name}, {bg.name}, the background pool); use --sensor {spec}"
+             + f"\n  look at the fit: {picture} (real | render | difference x2, one press a row)")
     return report
