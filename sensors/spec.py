@@ -367,8 +367,7 @@ def validate(data, src="<spec>", overrides=None):
     data = _apply_overrides(copy.deepcopy(data), overrides)
     spec = check(SensorSpec, data, src).model_dump()
     _cross_checks(src, spec)
-    led_keys = [k for k in (overrides or {}) if k.split(".")[:2] != ["optics", "calibration"]
-                and k.split(".")[0] == "optics" and k.split(".")[1] in LED_MODEL_KEYS]
+    led_keys = [k for k in (overrides or {}) if k.split(".")[:2] in (["optics", f] for f in LED_MODEL_KEYS)]
     if led_keys and spec["optics"]["calibration"] is not None:
         from tacsim.progress import note
 
