@@ -24,7 +24,6 @@ contact-disk MAE inside 1.5 contact radii and corr(render - background, real - b
     python bench/bench_fidelity.py --no-taxim       # without taxim's renderer (pip install "tacsim[bench]" for it)
 """
 import argparse
-import json
 import sys
 import time
 
@@ -32,6 +31,7 @@ import numpy as np
 
 from tacsim.sensors import calibrate as cal
 from tacsim.sensors import load_sensor
+from tacsim.sensors.shading import load_fit_report
 
 BALL_RADIUS_MM = 2.0
 # (parametric spec, taxim calibration set, calibration base spec)
@@ -98,17 +98,10 @@ def fit_leds(spec_name, presses, train, scale=4, max_nfev=60):
     """Least squares of the LED model's light positions, colours x intensities, specular weight and shininess
     on the training presses (contact-disk residuals at 1/scale of the pixels, press depth matching each labelled
     radius), from the spec's values. -> the fitted Optics (resolution-free: positions in mm)."""
-    import dataclasses
-
-    import cv2
     from scipy.optimize import least_squares
 
-    H, W = presses.frame.shape[:2]
-    h, w = H // scale, W // scale
-    small = dataclasses.replace(
-        presses, frame=cv2.resize(presses.frame, (w, h), interpolation=cv2.INTER_AREA),
-        images=np.stack([cv2.resize(im, (w, h), interpolation=cv2.INTER_AREA) for im in presses.images]),
-        centres=presses.centres / scale, radii=presses.radii / scale)
+    small = cal.downscaled(presses, scale)
+    h, w = small.frame.shape[:2]
     sensor = load_sensor(spec_name, {"camera.resolution": [h, w], "optics.calibration": None,
                                      "mechanics.dx_mm": 0.118})
     sims = cal.ball_presses(sensor, small, BALL_RADIUS_MM, train, (1.0,))[1.0]
@@ -178,8 +171,7 @@ def main(argv=None):
         H, W = presses.frame.shape[:2]
         param = load_sensor(spec_name, {"camera.resolution": [H, W], "optics.calibration": None})
         shipped = load_sensor(spec_name, {"camera.resolution": [H, W]})
-        with np.load(shipped.spec["optics"]["calibration"]) as fit:
-            shipped_scale = json.loads(str(fit["meta"]))["depth_scale"]
+        shipped_scale = load_fit_report(shipped.spec["optics"]["calibration"])["depth_scale"]
         detected = cal.with_detected(presses, test)
         shipped_sims = cal.ball_presses(shipped, detected, BALL_RADIUS_MM, test, (shipped_scale,))[shipped_scale]
         renders = {"calibrated": [learned.render(r, noise=False) for r in sims],

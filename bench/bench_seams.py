@@ -22,11 +22,12 @@ def seam_ratio(sensor, force):
     """The ratio above for one sensor (any overrides already applied) pressed at `force` N."""
     from tacsim.mechanics import shapes
     from tacsim.mechanics.engine import press
+    from tacsim.sensors.calibrate import contact_radius_mm
 
     res = press(sensor, shapes.heightfield(sensor.grid, "sphere:r=2", x=0.0, y=0.0), force=force)
     d = sensor.render_float(res).astype(np.float64) - np.asarray(sensor.background(), np.float64)
     u, v = sensor.sensor_to_pixel(np.array([0.0, 0.0, 0.0]))
-    a = np.sqrt(res.contact_area_mm2 / np.pi) / float(sensor.view.footprint_mm[int(v), int(u)])
+    a = contact_radius_mm(res) / float(sensor.view.footprint_mm[int(v), int(u)])
     H, W = d.shape[:2]
     yy, xx = np.mgrid[1:H - 1, 1:W - 1]
     inside = (xx - u) ** 2 + (yy - v) ** 2 <= (1.2 * a) ** 2

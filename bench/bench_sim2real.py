@@ -102,9 +102,10 @@ def main(argv=None):
     if args.reuse and spec_path.with_suffix(".calib.npz").is_file():  # the fit is deterministic: keep it
         from tacsim.sensors import load_sensor
 
+        from tacsim.sensors.shading import load_fit_report
+
         sensor = load_sensor(str(spec_path))
-        with np.load(spec_path.with_suffix(".calib.npz")) as data:
-            report = json.loads(str(data["meta"]))
+        report = load_fit_report(spec_path.with_suffix(".calib.npz"))
     else:
         sensor, report = cal.calibrate(presses, base, BALL_MM, train)
         cal.write_spec(sensor, presses, cal.base_spec_path(base), spec_path, report, name=f"{args.sensor}cal",

@@ -11,7 +11,6 @@ at the ball centre and contact radius detected in the real frame, times the ship
 at the labelled centre and radius.
 """
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -37,6 +36,7 @@ def gallery(out):
 
     from tacsim.mechanics import shapes
     from tacsim.mechanics.engine import press
+    from tacsim.sensors import calibrate as cal
     from tacsim.sensors import list_sensors, load_sensor
 
     cases = [(name, name, {}) for name in list_sensors()]
@@ -52,7 +52,7 @@ def gallery(out):
         res = press(sensor, shapes.heightfield(sensor.grid, "sphere:r=2", x=0.0, y=0.0), force=(lo + hi) / 2)
         img = np.clip(sensor.render(res, rng=np.random.default_rng(0)), 0, 255).astype(np.uint8)
         u, v = sensor.sensor_to_pixel(np.array([0.0, 0.0, 0.0]))
-        a = np.sqrt(res.contact_area_mm2 / np.pi) / float(sensor.view.footprint_mm[int(v), int(u)])
+        a = cal.contact_radius_mm(res) / float(sensor.view.footprint_mm[int(v), int(u)])
         ax.imshow(crop(img, (u, v), size=int(min(6 * a, *img.shape[:2]))))
         ax.set_title(f"{title}\n{(lo + hi) / 2:.2g} N", fontsize=8)
     for ax in axes.flat:
@@ -79,6 +79,7 @@ def main(argv=None):
 
     from tacsim.sensors import calibrate as cal
     from tacsim.sensors import load_sensor
+    from tacsim.sensors.shading import load_fit_report
 
     presses = cal.load_presses("taxim:gelsight")
     n = len(presses.images)
@@ -89,8 +90,7 @@ def main(argv=None):
     else:
         k = args.press
     shipped = load_sensor("gelsight_r15")
-    with np.load(shipped.spec["optics"]["calibration"]) as fit:
-        shipped_scale = json.loads(str(fit["meta"]))["depth_scale"]
+    shipped_scale = load_fit_report(shipped.spec["optics"]["calibration"])["depth_scale"]
     leds = load_sensor("gelsight_r15", {"optics.calibration": None})
     real = presses.images[k]
     mask = cal.disk(real.shape[:2], presses.centres[k], 1.5 * presses.radii[k])

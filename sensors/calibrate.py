@@ -25,8 +25,8 @@ from tacsim.errors import UserError
 from tacsim.io import atomic_write, output_path, write_image
 from tacsim.sensors import shading
 # the real frames a fit reads (re-exported: callers use cal.load_presses, cal.with_detected, ...)
-from tacsim.sensors.press_frames import (RealPresses, detect_ball, load_presses, marker_dots,  # noqa: F401
-                                         ready_for_fit, with_detected, without_markers)
+from tacsim.sensors.press_frames import (RealPresses, detect_ball, downscaled, load_presses,  # noqa: F401
+                                         marker_dots, ready_for_fit, with_detected, without_markers)
 
 FIT_DISK = 2.5          # pixels within this many contact radii of a press centre feed the fit (the shadow tail too)
 FIT_STRIDE = 2          # every FIT_STRIDE-th pixel in each direction (neighbours carry nearly the same data)
@@ -222,9 +222,13 @@ def calibrate(presses, base, ball_radius_mm, idx=None, depth_scales=(0.8, 1.0, 1
               progress=False):
     """Fit the learned shading on the presses `idx` (default all): (sensor with the model set, report dict)."""
     idx = list(range(len(presses.images))) if idx is None else list(idx)
-    presses = ready_for_fit(presses, sensor_for(base, presses))
-    presses = dataclasses.replace(presses, frame=background_estimate(presses, idx))
+    real = presses
+    presses = dataclasses.replace(real, frame=background_estimate(real, idx))
     sensor = sensor_for(base, presses)
+    ready = ready_for_fit(real, sensor)   # a marker sensor: dots out; then the background is estimated again
+    if ready is not real:
+        presses = dataclasses.replace(ready, frame=background_estimate(ready, idx))
+        sensor = sensor_for(base, presses)
     bases = matched_presses(sensor, presses, ball_radius_mm, idx, progress)
     tried = {}   # scale -> (coef, rms, rows, sims)
 

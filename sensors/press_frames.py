@@ -91,6 +91,22 @@ def load_presses(source):
                        source, detected)
 
 
+def downscaled(presses, factor):
+    """The presses at 1/factor of the pixels (area-averaged frames, centres and radii scaled): cheap fits and
+    checks at a lower camera resolution."""
+    import cv2
+
+    H, W = presses.frame.shape[:2]
+    size = (W // factor, H // factor)
+
+    def shrink(img):
+        return cv2.resize(img, size, interpolation=cv2.INTER_AREA)
+
+    dots = None if presses.dots is None else np.stack([cv2.resize(d.astype(np.uint8), size) > 0 for d in presses.dots])
+    return dataclasses.replace(presses, frame=shrink(presses.frame), images=np.stack([shrink(im) for im in presses.images]),
+                               centres=presses.centres / factor, radii=presses.radii / factor, dots=dots)
+
+
 def marker_dots(image, dot_px):
     """Pixels of dark marker dots in a frame (bool [H, W]): darker by MARKER_CONTRAST than the median of a window
     three dots wide, grown by a pixel (the soft ink edge)."""

@@ -81,6 +81,14 @@ def load_learned(path):
     return LearnedShading(coef, shadow, limit, uz_limit)
 
 
+def load_fit_report(path):
+    """The report of the fit a calibration file was written with (`meta`: depth scale, residual, press depths...)."""
+    import json
+
+    with np.load(path, allow_pickle=False) as data:
+        return json.loads(str(data["meta"]))
+
+
 def save_learned(path, learned, meta):
     """Write a calibration file: coefficients, the polynomial terms, and `meta` (JSON text) about the fit."""
     import io

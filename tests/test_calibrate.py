@@ -12,7 +12,7 @@ from tacsim.cli import main
 from tacsim.cli.press import probe_heightfield
 from tacsim.mechanics.engine import press
 from tacsim.sensors import calibrate as cal
-from tacsim.sensors import load_sensor
+from tacsim.sensors import load_sensor, shading
 
 BALL = 2.0
 
@@ -32,21 +32,28 @@ def known(tmp_path_factory):
     base.write_text(yaml.safe_dump(spec))
     sensor = load_sensor(str(base))
     data = root / "presses"
+    rows = press_folder(sensor, data, [(-4, -2, 0.5), (3, 2, 0.7), (0, 0, 0.9), (-3, 3, 0.6), (4, -3, 0.8),
+                                       (1, -1, 0.4), (-5, 0, 0.7), (2, 4, 0.5)])
+    return sensor, base, data, rows
+
+
+def press_folder(sensor, data, presses):
+    """What `tacsim calibrate` reads, rendered by `sensor` (the 'real' one): DATA/background.png, a ball press
+    per (x, y, depth) and presses.csv with each press's pixel centre and contact radius. -> the csv rows."""
     data.mkdir()
     cv2.imwrite(str(data / "background.png"), sensor.background()[..., ::-1])
     rows = []
-    for k, (x, y, depth) in enumerate([(-4, -2, 0.5), (3, 2, 0.7), (0, 0, 0.9), (-3, 3, 0.6), (4, -3, 0.8),
-                                       (1, -1, 0.4), (-5, 0, 0.7), (2, 4, 0.5)]):
+    for k, (x, y, depth) in enumerate(presses):
         res = press(sensor, probe_heightfield(sensor, f"sphere:r={BALL}", x, y), depth=depth)
         u, v = sensor.sensor_to_pixel(np.array([x, y, 0.0]))
-        r_px = np.sqrt(res.contact_area_mm2 / np.pi) / sensor.view.footprint_mm[int(v), int(u)]
+        r_px = cal.contact_radius_mm(res) / sensor.view.footprint_mm[int(v), int(u)]
         cv2.imwrite(str(data / f"press_{k}.png"), sensor.render(res, noise=False)[..., ::-1])
         rows.append({"file": f"press_{k}.png", "u": float(u), "v": float(v), "radius_px": float(r_px)})
     with open(data / "presses.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=["file", "u", "v", "radius_px"])
         w.writeheader()
         w.writerows(rows)
-    return sensor, base, data, rows
+    return rows
 
 
 def contact_mae(a, b, centre, radius):
@@ -118,7 +125,7 @@ def test_calibrate_recovers_a_shadow_tail(known, tmp_path):
     of the normal alone cannot (the fitted model with its shadow term dropped is checked to miss it)."""
     import dataclasses
 
-    from tacsim.sensors import shading, shadows
+    from tacsim.sensors import shadows
 
     sensor, base, data, rows = known
     presses = cal.load_presses(str(data))
@@ -136,7 +143,7 @@ def test_calibrate_recovers_a_shadow_tail(known, tmp_path):
     res = press(fitted, probe_heightfield(fitted, f"sphere:r={BALL}", x, y), depth=depth)
     target = fitted.render(res, noise=False).astype(float)
     u, v = fitted.sensor_to_pixel(np.array([x, y, 0.0]))
-    r_px = np.sqrt(res.contact_area_mm2 / np.pi) / fitted.view.footprint_mm[int(v), int(u)]
+    r_px = cal.contact_radius_mm(res) / fitted.view.footprint_mm[int(v), int(u)]
     ring = cal.disk(target.shape[:2], (u, v), 2.5 * r_px) & ~cal.disk(target.shape[:2], (u, v), r_px)
     fitted.set_optics(dataclasses.replace(truth, learned=shading.LearnedShading(fitted.optics.learned.coef)))
     tail = np.abs(target[..., 0] - fitted.render(res, noise=False)[..., 0])[ring].max()  # the shadow's share
@@ -152,20 +159,14 @@ def test_builtin_calibration_beats_the_led_model_on_held_out_real_presses(name, 
     """The built-ins render with the fit shipped in sensors/specs (even presses, detected centres): on odd
     presses it never saw, rendered at a quarter of the pixels, its contact-disk error is well below the LED
     model's (`--set optics.calibration=none`)."""
-    import dataclasses
-
     presses = cal.load_presses(source)
-    small = dataclasses.replace(presses, frame=cv2.resize(presses.frame, (160, 120), interpolation=cv2.INTER_AREA),
-                                images=np.stack([cv2.resize(im, (160, 120), interpolation=cv2.INTER_AREA)
-                                                 for im in presses.images]), centres=presses.centres / 4,
-                                radii=presses.radii / 4)
+    small = cal.downscaled(presses, 4)   # 120 x 160
     odd = [1, 5, 9]
     small = cal.with_detected(small, odd)
     over = {"camera.resolution": [120, 160], "mechanics.dx_mm": 0.118}
     shipped, leds = load_sensor(name, over), load_sensor(name, {**over, "optics.calibration": None})
     assert shipped.optics.learned is not None and leds.optics.learned is None
-    with np.load(shipped.spec["optics"]["calibration"]) as fit:
-        scale = json.loads(str(fit["meta"]))["depth_scale"]
+    scale = shading.load_fit_report(shipped.spec["optics"]["calibration"])["depth_scale"]
     sims = cal.ball_presses(shipped, small, BALL, odd, (scale,))[scale]
     mae = {}
     for label, sensor in (("shipped", shipped), ("leds", leds)):
@@ -180,7 +181,6 @@ def test_learned_shading_saturates_beyond_the_presses_it_was_fitted_on(tmp_path)
     import dataclasses
 
     from tacsim.mechanics import shapes
-    from tacsim.sensors import shading
 
     s = load_sensor("mini_nomarkers", {"camera.resolution": [120, 160], "mechanics.dx_mm": 0.12})
     fit = s.optics.learned
@@ -214,21 +214,8 @@ def test_calibrate_a_marker_sensor_masks_its_dots(tmp_path, capsys):
     base.write_text(yaml.safe_dump(spec))
     sensor = load_sensor(str(base))
     data = tmp_path / "presses"
-    data.mkdir()
+    press_folder(sensor, data, [(-4, -2, 0.4), (3, 2, 0.5), (0, 0, 0.6), (-3, 3, 0.45), (4, -3, 0.55), (1, -1, 0.35)])
     frame = sensor.background()
-    cv2.imwrite(str(data / "background.png"), frame[..., ::-1])
-    rows = []
-    for k, (x, y, depth) in enumerate([(-4, -2, 0.4), (3, 2, 0.5), (0, 0, 0.6), (-3, 3, 0.45), (4, -3, 0.55),
-                                       (1, -1, 0.35)]):
-        res = press(sensor, probe_heightfield(sensor, f"sphere:r={BALL}", x, y), depth=depth)
-        u, v = sensor.sensor_to_pixel(np.array([x, y, 0.0]))
-        r_px = np.sqrt(res.contact_area_mm2 / np.pi) / sensor.view.footprint_mm[int(v), int(u)]
-        cv2.imwrite(str(data / f"press_{k}.png"), sensor.render(res, noise=False)[..., ::-1])
-        rows.append({"file": f"press_{k}.png", "u": float(u), "v": float(v), "radius_px": float(r_px)})
-    with open(data / "presses.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=["file", "u", "v", "radius_px"])
-        w.writeheader()
-        w.writerows(rows)
     out = tmp_path / "cal" / "mine.yaml"
     assert main(["calibrate", str(data), "--base", str(base), "--ball-radius", str(BALL), "--out", str(out),
                  "--depth-scales", "1.0", "--json"]) == 0

@@ -183,9 +183,7 @@ def plan(args):
             lab.update(x_mm=float(x[k]), y_mm=float(y[k]))
             if rad is not None:
                 lab["contact_radius_mm"] = float(rad[k])
-        for c, unit in (("x_mm", "number"), ("y_mm", "number")) + ((("contact_radius_mm", "number"),) if r is not None
-                                                                  else ()):
-            kinds[c] = unit
+        kinds.update(dict.fromkeys(["x_mm", "y_mm"] + (["contact_radius_mm"] if r is not None else []), "number"))
     schema = {"family": "real_frames", "required": sorted(kinds),
               "keys": {c: ({"type": "number", "min": min(lab[c] for lab in labels),
                             "max": max(lab[c] for lab in labels)} if kind == "number" else
