@@ -91,26 +91,29 @@ class TaximRender:
         return {"raw": np.clip(img, 0, 255), "on f0": np.clip(self.frame + img - self.own_bg, 0, 255)}
 
 
-FIT_FIELDS = ("led_xyz", "led_rgb", "specular", "shininess")   # what --fit refits (the rest stays the spec's)
+# what --fit refits (the rest stays the spec's). Left out: albedo (only its product with the colours is seen) and
+# ambient (a real no-contact frame replaces the rendered one, so a uniform light cancels from every press)
+FIT_FIELDS = ("led_xyz", "led_rgb", "led_falloff", "specular", "shininess")
 
 
-def fit_leds(spec_name, presses, train, scale=4, max_nfev=60):
-    """Least squares of the LED model's light positions, colours x intensities, specular weight and shininess
-    on the training presses (contact-disk residuals at 1/scale of the pixels, press depth matching each labelled
-    radius), from the spec's values. -> the fitted Optics (resolution-free: positions in mm)."""
+def fit_leds(spec_name, presses, train, depth_scale=1.0, scale=4, max_nfev=100):
+    """Least squares of the LED model's light positions, colours x intensities, distance falloff, specular weight
+    and shininess on the training presses (contact-disk residuals at 1/scale of the pixels; each
+    press at `depth_scale` times the depth matching its labelled radius, as the rows are scored), from the spec's
+    values. -> the fitted Optics (resolution-free: positions in mm)."""
     from scipy.optimize import least_squares
 
     small = cal.downscaled(presses, scale)
     h, w = small.frame.shape[:2]
     sensor = load_sensor(spec_name, {"camera.resolution": [h, w], "optics.calibration": None,
                                      "mechanics.dx_mm": 0.118})
-    sims = cal.ball_presses(sensor, small, BALL_RADIUS_MM, train, (1.0,))[1.0]
+    sims = cal.ball_presses(sensor, small, BALL_RADIUS_MM, train, (depth_scale,))[depth_scale]
     masks = [cal.disk((h, w), small.centres[k], 1.5 * small.radii[k]) for k in train]
     start = sensor.optics
     names = [n for n in start.vector_names() if n.split("[")[0] in FIT_FIELDS]
     pick = np.array([n.split("[")[0] in FIT_FIELDS for n in start.vector_names()])
     full = start.to_vector()
-    lo = np.where([n.startswith(("led_rgb", "specular")) for n in names], 0.0,
+    lo = np.where([n.startswith(("led_rgb", "led_falloff", "specular")) for n in names], 0.0,
                   np.where([n == "shininess" for n in names], 1.0, -np.inf))
 
     def optics(x):
@@ -135,10 +138,11 @@ def fit_leds(spec_name, presses, train, scale=4, max_nfev=60):
 def led_yaml(optics):
     """The refitted values as the spec's `optics.leds` entries (colour normalised to a max of 1 x intensity)."""
     lines = []
-    for xyz, rgb in zip(optics.led_xyz, optics.led_rgb):
+    for xyz, rgb, fall in zip(optics.led_xyz, optics.led_rgb, optics.led_falloff):
         peak = float(max(rgb.max(), 1e-9))
+        half = f"{1 / np.sqrt(fall):.1f}" if fall > 0 else "null"
         lines.append(f"    - colour: {[round(float(c) / peak, 3) for c in rgb]}  intensity: {peak:.3f}  "
-                     f"position_mm: {[round(float(c), 2) for c in xyz]}")
+                     f"position_mm: {[round(float(c), 2) for c in xyz]}  half_distance_mm: {half}")
     lines.append(f"  specular: {optics.specular:.3f}  shininess: {optics.shininess:.3f}")
     return "\n".join(lines)
 
@@ -178,7 +182,7 @@ def main(argv=None):
                    "parametric": [param.render(r, noise=False) for r in sims],
                    "built-in (shipped fit)": [shipped.render(r, noise=False) for r in shipped_sims]}
         if args.fit:
-            param.set_optics(fit_leds(spec_name, presses, train))
+            param.set_optics(fit_leds(spec_name, presses, train, scale))
             print(led_yaml(param.optics), file=sys.stderr)
             renders["parametric (refitted)"] = [param.render(r, noise=False) for r in sims]
         print(f"  {spec_name}: calibrated on {len(train)} presses (depth scale {scale}, rms {report['rms_residual']}) "

@@ -11,6 +11,8 @@ import numpy as np
 
 from tacsim.sensors.spec import cap_depth, in_footprint
 
+OUTLINE_SUBSAMPLES = 4  # rays per pixel side on the gel's outline (16 per pixel: coverage in steps of 1/16)
+
 
 @dataclass
 class SurfaceGrid:
@@ -148,27 +150,67 @@ class ViewMaps:
     points: np.ndarray      # [H, W, 3] that point in the sensor frame (mm)
     footprint_mm: np.ndarray  # size of one pixel on the gel (mm), for antialiasing the markers
     radius2: np.ndarray     # squared distance from the image centre, 1 at the corners (vignetting = 1 - v * radius2)
-    valid: np.ndarray       # bool: the pixel sees the gel
+    coverage: np.ndarray    # the fraction of the pixel that sees the gel: 1 inside, between 0 and 1 on its outline
+
+    @property
+    def valid(self):
+        """bool: the pixel sees the gel (some of it)."""
+        return self.coverage > 0
 
     def packed(self, vignetting):
-        """[H, W, 8] float32: grid_i, grid_j, x, y, z, footprint, vignette, valid (the layout the kernel reads)."""
+        """[H, W, 8] float32: grid_i, grid_j, x, y, z, footprint, vignette, coverage (the layout the kernel reads)."""
         return np.stack([self.grid_i, self.grid_j, self.points[..., 0], self.points[..., 1], self.points[..., 2],
-                         self.footprint_mm, 1.0 - vignetting * self.radius2, self.valid.astype(np.float64)],
+                         self.footprint_mm, 1.0 - vignetting * self.radius2, self.coverage],
                         axis=-1).astype(np.float32)
 
 
-def view_maps(spec, camera, grid):
-    """Trace every pixel once onto the undeformed gel (the lookup maps the renderer samples the grid with)."""
-    gel = spec["gel"]
-    v, u = np.mgrid[0:camera.H, 0:camera.W].astype(np.float64)
+def _hits(camera, gel, grid, u, v):
+    """Points the rays of pixels (u, v) meet on the gel, and which of them land on the gel and on the grid."""
     points, valid = camera.cast(gel, u, v)
     gi, gj = grid.index_of(points[..., 0], points[..., 1])
-    valid &= (gi >= -0.5) & (gi <= grid.ny - 0.5) & (gj >= -0.5) & (gj <= grid.nx - 0.5)
-    gi = np.where(valid, np.clip(gi, 0, grid.ny - 1), -1.0)
-    gj = np.where(valid, np.clip(gj, 0, grid.nx - 1), -1.0)
+    return points, valid & (gi >= -0.5) & (gi <= grid.ny - 0.5) & (gj >= -0.5) & (gj <= grid.nx - 0.5)
+
+
+def _outline(valid):
+    """Pixels with both gel and no gel among themselves and their 8 neighbours."""
+    pad = np.pad(valid, 1, mode="edge")
+    H, W = valid.shape
+    views = [pad[1 + di:1 + di + H, 1 + dj:1 + dj + W] for di in (-1, 0, 1) for dj in (-1, 0, 1)]
+    return np.logical_or.reduce(views) & ~np.logical_and.reduce(views)
+
+
+def view_maps(spec, camera, grid):
+    """Trace every pixel once onto the undeformed gel (the lookup maps the renderer samples the grid with). On the
+    gel's outline (domes, fingers) each pixel's coverage comes from OUTLINE_SUBSAMPLES^2 rays across it, so the
+    edge is antialiased rather than a 1-px staircase; a pixel whose centre misses the gel is shaded where its
+    other rays land."""
+    gel = spec["gel"]
+    v, u = np.mgrid[0:camera.H, 0:camera.W].astype(np.float64)
+    points, valid = _hits(camera, gel, grid, u, v)
+    coverage = valid.astype(np.float64)
     # Pixel footprint on the gel from the spacing of neighbouring rays (finite at the image border too).
     du = np.linalg.norm(np.gradient(points, axis=1), axis=-1)
     dv = np.linalg.norm(np.gradient(points, axis=0), axis=-1)
     footprint = np.clip(np.sqrt(du * dv), 1e-4, 10 * grid.dx_mm)
+    edge = _outline(valid)
+    if edge.any():
+        offsets = (np.arange(OUTLINE_SUBSAMPLES) + 0.5) / OUTLINE_SUBSAMPLES - 0.5
+        ou, ov = (a.ravel() for a in np.meshgrid(offsets, offsets))
+        su, sv = u[edge][:, None] + ou, v[edge][:, None] + ov
+        _, hit = _hits(camera, gel, grid, su, sv)
+        coverage[edge] = hit.mean(axis=1)
+        # a pixel partly on the gel whose centre is not: its point is where its rays' mean lands
+        off = (coverage[edge] > 0) & ~valid[edge]
+        n_hit = hit[off].sum(axis=1)
+        mu, mv = (su[off] * hit[off]).sum(axis=1) / n_hit, (sv[off] * hit[off]).sum(axis=1) / n_hit
+        moved, ok = _hits(camera, gel, grid, mu, mv)
+        rows, cols = np.nonzero(edge)
+        rows, cols = rows[off], cols[off]
+        points[rows, cols] = moved
+        coverage[rows[~ok], cols[~ok]] = 0.0   # a concave outline: the mean ray misses too
+        valid = coverage > 0
+    gi, gj = grid.index_of(points[..., 0], points[..., 1])
+    gi = np.where(valid, np.clip(gi, 0, grid.ny - 1), -1.0)
+    gj = np.where(valid, np.clip(gj, 0, grid.nx - 1), -1.0)
     radius2 = ((u - camera.cx) ** 2 + (v - camera.cy) ** 2) / ((camera.cx + 0.5) ** 2 + (camera.cy + 0.5) ** 2)
-    return ViewMaps(gi, gj, points, footprint, radius2, valid)
+    return ViewMaps(gi, gj, points, footprint, radius2, coverage)

@@ -33,7 +33,7 @@ from tacsim.sensors.shading import (N_NORMAL_TERMS, N_POSITION_TERMS, NORMAL_TER
 
 # Channels of the packed surface field [ny, nx, 7] and of the per-pixel view map [H, W, 8].
 N_SURF = 7      # normal x, y, z (out of the gel), uz, ux, uy, deformed height
-N_VIEW = 8      # grid_i, grid_j, x, y, z, footprint_mm, vignette, valid
+N_VIEW = 8      # grid_i, grid_j, x, y, z, footprint_mm, vignette, coverage
 # Slots of the scalar parameter vector the render kernel reads.
 P_ALBEDO, P_AMBIENT, P_SPEC, P_SHIN, P_CAMD, P_HOUSING, P_MARKER = 0, 3, 6, 7, 8, 9, 12
 P_PITCH, P_RADIUS, P_JITTER, P_SEED, P_HAS_MARKERS, P_SHADOWS, P_DX, P_NOISE, P_HMIN, P_BOX = range(15, 25)
@@ -356,7 +356,7 @@ def _shade(surf: ti.template(), view: ti.template(), leds: ti.template(), coef: 
     col = ti.Vector([prm[P_HOUSING], prm[P_HOUSING + 1], prm[P_HOUSING + 2]])
     s = ti.Vector([0.0] * N_SURF)
     if ti.static(learned):
-        if view[r, c, 7] > 0.5:
+        if view[r, c, 7] > 0.0:
             s = _sample(surf, view[r, c, 0], view[r, c, 1])
             H, W = view.shape[0], view.shape[1]
             a, b = s[0], s[1]
@@ -366,7 +366,7 @@ def _shade(surf: ti.template(), view: ti.template(), leds: ti.template(), coef: 
             # grey levels already (vignetting included: the model is per pixel); undo the scaling applied below
             col = _learned(coef, a, b, (2.0 * c - (W - 1)) / (W - 1), (2.0 * r - (H - 1)) / (H - 1)) \
                 / (255.0 * view[r, c, 6])
-    elif view[r, c, 7] > 0.5:
+    elif view[r, c, 7] > 0.0:
         s = _sample(surf, view[r, c, 0], view[r, c, 1])
         n = -ti.Vector([s[0], s[1], s[2]]).normalized()  # membrane normal seen from inside the gel
         P = ti.Vector([view[r, c, 2], view[r, c, 3], view[r, c, 4] - s[3]])
@@ -405,6 +405,9 @@ def _shade(surf: ti.template(), view: ti.template(), leds: ti.template(), coef: 
                     vis = _visibility(surf, prm, view[r, c, 0], view[r, c, 1], P, L, prm[P_DX], prm[P_HMIN])
                 rgb = ti.Vector([leds[k, 4], leds[k, 5], leds[k, 6]])
                 col += rgb * (att * vis) * (albedo * lam + spec)
+    if view[r, c, 7] < 1.0:   # on the gel's outline the housing shows through the uncovered part (off it: all)
+        col = col * view[r, c, 7] + ti.Vector([prm[P_HOUSING], prm[P_HOUSING + 1], prm[P_HOUSING + 2]]) * (
+            1.0 - view[r, c, 7])
     return col * (255.0 * view[r, c, 6]), s
 
 
@@ -436,7 +439,7 @@ def render_image(surf: ti.types.ndarray(dtype=ti.f32, ndim=3), view: ti.types.nd
             col, s = _shade(surf, view, leds, coef, prm, r, c, learned, shadows)
             col += ti.Vector([offset[r, c, 0], offset[r, c, 1], offset[r, c, 2]])
             if ti.static(markers):
-                if view[r, c, 7] > 0.5:
+                if view[r, c, 7] > 0.0:
                     # The deformed membrane lies uz closer to the camera: slide along the pixel's ray to it (p), then
                     # invert the forward map m -> m + u(m) by fixed-point steps m = p - u(m) to get the material point
                     # the pixel sees (channels 4, 5 hold the marker field: smooth enough to be one-to-one).
@@ -449,7 +452,7 @@ def render_image(surf: ti.types.ndarray(dtype=ti.f32, ndim=3), view: ti.types.nd
                                              view[r, c, 1] + (mx - view[r, c, 2]) / prm[P_DX])
                         mx = px - _lerp(surf, i0, j0, a, b, 4)
                         my = py - _lerp(surf, i0, j0, a, b, 5)
-                    cover = _marker_ink(mx, my, prm, view[r, c, 5])
+                    cover = _marker_ink(mx, my, prm, view[r, c, 5]) * view[r, c, 7]
                     ink = ti.Vector([prm[P_MARKER], prm[P_MARKER + 1], prm[P_MARKER + 2]]) * (255.0 * view[r, c, 6])
                     col = col * (1.0 - cover) + ink * cover
             if noise_seed >= 0:
@@ -467,7 +470,7 @@ def sample_normals(surf: ti.types.ndarray(dtype=ti.f32, ndim=3), view: ti.types.
         for c in range(W):
             for k in ti.static(range(3)):
                 out[r, c, k] = 0.0
-            if view[r, c, 7] > 0.5:
+            if view[r, c, 7] > 0.0:
                 s = _sample(surf, view[r, c, 0], view[r, c, 1])
                 for k in ti.static(range(3)):
                     out[r, c, k] = s[k]

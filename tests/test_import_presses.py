@@ -124,3 +124,22 @@ def test_tacsim_import_refuses_bad_rows_naming_them(tmp_path, capsys):
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and expected in err[0], (expected, err)
     assert not (tmp_path / "data").exists()   # nothing written for a bad table
+
+
+def test_sim2real_bench_sizes_its_frames_for_any_sensor_and_refuses_a_bad_folder(tmp_path, capsys):
+    """`bench_sim2real --real FOLDER`: the training spec keeps the sensor's aspect (portrait too) with one mechanics
+    cell per pixel, and bad arguments are one line, exit 2, before any work."""
+    b = bench()
+    assert b.fitted_size((480, 640), 160) == (120, 160) and b.fitted_size((320, 240), 160) == (160, 120)
+    assert b.fitted_size((100, 80), 160) == (100, 80)  # never enlarged
+    sensor = load_sensor("gelsight_r15")
+    spec = b.training_spec(sensor.spec, sensor)
+    assert spec["camera"]["resolution"] == [120, 160] and abs(spec["mechanics"]["dx_mm"] - 0.118) < 1e-3
+    assert sensor.spec["camera"]["resolution"] == [480, 640]  # the sensor's own spec is left as it was
+    for argv, expected in ((["--real", str(tmp_path / "none"), "--ball-radius", "2", "--base", "mini"], "not a folder"),
+                           (["--real", str(tmp_path)], "--ball-radius"),
+                           (["--real", str(tmp_path), "--ball-radius", "0", "--base", "mini"], "must be > 0")):
+        assert b.main(argv + ["--out", str(tmp_path / "out")]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("error: ") and expected in err[0], err
+    assert not (tmp_path / "out").exists()

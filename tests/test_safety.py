@@ -131,11 +131,11 @@ def test_out_that_is_a_file_is_one_line(tmp_path, capsys):
 @pytest.mark.slow  # starts a generate process and its 2 workers
 def test_ctrl_c_with_workers_is_one_line_and_exit_130(small_spec, tmp_path):
     path = small_spec
-    # 40 chunks: after the first, ~10 s of work for the 2 workers is left when Ctrl-C comes 0.5 s later (20000
-    # frames were planned for 1.3 s in the parent and again in each worker before any work)
-    cmd = [sys.executable, "-m", "tacsim", "generate", "--sensor", str(path), "-n", "1000", "--workers", "2",
-           "--out", str(tmp_path / "out")]
-    env = dict(os.environ, OMP_NUM_THREADS="1")
+    # 40 chunks of one analytic probe (no meshes to build in each process): after the first, ~8 s of work for the
+    # 2 workers is left when Ctrl-C comes 0.5 s later; progress lines every 0.2 s say when the first is done
+    cmd = [sys.executable, "-m", "tacsim", "generate", "--sensor", str(path), "--probe", "sphere:r=2", "-n", "1000",
+           "--workers", "2", "--out", str(tmp_path / "out")]
+    env = dict(os.environ, OMP_NUM_THREADS="1", TACSIM_PROGRESS_SECONDS="0.2")
     # the child gets SIGINT's default action, as from a terminal: an ignored SIGINT is inherited through exec, and
     # a test run may have left it ignored in this process (Python then never raises KeyboardInterrupt)
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,

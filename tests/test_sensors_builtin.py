@@ -43,7 +43,27 @@ def test_domes_look_round(name):
     cols = np.nonzero(valid.any(axis=0))[0]
     # the visible gel is a disk: as tall as it is wide, and filling about pi/4 of its bounding box
     assert abs((rows[-1] - rows[0]) - (cols[-1] - cols[0])) <= 3
-    assert abs(valid.sum() / ((rows[-1] - rows[0] + 1) * (cols[-1] - cols[0] + 1)) - np.pi / 4) < 0.04
+    assert abs(s.view.coverage.sum() / ((rows[-1] - rows[0] + 1) * (cols[-1] - cols[0] + 1)) - np.pi / 4) < 0.04
+
+
+@pytest.mark.parametrize("name", ["svelte", "densetact", "gs_360"])
+def test_gel_outline_is_antialiased(name):
+    """A curved gel's outline is no 1-px staircase: each outline pixel shows the gel in proportion to the part of it
+    that sees the gel (16 rays), the housing in the rest."""
+    s = load_sensor(name)
+    cov = s.view.coverage
+    bg = s.background().astype(float).mean(axis=2)
+    housing = np.median(bg[cov == 0])
+    part = np.argwhere((cov > 0.1) & (cov < 0.9))
+    rows_spanned = np.ptp(np.nonzero(s.view.valid.any(axis=1))[0])
+    assert len(part) > 0.5 * rows_spanned   # partial pixels all along the outline
+    ratios = []
+    for r, c in part:
+        near = (slice(max(0, r - 2), r + 3), slice(max(0, c - 2), c + 3))
+        inside = bg[near][cov[near] == 1]
+        if len(inside) and abs(inside.mean() - housing) > 20:
+            ratios.append((bg[r, c] - housing) / (inside.mean() - housing) - cov[r, c])
+    assert len(ratios) > 0.3 * len(part) and abs(np.median(ratios)) < 0.15
 
 
 def test_digit_lit_from_three_sides():

@@ -129,6 +129,16 @@ def test_bad_data_during_training(tmp_path):
         train(validate(raw), quiet=True)
 
 
+def test_python_dash_m_runs_the_t3_command(monkeypatch, capsys):
+    """`python -m tacsim.t3.cli` (what the benches run in subprocesses) is the `t3` command."""
+    import runpy
+
+    monkeypatch.setattr("sys.argv", ["t3", "--version"])
+    with pytest.raises(SystemExit) as e:
+        runpy.run_module("tacsim.t3.cli", run_name="__main__")
+    assert e.value.code == 0 and capsys.readouterr().out.startswith("t3 (tacsim)")
+
+
 def test_cli_pretrain_eval_json_and_config_errors(root, tmp_path, capsys):
     raw = config(root, tmp_path / "cli", [{"folder": "gantry_svelte", "sensor": "svelte", "task": "cls_cnc"},
                                           {"folder": "gantry_mini", "sensor": "mini", "task": "cls_cnc"}],
