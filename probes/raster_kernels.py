@@ -1,6 +1,8 @@
 """Taichi kernels of the mesh z-buffer rasteriser (tacsim.probes.raster holds the Python side)."""
 import taichi as ti
 
+import tacsim.taichi_frontend  # noqa: F401  (before the kernels below: faster kernel building)
+
 
 @ti.kernel
 def transform_vertices(verts: ti.types.ndarray(dtype=ti.f32, ndim=2), pose: ti.types.matrix(3, 4, ti.f32),

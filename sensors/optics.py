@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 import taichi as ti
 
+import tacsim.taichi_frontend  # noqa: F401  (before the kernels below: faster kernel building)
 from tacsim.io import decode_jpeg, encode_jpeg
 from tacsim.sensors.shading import (N_NORMAL_TERMS, N_POSITION_TERMS, NORMAL_TERMS, POSITION_TERMS, LearnedShading,
                                     load_learned)

@@ -291,3 +291,40 @@ def test_one_spelling_for_sensors_and_checkpoints(capsys):
     from tacsim.t3.cli import main as t3
 
     assert t3(["info"]) == 2 and "--checkpoint DIR" in capsys.readouterr().err
+
+
+def test_taichi_frontend_patch_keeps_taichi_s_class_body_test():
+    """tacsim.taichi_frontend replaces Taichi's `_inside_class` (does a decorator run in a class body?) by a direct
+    read of the frame's line: the same answers as Taichi's inspect-based test (a frame at a 'class ...' line, a
+    decorated method, a decorated function)."""
+    import inspect
+    import sys
+
+    from taichi.lang import kernel_impl
+
+    from tacsim import taichi_frontend
+
+    def taichi_s(level):   # Taichi 1.7's test, through inspect
+        lines = inspect.getframeinfo(sys._getframe(level))[3]
+        return any(p.match(lines[0].strip()) for p in kernel_impl._KERNEL_CLASS_STACKFRAME_STMT_RES)
+
+    seen = []
+
+    def record(f):
+        seen.append((taichi_frontend._inside_class(2), taichi_s(2)))
+        return f
+
+    class Body:
+        @record
+        def method(self):
+            pass
+
+    @record
+    def function():
+        pass
+
+    class OneLine: answer = (taichi_frontend._inside_class(1), taichi_s(1))  # noqa: E701  (the line is 'class ...')
+
+    assert OneLine.answer == (True, True)
+    assert seen[0][0] == seen[0][1] and seen[1] == (False, False)
+    assert kernel_impl._inside_class is taichi_frontend._inside_class

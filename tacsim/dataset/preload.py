@@ -4,9 +4,11 @@ for the built-in gels. Spawned workers each redid this, ~5-8 s apiece before the
 
 Nothing here may start Taichi's runtime or any thread: the server forks after importing this module, and each
 worker initialises Taichi itself."""
+import taichi  # noqa: F401  (before torch: Taichi's import decorates its own functions, each scanning sys.modules)
 import torch  # noqa: F401  (imported for the workers)
-import taichi  # noqa: F401
 import trimesh  # noqa: F401
+
+import tacsim.taichi_frontend  # noqa: F401
 
 from tacsim.dataset import jobs  # noqa: F401
 from tacsim.mechanics import engine, layer_kernel  # noqa: F401

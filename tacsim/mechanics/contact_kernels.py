@@ -11,6 +11,8 @@ each ndarray argument costs Taichi ~0.2 ms of Python overhead per launch.
 """
 import taichi as ti
 
+import tacsim.taichi_frontend  # noqa: F401  (before the kernels below: faster kernel building)
+
 H0, U, P, G, T, POLD, R = range(7)
 N_PLANES = 7
 G_OLD, FLAG, LOAD, AREA, SHIFT, TAU, EPS, NCONT, MODE, DEPTH, FORCE, BETA = range(12)

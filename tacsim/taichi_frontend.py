@@ -1,0 +1,44 @@
+"""Faster Taichi kernel building: every process (each `tacsim` command, each `generate --workers` worker) turns
+the project's kernels from Python source into Taichi IR again (the offline cache keys on that IR, so it cannot
+skip this step), and two pieces of Taichi 1.7's Python frontend took ~2.5 s of it per process on the 2-core VM:
+
+- `ASTTransformerContext.get_pos_info` formats a caret-underlined, text-wrapped source excerpt for every AST node
+  (~25,000 per process) as debug info that only a kernel compile error would show: here it keeps the file, line,
+  function and source line, without the caret drawing (~1.3 s of `tacsim press`'s ~7.5 s).
+- `kernel_impl._inside_class` asks `inspect.getframeinfo` whether a decorated function sits in a class body;
+  for a module-level function that frame is importlib's, whose frozen file name makes `inspect.getmodule` scan
+  all of `sys.modules` (~2,000 with torch loaded) on every call: here it reads the frame's line directly.
+
+Import this module right after `import taichi` in a module that defines kernels; it patches once. If a Taichi
+version lacks either function, that one is left alone.
+"""
+import linecache
+import sys
+
+from taichi.lang import kernel_impl
+from taichi.lang.ast import ast_transformer_utils
+
+
+def _pos_info(self, node):
+    """Where `node` is, for Taichi's debug info: file, line, function and the source line."""
+    line = node.lineno + self.lineno_offset
+    return f'File "{self.file}", line {line}, in {self.func.func.__name__}:\n{self.src[node.lineno - 1]}\n'
+
+
+def _inside_class(level_of_class_stackframe):
+    """Whether the decorator runs in a class body: the statement of the frame `level` up reads `class ...` or
+    `@...data_oriented` (Taichi's own test, without inspect's module scan)."""
+    try:
+        frame = sys._getframe(level_of_class_stackframe)
+        statement = linecache.getline(frame.f_code.co_filename, frame.f_lineno).strip()
+    except ValueError:  # fewer frames than that
+        return False
+    return any(p.match(statement) for p in kernel_impl._KERNEL_CLASS_STACKFRAME_STMT_RES)
+
+
+if not getattr(kernel_impl, "_tacsim_patched", False):
+    if hasattr(ast_transformer_utils.ASTTransformerContext, "get_pos_info"):
+        ast_transformer_utils.ASTTransformerContext.get_pos_info = _pos_info
+    if hasattr(kernel_impl, "_inside_class") and hasattr(kernel_impl, "_KERNEL_CLASS_STACKFRAME_STMT_RES"):
+        kernel_impl._inside_class = _inside_class
+    kernel_impl._tacsim_patched = True
