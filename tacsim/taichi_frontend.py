@@ -1,13 +1,15 @@
 """Faster Taichi kernel building: every process (each `tacsim` command, each `generate --workers` worker) turns
 the project's kernels from Python source into Taichi IR again (the offline cache keys on that IR, so it cannot
-skip this step), and two pieces of Taichi 1.7's Python frontend took ~2.5 s of it per process on the 2-core VM:
+skip this step), and two pieces of Taichi 1.7's Python frontend cost much of it (profiled on the 2-core VM):
 
 - `ASTTransformerContext.get_pos_info` formats a caret-underlined, text-wrapped source excerpt for every AST node
   (~25,000 per process) as debug info that only a kernel compile error would show: here it keeps the file, line,
-  function and source line, without the caret drawing (~1.3 s of `tacsim press`'s ~7.5 s).
+  function and source line, without the caret drawing (`tacsim press`'s kernel IR build: 2.9 -> 2.1 s).
 - `kernel_impl._inside_class` asks `inspect.getframeinfo` whether a decorated function sits in a class body;
   for a module-level function that frame is importlib's, whose frozen file name makes `inspect.getmodule` scan
-  all of `sys.modules` (~2,000 with torch loaded) on every call: here it reads the frame's line directly.
+  all of `sys.modules` (~2,000 with torch loaded) on every call: here it reads the frame's line directly (~0.6 s
+  for the project's decorations; Taichi's own, made while `import taichi` runs, are before any patch).
+Together ~1.5 s per process (`generate --workers 2`'s first chunk: 16.2 -> 14.6 s).
 
 Import this module right after `import taichi` in a module that defines kernels; it patches once. If a Taichi
 version lacks either function, that one is left alone.
