@@ -27,7 +27,7 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")   # before torch loads (2 co
 
 import numpy as np  # noqa: E402
 
-from tacsim.t3.studies.transfer import ARMS, SETS, cell_config, import_real, mean_baseline, run_cell  # noqa: E402
+from tacsim.t3.studies.transfer import ARMS, LRS, SETS, cell_config, import_real, mean_baseline, run_cell  # noqa: E402
 
 def fmt(values):
     v = np.asarray(values, float)
@@ -43,7 +43,9 @@ def main(argv=None):
     ap.add_argument("--phase1", default="runs/tacsim_phase1/final", help="phase I checkpoint (make pretrain)")
     ap.add_argument("--phase2", default="runs/tacsim_phase2/final", help="phase II checkpoint (make pretrain)")
     ap.add_argument("--steps", type=int, default=150, help="fine-tuning steps per cell")
-    ap.add_argument("--lr", type=float, default=3e-4)
+    ap.add_argument("--lr", nargs="+", metavar="ARM=LR", default=[],
+                    help="fine-tuning lr of an arm, e.g. phase2=1e-4 (default: scratch and phase1 3e-4, phase2 3e-5: "
+                         "tacsim.t3.studies.transfer.LRS)")
     ap.add_argument("--batch", type=int, default=8)
     ap.add_argument("--img-size", type=int, default=64, help="must be the checkpoints' input size")
     ap.add_argument("--threads", type=int, default=2)
@@ -54,6 +56,14 @@ def main(argv=None):
     if args.quick:
         args.sensors, args.counts, args.seeds, args.steps = args.sensors[:1], ["4"], args.seeds[:1], 3
     counts = [None if c == "all" else int(c) for c in args.counts]
+    lrs = dict(LRS)
+    for item in args.lr:
+        arm, _, value = item.partition("=")
+        try:
+            assert arm in ARMS and float(value) > 0
+        except (AssertionError, ValueError):
+            ap.error(f"--lr {item}: expected ARM=LR with ARM one of {', '.join(ARMS)} and LR > 0")
+        lrs[arm] = float(value)
     for arm, path in (("phase1", args.phase1), ("phase2", args.phase2)):
         if arm in args.arms and not (Path(path) / "checkpoint.json").is_file():
             sys.exit(f"error: --{arm} {path}: no checkpoint there; make one with `make pretrain`")
@@ -68,7 +78,7 @@ def main(argv=None):
                 mloc, mrad = mean_baseline(real, count, seed)
                 for arm in args.arms:
                     init = {"scratch": None, "phase1": args.phase1, "phase2": args.phase2}[arm]
-                    loc, rad, secs = run_cell(cell_config(arm, init, key, real, count, seed, out, args.steps, args.lr,
+                    loc, rad, secs = run_cell(cell_config(arm, init, key, real, count, seed, out, args.steps, lrs[arm],
                                                           args.batch, args.img_size, args.threads))
                     results.append({"sensor": key, "count": count or len(real["train"]), "seed": seed, "arm": arm,
                                     "location_rmse_mm": loc, "radius_rmse_mm": rad, "seconds": round(secs, 1),
@@ -78,7 +88,8 @@ def main(argv=None):
                           f"({secs:.0f} s)", file=sys.stderr)
 
     # the table: mean ± std over seeds
-    lines = [f"real-task transfer: T3-tiny {args.img_size}x{args.img_size}, {args.steps} fine-tuning steps, seeds "
+    lines = [f"real-task transfer: T3-tiny {args.img_size}x{args.img_size}, {args.steps} fine-tuning steps (lr "
+             f"{', '.join(f'{a} {lrs[a]:g}' for a in args.arms)}), seeds "
              f"{args.seeds}, held-out real presses (R1.5 24, Mini 12); RMSE in mm; total {time.time() - t0:.0f} s",
              "| sensor | presses | arm | location RMSE | radius RMSE | vs scratch (location) |",
              "|---|---|---|---|---|---|"]

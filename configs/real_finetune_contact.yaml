@@ -1,7 +1,8 @@
 # Fine-tune the tacsim-pretrained T3-tiny (`make pretrain` -> runs/tacsim_phase2/final) on your own real frames:
 # contact location and radius (x_mm, y_mm, contact_radius_mm) from a dataset `tacsim import` made. The settings
-# are bench/bench_transfer.py's (150 steps at lr 3e-4, batch 8, mild colour jitter, no crops or flips: locations
-# are labels); phase II's contact_xyr head and its normalisation carry over (norm_from: init).
+# are bench/bench_transfer.py's phase II cell (150 steps at lr 3e-5: a larger lr undoes the pre-training; batch 8,
+# the raw frame as phase II saw it, mild colour jitter, no crops or flips: locations are labels); phase II's
+# contact_xyr head and its normalisation carry over (norm_from: init).
 #   tacsim import my_frames --sensor mini_nomarkers --out out/real
 #   t3 finetune --config configs/real_finetune_contact.yaml --set data.datasets.0.folder=real_my_frames \
 #       --set data.datasets.0.sensor=mini_nomarkers
@@ -21,7 +22,7 @@ data:
   root: ${TACSIM_REAL_DATA:-out/real}
   batch_size: 8
   workers: 0
-  background: median
+  background: none
   datasets:
     - {folder: real_frames, sensor: mini_nomarkers, task: contact_xyr, label: contact_xyr, norm_from: init}
 augment:
@@ -31,7 +32,7 @@ augment:
 train:
   phase: finetune
   steps: 150
-  lr: 3.0e-4
+  lr: 3.0e-5
   weight_decay: 0.05
   warmup_steps: 15
   precision: bf16

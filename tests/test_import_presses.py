@@ -5,9 +5,11 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 import webdataset as wds
 
 from tacsim.dataset.check import check_path
+from tacsim.errors import UserError
 from tacsim.sensors import calibrate as cal
 from tacsim.sensors import load_sensor
 
@@ -24,7 +26,9 @@ def bench():
 def test_real_presses_in_fota_layout(tmp_path):
     b = bench()
     presses = cal.load_presses("taxim:gelsight_mini")
-    sensor = load_sensor("mini_nomarkers")  # 480 x 640 like the frames
+    with pytest.raises(UserError, match="480x640 px but sensor 'mini_nomarkers' has a 240x320 camera"):
+        b.import_presses(presses, load_sensor("mini_nomarkers"), tmp_path, "real_mini", [0], [1])
+    sensor = load_sensor("mini_nomarkers", {"camera.resolution": list(presses.frame.shape[:2])})
     xy = b.import_presses(presses, sensor, tmp_path, "real_mini", [0, 2, 4, 6], [1, 3], (120, 160))
     report = check_path(str(tmp_path))
     assert report["ok"], report
@@ -37,6 +41,9 @@ def test_real_presses_in_fota_layout(tmp_path):
     for k, (_, lab) in labels.items():
         u, v = sensor.sensor_to_pixel(np.array([lab["x_mm"], lab["y_mm"], 0.0]))
         assert abs(u - presses.centres[k, 0]) < 1.0 and abs(v - presses.centres[k, 1]) < 1.0
+        # taxim's own scale, 0.0295 mm per pixel of these frames, and the frame's middle at the sensor's origin
+        assert abs(lab["contact_radius_mm"] - presses.radii[k] * 0.0295) < 0.05
+        assert abs(lab["x_mm"] - (presses.centres[k, 0] - 319.5) * 0.0295) < 0.1
     # the hand-made baseline localises real presses to about a millimetre or better
     err = np.hypot(*(b.centroid_baseline(presses, sensor, [1, 3]) - xy[[1, 3]]).T)
     assert err.max() < 1.5

@@ -198,7 +198,7 @@ def test_norm_from_init_takes_the_pretrained_heads_normalisation(checkpoints, si
     meta = json.loads((checkpoints / "p2" / "final" / "checkpoint.json").read_text())["meta"]
     raw = {"run": {"name": "ft", "out_dir": str(checkpoints / "ft")},
            "model": {"size": "tiny", "img_size": 32, "init": str(checkpoints / "p2" / "final")},
-           "data": {"root": str(sim_root), "background": "median", "workers": 0, "batch_size": 4, "datasets": [
+           "data": {"root": str(sim_root), "background": "none", "workers": 0, "batch_size": 4, "datasets": [
                {"folder": "sim/cnc_gelsight_r15", "sensor": "gelsight_r15", "task": "contact_xyr",
                 "label": "contact_xyr", "name": "mine", "norm_from": "init", "train_limit": 4}]},
            "train": {"phase": "finetune", "steps": 2, "warmup_steps": 1}}
@@ -223,6 +223,17 @@ def test_transfer_bench_quick_mode(checkpoints, tmp_path, capsys):
     assert all(r["sensor"] == "r15" and r["count"] == 4 and np.isfinite(r["location_rmse_mm"]) for r in res)
     # the mean baseline is the real labels' spread, as bench_sim2real measured it (4.4 mm on the R1.5 half)
     assert 3.0 < res[0]["mean_location_rmse_mm"] < 6.0
+
+
+def test_transfer_cells_take_their_checkpoints_input_and_a_small_lr(checkpoints, tmp_path):
+    from tacsim.t3.studies.transfer import cell_config
+
+    real = {"sensor": "gelsight_r15", "train": list(range(8))}
+    cells = {arm: cell_config(arm, init and str(checkpoints / init / "final"), "r15", real, 4, 0, tmp_path)
+             for arm, init in (("scratch", None), ("phase1", "p1"), ("phase2", "p2"))}
+    # each pre-trained arm sees the input its checkpoint learnt on (phase I: the median frame subtracted)
+    assert cells["phase1"]["data"]["background"] == "median" and cells["phase2"]["data"]["background"] == "none"
+    assert cells["phase2"]["train"]["lr"] < cells["scratch"]["train"]["lr"]   # the pre-trained head is kept
 
 
 def test_the_recipes_data_plan_expands(tmp_path):

@@ -62,11 +62,13 @@ entries:
     folder: franka
   # The calibration ball of the two sensors whose real presses ship with taxim, at three times the frames: the
   # real task of bench/bench_transfer.py is contact location on those presses (phase II weights these most).
+  # The R1.5's ball at the depths of its real presses (the shipped calibration fits them 1.47-1.88 mm deep; the
+  # spec's gantry range, 0.3-2.1 N, presses down to 0.6 mm: prints half the area of any real one).
   - sensors: [gelsight_r15]
     probe_sets: [[sphere:r=2]]
     frames: [1200]
     randomize: true
-    set: {camera.resolution: [120, 160], mechanics.dx_mm: 0.118}
+    set: {camera.resolution: [120, 160], mechanics.dx_mm: 0.118, mechanics.force_range_N: [1.0, 2.5]}
     folder: ball
   - sensors: [mini_nomarkers]
     probe_sets: [[sphere:r=2]]

@@ -24,7 +24,7 @@ model:
     dense_uz: {type: dense, out: 1}
 data:
   root: ${TACSIM_PRETRAIN_DATA:-out/pretrain/data}
-  background: median
+  background: none     # the raw frame: contact location on the R1.5 ball, 600 steps: 0.74 mm raw, 1.10 median-subtracted
   batch_size: 32
   workers: 1
   weighting: equal

@@ -18,6 +18,15 @@ SETS = {"r15": ("taxim:gelsight", "gelsight_r15"), "mini": ("taxim:gelsight_mini
 JITTER = {"brightness": 0.1, "contrast": 0.1, "saturation": 0.1, "hue": 0.02}
 ARMS = ("scratch", "phase1", "phase2")
 TASK = "contact_xyr"
+# Fine-tuning lr per arm. A pre-trained model keeps what it learnt only at a small lr: AdamW moves every weight by
+# ~lr per step however small its gradient, and 8 presses are fitted within a few steps. Measured (2026-12-21, 8
+# R1.5 presses, 150 steps, 3 seeds): a tacsim contact checkpoint that localised the held-out presses to 0.34 mm
+# before fine-tuning ended at 0.82 +- 0.03 mm with 3e-4 and 0.35 +- 0.03 mm with 3e-5. Scratch and phase I (a new
+# head) need the larger lr to learn anything in 150 steps.
+LRS = {"scratch": 3e-4, "phase1": 3e-4, "phase2": 3e-5}
+# Scratch input: the raw frame (this bench, 8 R1.5 presses, 3 seeds: 3.99 +- 1.02 mm; with the median frame
+# subtracted 4.34 +- 1.01 mm, 2026-12-20). A pre-trained arm takes its checkpoint's input.
+SCRATCH_BACKGROUND = "none"
 
 
 def import_real(sensor_key, out: Path):
@@ -28,7 +37,7 @@ def import_real(sensor_key, out: Path):
 
     source, spec = SETS[sensor_key]
     presses = cal.load_presses(source)
-    sensor = load_sensor(spec)
+    sensor = load_sensor(spec, {"camera.resolution": list(presses.frame.shape[:2])})  # the labels' pixels
     n = len(presses.images)
     train, test = list(range(0, n, 2)), list(range(1, n, 2))
     xy = import_presses(presses, sensor, out, f"real_{sensor_key}", train, test, (240, 320))
@@ -49,9 +58,20 @@ def mean_baseline(real, count, seed):
     return float(loc), float(rad)
 
 
-def cell_config(arm, init, sensor_key, real, count, seed, out: Path, steps=150, lr=3e-4, batch=8, img_size=64,
+def checkpoint_background(init, sensor: str) -> str:
+    """The data.background a checkpoint was trained with (that of its datasets of `sensor`, else of any)."""
+    from tacsim.t3.checkpoint import read_checkpoint_json
+
+    norms = read_checkpoint_json(init).get("meta", {}).get("image_norm", {}).values()
+    found = [n.get("background", "none") for n in norms if n.get("sensor") == sensor] or \
+            [n.get("background", "none") for n in norms]
+    return found[0] if found else "none"
+
+
+def cell_config(arm, init, sensor_key, real, count, seed, out: Path, steps=150, lr=None, batch=8, img_size=64,
                 threads=2):
-    """The T3 config of one cell: arm scratch | phase1 | phase2 (init: the checkpoint, None for scratch)."""
+    """The T3 config of one cell: arm scratch | phase1 | phase2 (init: the checkpoint, None for scratch); lr
+    None: the arm's (LRS); the input background: the checkpoint's, SCRATCH_BACKGROUND from scratch."""
     ds = {"folder": f"real_{sensor_key}", "sensor": real["sensor"], "task": TASK, "label": "contact_xyr",
           "name": "real", "train_limit": count}
     if arm == "phase2":
@@ -61,11 +81,12 @@ def cell_config(arm, init, sensor_key, real, count, seed, out: Path, steps=150, 
     return {"run": {"name": name, "out_dir": str(out / "runs" / name), "seed": seed},
             "model": {"size": "tiny", "img_size": img_size, "init": init,
                       "decoders": {TASK: {"type": "reg", "out": 3}}},
-            "data": {"root": str(out), "batch_size": batch, "workers": 0, "background": "median",
+            "data": {"root": str(out), "batch_size": batch, "workers": 0,
+                     "background": checkpoint_background(init, real["sensor"]) if init else SCRATCH_BACKGROUND,
                      "datasets": [ds]},
             "augment": {"random_crop": False, "flips": False, "jitter": JITTER},
-            "train": {"phase": "finetune", "steps": steps, "lr": lr, "weight_decay": 0.05,
-                      "warmup_steps": max(1, steps // 10), "precision": "bf16", "threads": threads,
+            "train": {"phase": "finetune", "steps": steps, "lr": LRS[arm] if lr is None else lr, "weight_decay": 0.05,
+                      "warmup_steps": min(max(1, steps // 10), steps - 1), "precision": "bf16", "threads": threads,
                       "checkpoint_every": steps, "keep_checkpoints": 1, "eval_every": 0, "eval_batches": None,
                       "log_every": max(1, steps // 5)}}
 

@@ -5,6 +5,17 @@ the camera model), contact_radius_mm, and u_px, v_px, radius_px. Also the differ
 """
 import numpy as np
 
+from tacsim.errors import UserError
+
+
+def check_camera(sensor, frame_shape, where="the press frames"):
+    """Pixel labels mean gel points only through a camera of the frames' own size: raise if the sensor's differs
+    (load it with {"camera.resolution": [H, W]} of the frames)."""
+    if tuple(sensor.image_size) != tuple(frame_shape[:2]):
+        raise UserError(f"{where} are {frame_shape[0]}x{frame_shape[1]} px but sensor {sensor.name!r} has a "
+                        f"{sensor.image_size[0]}x{sensor.image_size[1]} camera: its pixel labels would land on other "
+                        f"gel points (set camera.resolution to the frames' size)")
+
 
 def labels_mm(sensor, centres):
     pts, _ = sensor.pixel_to_sensor(centres[:, 0], centres[:, 1])
@@ -26,6 +37,7 @@ def import_presses(presses, sensor, out_root, name, train_idx, val_idx, image_si
     from tacsim.io import encode_jpeg
     from tacsim.dataset.shards import DatasetWriter
 
+    check_camera(sensor, presses.images.shape[1:3])
     xy = labels_mm(sensor, presses.centres)
     radius_mm = radii_mm(sensor, presses.centres, presses.radii)
     writer = DatasetWriter(out_root, name, {"tool": "tacsim.dataset.real_presses", "source": presses.source},
@@ -53,6 +65,7 @@ def centroid_baseline(presses, sensor, idx):
     """Centroid of the blurred |real - no-contact| image (its top 2%), mapped to mm."""
     import cv2
 
+    check_camera(sensor, presses.frame.shape)
     out = []
     for k in idx:
         diff = cv2.GaussianBlur(np.abs(presses.images[k] - presses.frame).sum(axis=2), (0, 0), 4)
