@@ -60,10 +60,12 @@ def main(argv=None):
     for item in args.lr:
         arm, _, value = item.partition("=")
         try:
-            assert arm in ARMS and float(value) > 0
-        except (AssertionError, ValueError):
+            lr = float(value)
+        except ValueError:
+            lr = 0.0
+        if arm not in ARMS or not lr > 0:
             ap.error(f"--lr {item}: expected ARM=LR with ARM one of {', '.join(ARMS)} and LR > 0")
-        lrs[arm] = float(value)
+        lrs[arm] = lr
     for arm, path in (("phase1", args.phase1), ("phase2", args.phase2)):
         if arm in args.arms and not (Path(path) / "checkpoint.json").is_file():
             sys.exit(f"error: --{arm} {path}: no checkpoint there; make one with `make pretrain`")

@@ -8,11 +8,11 @@ import numpy as np
 from tacsim.errors import UserError
 
 
-def check_camera(sensor, frame_shape, where="the press frames"):
+def check_camera(sensor, frame_shape):
     """Pixel labels mean gel points only through a camera of the frames' own size: raise if the sensor's differs
     (load it with {"camera.resolution": [H, W]} of the frames)."""
     if tuple(sensor.image_size) != tuple(frame_shape[:2]):
-        raise UserError(f"{where} are {frame_shape[0]}x{frame_shape[1]} px but sensor {sensor.name!r} has a "
+        raise UserError(f"the press frames are {frame_shape[0]}x{frame_shape[1]} px but sensor {sensor.name!r} has a "
                         f"{sensor.image_size[0]}x{sensor.image_size[1]} camera: its pixel labels would land on other "
                         f"gel points (set camera.resolution to the frames' size)")
 
