@@ -44,8 +44,8 @@ def main(argv=None):
     ap.add_argument("--phase2", default="runs/tacsim_phase2/final", help="phase II checkpoint (make pretrain)")
     ap.add_argument("--steps", type=int, default=150, help="fine-tuning steps per cell")
     ap.add_argument("--lr", nargs="+", metavar="ARM=LR", default=[],
-                    help="fine-tuning lr of an arm, e.g. phase2=1e-4 (default: scratch and phase1 3e-4, phase2 3e-5: "
-                         "tacsim.t3.studies.transfer.LRS)")
+                    help="fine-tuning lr of an arm, e.g. phase2=1e-4 (default: "
+                         + ", ".join(f"{a} {v:g}" for a, v in LRS.items()) + ")")
     ap.add_argument("--batch", type=int, default=8)
     ap.add_argument("--img-size", type=int, default=64, help="must be the checkpoints' input size")
     ap.add_argument("--threads", type=int, default=2)

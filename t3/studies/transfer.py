@@ -59,13 +59,11 @@ def mean_baseline(real, count, seed):
 
 
 def checkpoint_background(init, sensor: str) -> str:
-    """The data.background a checkpoint was trained with (that of its datasets of `sensor`, else of any)."""
+    """The data.background a checkpoint was trained with on `sensor` (t3 encode's reading of its image_norm)."""
     from tacsim.t3.checkpoint import read_checkpoint_json
+    from tacsim.t3.cli.encode import image_norm_for
 
-    norms = read_checkpoint_json(init).get("meta", {}).get("image_norm", {}).values()
-    found = [n.get("background", "none") for n in norms if n.get("sensor") == sensor] or \
-            [n.get("background", "none") for n in norms]
-    return found[0] if found else "none"
+    return image_norm_for(read_checkpoint_json(init).get("meta", {}), sensor)[3]
 
 
 def cell_config(arm, init, sensor_key, real, count, seed, out: Path, steps=150, lr=None, batch=8, img_size=64,
