@@ -108,8 +108,8 @@ def fem_tables():
             fb, _, _ = fem.probe(gap, d, no_slip=True)
             g = flat_gel(128, 128, 0.05, E=E, nu=nu, h=h)
             probe = shapes.heightfield(g.grid, f"sphere:r={R}")
-            ef = press(g, probe, depth=d, stride=1).force_N
-            eb = press(g, probe, depth=d, stride=1, interface="no_slip").force_N
+            ef = press(g, probe, depth=d, stride=1, large_strain=False).force_N  # linear vs linear FEM
+            eb = press(g, probe, depth=d, stride=1, interface="no_slip", large_strain=False).force_N
             row(f"{nu}, {h}, {d} ({a / h:.2f})", f"{ff:.4f}", f"{ef / ff - 1:+.2%}", f"{fb:.4f}", f"{eb / fb - 1:+.2%}",
                 f"x{fb / ff:.3f}", widths=(22, 11, 9, 14, 9, 12))
     print("\n## Cattaneo-Mindlin: paraboloid r=10 on a half-space (nu=0.4999), P=0.5 N, mu=0.5, grid 0.05 mm")

@@ -1,12 +1,12 @@
 """Where the contact model stops being physics, and the checks that say so.
 
-The gel is a linear-elastic layer bonded to a rigid backing (tacsim.mechanics). Linear elasticity assumes small
-strains; a rubber layer pressed by more than its own thickness is not a layer any more. The nominal strain of a
-press is its indentation depth over the gel thickness, depth_mm / thickness_mm:
+The gel is a linear-elastic layer bonded to a rigid backing (tacsim.mechanics) whose loads are stiffened by the
+large-strain correction (tacsim.mechanics.large_strain), validated against a finite-strain FEM up to a nominal
+strain of 0.7; a rubber layer pressed by more than its own thickness is not a layer any more. The nominal strain
+of a press is its indentation depth over the gel thickness, depth_mm / thickness_mm:
 - strain >= 1 (the probe would pass through the gel into the backing): refused, with a UserError;
 - strain > STRAIN_WARN: accepted but flagged (`strain_warning` in `tacsim press` output and in dataset labels,
-  counted by `tacsim check`): the model's forces there are estimates (linear theory stiffens too little at large
-  compression, and the surface slope is no longer small).
+  counted by `tacsim check` and in metadata.json): beyond the validated range, the forces there are estimates.
 Every number a press is given must be finite; a probe that does not reach the gel is "no contact" (force 0),
 which `tacsim press` says in words and in its JSON (`"contact": false`).
 """
@@ -14,11 +14,11 @@ import math
 
 from tacsim.errors import UserError
 
-# Nominal strain above which a press is flagged. Linear elasticity of soft silicone is commonly trusted to 10-30 %
-# compressive strain. Measured at the top of each built-in sensor's gantry force range (probe at the centre): the
-# four textured flat probes stay below 0.21, dome_a reaches 0.26-0.39 and the pyramid 0.34-0.54, so part of those
-# frames is flagged (docs/limits.md, with the share in two default runs).
-STRAIN_WARN = 0.3
+# Nominal strain above which a press is flagged: the top of the validated range. With the large-strain correction
+# the fast model's sphere forces are within 0.5 % of the finite-strain FEM up to strain 0.7 on spheres the fit
+# never saw (R/h 0.67-7, nu 0.46-0.495; bench/bench_large_strain.py); the linear layer alone was 3-9 % short at
+# 0.5 and 5-17 % at 0.7 (it was flagged from 0.3).
+STRAIN_WARN = 0.7
 STRAIN_MAX = 1.0
 
 

@@ -29,8 +29,8 @@ def test_sphere_force_depth_matches_fem_frictionless_and_no_slip(h, depth):
     assert f_bond > 1.05 * f_free  # the interface matters on thin, nearly incompressible gels
     s = flat_gel(128, 128, 0.05, E=E, nu=nu, h=h)
     probe = shapes.heightfield(s.grid, f"sphere:r={R}")
-    free = press(s, probe, depth=depth, stride=1)
-    bond = press(s, probe, depth=depth, stride=1, interface="no_slip")
+    free = press(s, probe, depth=depth, stride=1, large_strain=False)  # the linear kernel against the linear FEM
+    bond = press(s, probe, depth=depth, stride=1, interface="no_slip", large_strain=False)
     assert bond.converged
     assert abs(free.force_N / f_free - 1) < 0.01
     assert abs(bond.force_N / f_bond - 1) < 0.02

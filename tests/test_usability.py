@@ -14,6 +14,7 @@ import pytest
 
 from tacsim.cli import main
 from tacsim.errors import UserError
+from tacsim.limits import STRAIN_WARN
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -158,10 +159,10 @@ def test_press_refuses_going_through_the_gel(mini):
 
 def test_press_cli_flags_large_strain_and_says_no_contact(tmp_path, capsys):
     img = str(tmp_path / "p.png")
-    assert main(["press", "--sensor", "mini", "--probe", "sphere:r=1", "--force", "5", "--json", "--out", img]) == 0
+    assert main(["press", "--sensor", "mini", "--probe", "sphere:r=2", "--depth", "2.2", "--json", "--out", img]) == 0
     cap = capsys.readouterr()
     out = json.loads(cap.out)
-    assert out["strain"] == pytest.approx(out["depth_mm"] / 3.0, rel=1e-4) and out["strain"] > 0.3
+    assert out["strain"] == pytest.approx(2.2 / 3.0, rel=1e-4) and out["strain"] > STRAIN_WARN
     assert out["strain_warning"] is True and "warning: strain" in cap.err
     assert main(["press", "--sensor", "mini", "--probe", "sphere:r=2", "--depth", "0.2", "--x", "500", "--json",
                  "--out", img]) == 0
@@ -206,7 +207,8 @@ def test_check_flags_labels_out_of_range(tmp_path, capsys):
     schema["required"] = ["x_mm", "y_mm", "z_mm", "obj_idx"]
     w = DatasetWriter(tmp_path, "cnc_x", {"sensor_spec": {"gel": {"thickness_mm": 3.0}}})
     w.write_chunk(0, [(f"k{i}", "train" if i else "val", jpg, lab) for i, lab in enumerate(labels)])
-    w.finalize({"label_schema": schema}, progress=False)
+    meta = w.finalize({"label_schema": schema}, progress=False)
+    assert meta["strain_warnings"] == {"train": 2, "val": 0}  # per split, in metadata.json as well
     report = check_path(tmp_path, progress=False)
     ds = report["datasets"][0]
     assert not report["ok"] and ds["n_problems"] == 2, ds["problems"]

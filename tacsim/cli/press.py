@@ -92,8 +92,8 @@ def run(args):
            "mechanics_ms": round((t1 - t0) * 1e3, 2), "optics_ms": round((t2 - t1) * 1e3, 2),
            "image": os.path.abspath(args.out)}
     if out["strain_warning"]:
-        print(f"warning: strain {out['strain']:.2f} (depth / gel thickness) is above {STRAIN_WARN:g}: beyond "
-              f"small-strain elasticity, the force-depth relation is an estimate", file=sys.stderr)
+        print(f"warning: strain {out['strain']:.2f} (depth / gel thickness) is above {STRAIN_WARN:g}: beyond the "
+              f"range the mechanics is validated for, the force-depth relation is an estimate", file=sys.stderr)
     if not out["contact"]:
         print("no contact: the probe does not reach the gel at this position (force 0)", file=sys.stderr)
     if args.json:

@@ -180,8 +180,8 @@ def check_dataset(ds, root, progress=True):
     if flagged[0]:
         from tacsim.limits import STRAIN_WARN
 
-        warnings.append(f"{flagged[0]} sample(s) with strain_warning (strain > {STRAIN_WARN:g}: beyond small-strain "
-                        f"elasticity; see docs/limits.md)")
+        warnings.append(f"{flagged[0]} sample(s) with strain_warning (strain > {STRAIN_WARN:g}: beyond the validated "
+                        f"mechanics; see docs/limits.md)")
     image_sizes = sorted(sizes)
     if len(image_sizes) > 1:
         warnings.append(f"several image sizes: {image_sizes}")

@@ -370,7 +370,7 @@ FRANKA_LABEL_SCHEMA = {
         "init_pose": _key("integer", "initial grasp variant"), "force_N": _key("number", "grip force (N)"),
         "contact_area_mm2": _key("number", "contact area (mm^2)"), "depth_mm": _key("number", "indentation (mm)"),
         "strain": _key("number", "nominal strain depth_mm / gel thickness (tacsim.limits)"),
-        "strain_warning": _key("bool", "strain above tacsim.limits.STRAIN_WARN: beyond small-strain elasticity"),
+        "strain_warning": _key("bool", "strain above tacsim.limits.STRAIN_WARN: beyond the validated mechanics"),
         "sensor": _key("string", "sensor name"),
     },
 }

@@ -35,7 +35,7 @@ KEY_RE = re.compile(r"^[A-Za-z0-9_\-]+$")
 EXTRA_RE = re.compile(r"^[a-z0-9_]+\.(npy|png)$")  # extra per-sample entries (dense fields)
 SHARD_RE = re.compile(r"^data[-_](\d{6})\.tar$")  # the hub card once spelled data_000000.tar: read both
 RESERVED_META = {"format", "tacsim_version", "dataset", "splits", "shard_size", "img_norm", "image_size",
-                 "background_image", "generation"}
+                 "background_image", "generation", "strain_warnings"}
 
 # Label keys a family's samples must carry (tacsim check falls back to these without a label_schema).
 FAMILY_KEYS = {
@@ -353,6 +353,7 @@ class DatasetWriter:
         acc = np.zeros((3, 3))  # per channel: pixels, sum, sum of squares (0-1 scale)
         sizes = set()
         shards_per_split, sizes_per_split, seen = {}, {}, set()
+        flagged = dict.fromkeys(SPLITS, 0)  # samples labelled strain_warning (beyond the validated mechanics)
         bar = tqdm(total=sum(counts.values()), desc=f"shards {self.name}", unit="img", disable=not progress,
                    leave=False)
         for split in SPLITS:
@@ -370,6 +371,8 @@ class DatasetWriter:
                     if key in seen:
                         raise ValueError(f"{self.dir}: duplicate sample key {key!r} (chunk {chunk_id})")
                     seen.add(key)
+                    if json.loads(js).get("strain_warning") is True:
+                        flagged[split] += 1
                     if split == "train" and index in stats_every:
                         sizes.add(Image.open(io.BytesIO(jpg)).size[::-1])
                         acc += image_moments(jpg)
@@ -392,6 +395,7 @@ class DatasetWriter:
         bar.close()
         metadata = self._metadata(extra, counts, shards_per_split, acc, sizes, stats_every, background,
                                   sizes_per_split)
+        metadata["strain_warnings"] = flagged
         atomic_write(self.dir / META_FILE, lambda f: f.write(json.dumps(metadata, indent=1).encode()))
         shutil.rmtree(self.parts, ignore_errors=True)
         return metadata

@@ -159,7 +159,7 @@ def measure(variant, settings, force_range):
     out["strain_top"] = round(limits.strain(s, top), 4) if top is not None else None
     out["strain_warning"] = bool(top is None or out["strain_top"] > limits.STRAIN_WARN)
     if out["strain_warning"]:
-        out["notes"].append(f"strain {out['strain_top']} at {hi:g} N is beyond small-strain elasticity "
+        out["notes"].append(f"strain {out['strain_top']} at {hi:g} N is beyond the validated mechanics "
                             f"(> {limits.STRAIN_WARN}): forces there are estimates")
 
     from tacsim.design.learned import learned_errors

@@ -113,7 +113,11 @@ def _solve(solver, hcs, forces, starts_wins):
         overlap = (Pn == 0) & (G < 0)
         Pn = torch.where(overlap, -tauf * G, Pn)
         sp = total(Pn)
-        scale = torch.where(sp > 0, F / (dA * sp.clamp(min=1e-300)), torch.ones_like(sp)).float()
+        target = F
+        if solver.large_strain:  # as ContactSolver._solve_window: force / s(depth, area) at the current estimate
+            target = F / torch.tensor([solver.stiffening(a, k * dA) for a, k in zip(shift.tolist(), n.tolist())],
+                                      dtype=torch.float64, device=dev)
+        scale = torch.where(sp > 0, target / (dA * sp.clamp(min=1e-300)), torch.ones_like(sp)).float()
         Pn = Pn * scale[:, None, None]
         eps = total((Pn - P).abs()) / total(Pn).clamp(min=1e-300)
         # converged presses keep their state; the others step
@@ -131,8 +135,9 @@ def _solve(solver, hcs, forces, starts_wins):
         p, win = P[b], wins[b]
         cb = p > 0
         approach = float((U[b] + H0[b])[cb].double().mean()) if bool(cb.any()) else 0.0
-        sol = ContactSolution(p.clone(), win, approach, float(p.double().sum()) * dA, int(iters[b]),
-                              not bool(active[b]))
+        linear_force = float(p.double().sum()) * dA
+        stiff = forces[b] / linear_force if solver.large_strain and linear_force > 0 else 1.0  # as the single press
+        sol = ContactSolution(p.clone(), win, approach, linear_force, int(iters[b]), not bool(active[b]), stiff)
         at_edge = not math.isfinite(approach) or solver._needs_bigger(hcs[b], sol, approach)
         out.append(None if at_edge else sol)
     return out

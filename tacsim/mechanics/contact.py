@@ -13,6 +13,7 @@ import numpy as np
 import torch
 
 from tacsim.mechanics import layer_kernel
+from tacsim.mechanics.large_strain import stiffening
 from tacsim.runtime import device, ti_init
 
 NO_PROBE = 1.0e3  # gap value standing for "no probe above this cell" (mm); far beyond any reachable depth
@@ -43,6 +44,9 @@ class ContactSolution:
     force: float                # N
     iterations: int
     converged: bool
+    # the large-strain factor on the pressure at this depth and contact (tacsim.mechanics.large_strain): the
+    # pressure and force here are the linear model's, whose displacements they give; a press reports them times it
+    stiffening: float = 1.0
 
 
 class Convolver:
@@ -115,7 +119,7 @@ def winkler_approach(h0, force, dA, k):
 class ContactSolver:
     """Polonsky-Keer CG on a window around the probe; `solve(h0, force=...)` or `solve(h0, depth=...)`."""
 
-    def __init__(self, dx, layer, tol=1e-4, max_iter=400):
+    def __init__(self, dx, layer, tol=1e-4, max_iter=400, large_strain=True):
         ti_init()
         from tacsim.mechanics import contact_kernels as ck
 
@@ -124,6 +128,7 @@ class ContactSolver:
         self.layer = layer
         self.tol = tol
         self.max_iter = max_iter
+        self.large_strain = large_strain
         self.conv = Convolver(self.dx, layer)
         self.dev = device()
 
@@ -158,6 +163,12 @@ class ContactSolver:
             # a softer layer penetrates deeper than the constrained-compression estimate: look further
             return start, 3.0 * start + 2 * self.dx
         return depth, 1.5 * depth + 2 * self.dx
+
+    def stiffening(self, approach, area_mm2):
+        """The large-strain factor of a contact at `approach` with `area_mm2` (1 without the correction)."""
+        if not self.large_strain:
+            return 1.0
+        return stiffening(approach, area_mm2, self.layer.h, self.layer.nu)
 
     def _needs_bigger(self, h0, sol, delta):
         i0, i1, j0, j1 = sol.window
@@ -204,6 +215,10 @@ class ContactSolver:
         for it in range(1, self.max_iter + 1):
             S[ck.U] = self.conv.same(S[ck.P])
             ck.gap_and_direction(S, A)
+            if force is not None and self.large_strain:
+                # force control with the large-strain factor: the linear pressure carries force / s(depth, area),
+                # s at the current estimate (it settles with the pressure: no extra solve)
+                sc[ck.LOAD] = force / self.stiffening(float(sc[ck.SHIFT]), float(sc[ck.NCONT]) * dA)
             S[ck.R] = self.conv.same(S[ck.T])
             ck.step_and_project(S, A)
             # from the uniform start the first step's change says nothing; from p0 it is a step off a solution
@@ -217,4 +232,8 @@ class ContactSolver:
         approach = float((u + h0)[c].double().mean()) if bool(c.any()) else 0.0
         if depth is not None:
             approach = float(depth)
-        return ContactSolution(p, win, approach, float(p.double().sum()) * dA, it, converged)
+        linear_force = float(p.double().sum()) * dA
+        # force control: the factor the load was held with (the force is then the target exactly)
+        stiff = force / linear_force if force is not None and self.large_strain and linear_force > 0 else \
+            self.stiffening(approach, float(c.sum()) * dA)
+        return ContactSolution(p, win, approach, linear_force, it, converged, stiff)

@@ -58,13 +58,13 @@ def solve_stride(sensor):
     return int(spec.get("mechanics", {}).get("solve_stride", 1))
 
 
-def solver_for(sensor, tol=DEFAULT_TOL, stride=1):
+def solver_for(sensor, tol=DEFAULT_TOL, stride=1, large_strain=True):
     """One ContactSolver (and its cached FFT kernels) per gel and solve grid spacing."""
     layer = layer_of(sensor)
     dx = float(sensor.grid.dx_mm) * stride
-    key = (dx, layer, tol)
+    key = (dx, layer, tol, bool(large_strain))
     if key not in _solvers:
-        _solvers[key] = ContactSolver(dx, layer, tol=tol)
+        _solvers[key] = ContactSolver(dx, layer, tol=tol, large_strain=bool(large_strain))
     return _solvers[key]
 
 
@@ -125,7 +125,7 @@ def interface_of(sensor, interface=None, mu=None):
 
 
 def press(sensor, probe_z, force=None, depth=None, shear=(0.0, 0.0), tol=DEFAULT_TOL, stride=None,
-          interface=None, mu=None, twist_deg=0.0, warm=None):
+          interface=None, mu=None, twist_deg=0.0, warm=None, large_strain=True):
     """Press `probe_z` (underside height field on sensor.grid) into the gel, force- or depth-controlled.
 
     force: target normal force (N); depth: rigid approach from first touch (mm). shear: a tangential probe
@@ -143,19 +143,22 @@ def press(sensor, probe_z, force=None, depth=None, shear=(0.0, 0.0), tol=DEFAULT
     in depth for textures of ~2 blocks).
     warm: a PressResult of the same probe height field (the previous frame of a press sequence): its pressure,
     scaled to `force`, starts the contact solve (force control; the same result within `tol`, fewer iterations).
+    large_strain: the pressure (and traction) of the linear layer times the stiffening the finite-strain
+    reference measures at this depth (tacsim.mechanics.large_strain; the displacements stay the linear ones at
+    that depth); False: the linear layer alone.
     """
     if (force is None) == (depth is None):
         raise UserError("press: give exactly one of force (N) or depth (mm)")
     check_finite("press: twist (deg)", twist_deg)
     iface = interface_of(sensor, interface, mu)
-    setup = press_setup(sensor, probe_z, force, depth, shear, tol, stride)
+    setup = press_setup(sensor, probe_z, force, depth, shear, tol, stride, large_strain)
     if isinstance(setup, PressResult):
         return setup  # no contact
     solver, hc = setup.solver, setup.hc
     p0 = None
     if warm is not None and force is not None and warm.force_N > 0 and warm.solve_pressure is not None \
             and tuple(warm.solve_pressure.shape) == tuple(hc.shape):
-        p0 = warm.solve_pressure * (force / warm.force_N)
+        p0 = warm.solve_pressure * (force / warm.force_N)  # the linear pressure: the first CG step fixes its scale
     sol = solver.solve(hc, force=force, depth=depth, p0=p0)
     tang = None
     if iface.kind != "frictionless" or any(float(v) for v in shear) or twist_deg:
@@ -175,7 +178,8 @@ class PressSetup:
     solver: ContactSolver
 
 
-def press_setup(sensor, probe_z, force=None, depth=None, shear=(0.0, 0.0), tol=DEFAULT_TOL, stride=None):
+def press_setup(sensor, probe_z, force=None, depth=None, shear=(0.0, 0.0), tol=DEFAULT_TOL, stride=None,
+                large_strain=True):
     """Check a press's arguments and build its gap on the solve grid (a PressSetup), or the PressResult itself
     when there is no contact (the probe nowhere above the gel, or a zero target)."""
     check_press_args(sensor, force, depth, shear)  # finite numbers; a prescribed depth inside the gel
@@ -194,7 +198,8 @@ def press_setup(sensor, probe_z, force=None, depth=None, shear=(0.0, 0.0), tol=D
         return _no_contact(grid, probe_z, first)
     h0 = (gap - first).clamp(max=NO_PROBE).contiguous()
     stride = solve_stride(sensor) if stride is None else int(stride)
-    return PressSetup(probe_z, first, h0, block_mean(h0, stride), stride, solver_for(sensor, tol, stride))
+    return PressSetup(probe_z, first, h0, block_mean(h0, stride), stride,
+                      solver_for(sensor, tol, stride, large_strain))
 
 
 def press_result(sensor, setup, sol, force=None, tang=None, iface=Interface("frictionless")):
@@ -207,6 +212,9 @@ def press_result(sensor, setup, sol, force=None, tang=None, iface=Interface("fri
     pc[i0:i1, j0:j1] = sol.pressure
     offset = setup.first + sol.approach
     final_probe = setup.probe_z - offset
+    stiff = sol.stiffening  # the fields above are the linear solution's at this depth; its loads are stiffened
+    force_N = sol.force * stiff
+    linear_pc, pc = pc, pc * stiff
     if stride == 1:
         p = pc
     else:
@@ -218,17 +226,17 @@ def press_result(sensor, setup, sol, force=None, tang=None, iface=Interface("fri
         p = _upsample_window(pc, sol.window, stride, h0.shape).clamp(min=0) * touching
         total = float(p.double().sum())
         if total > 0:
-            p = p * (sol.force / (total * grid.dx_mm ** 2))
+            p = p * (force_N / (total * grid.dx_mm ** 2))
     dA = grid.dx_mm ** 2
     contact = p > 0
     res = PressResult(
         pressure=p, uz=uz, ux=ux, uy=uy, contact=contact, surface_z=grid.surface_z - uz,
-        probe_z=final_probe, force_N=sol.force, depth_mm=sol.approach,
+        probe_z=final_probe, force_N=force_N, depth_mm=sol.approach,
         contact_area_mm2=float(contact.sum()) * dA, max_pressure_kPa=float(p.max()) * 1e3,
         probe_offset_mm=offset, iterations=sol.iterations, converged=sol.converged, interface=iface.kind,
-        solve_pressure=pc)
+        solve_pressure=linear_pc)
     if tang is not None:
-        _shear_labels(res, sol, tang, solver.dx, coarse_shape, stride, h0.shape)
+        _shear_labels(res, sol, tang, solver.dx, coarse_shape, stride, h0.shape, stiff)
     return check_result(sensor, res, force)
 
 
@@ -256,9 +264,9 @@ def _probe_shift(sol, dx, shape, shear, twist_deg):
     return sx - th * (Y - cy), sy + th * (X - cx)
 
 
-def _shear_labels(res, sol, tang, dx, shape, stride, fine_shape):
+def _shear_labels(res, sol, tang, dx, shape, stride, fine_shape, stiff=1.0):
     dA = dx * dx
-    qx, qy = tang.qx.double(), tang.qy.double()
+    qx, qy = tang.qx.double() * stiff, tang.qy.double() * stiff
     res.shear_force_N = (float(qx.sum()) * dA, float(qy.sum()) * dA)
     cx, cy, X, Y = _centroid(sol, dx, shape)
     res.twist_torque_Nmm = float(((X - cx).double() * qy - (Y - cy).double() * qx).sum()) * dA
@@ -271,7 +279,7 @@ def _shear_labels(res, sol, tang, dx, shape, stride, fine_shape):
     fi0, fj0 = i0 * stride, j0 * stride  # each block's value to its cells: only the window's blocks are nonzero
     fi1, fj1 = min(i1 * stride, fine_shape[0]), min(j1 * stride, fine_shape[1])
     full = []
-    for a in (tang.qx, tang.qy, tang.stick.float()):
+    for a in (tang.qx * stiff, tang.qy * stiff, tang.stick.float()):
         f = torch.zeros(fine_shape, dtype=torch.float32, device=a.device)
         f[fi0:fi1, fj0:fj1] = a.repeat_interleave(stride, 0).repeat_interleave(stride, 1)[: fi1 - fi0, : fj1 - fj0]
         full.append(f)

@@ -38,7 +38,7 @@ LABEL_SCHEMA = {
         "max_pressure_kPa": _key("number", "peak contact pressure (kPa)"),
         "has_contact": _key("bool", "false for no-contact frames"),
         "strain": _key("number", "nominal strain depth_mm / gel thickness (tacsim.limits)"),
-        "strain_warning": _key("bool", "strain above tacsim.limits.STRAIN_WARN: beyond small-strain elasticity"),
+        "strain_warning": _key("bool", "strain above tacsim.limits.STRAIN_WARN: beyond the validated mechanics"),
         "sensor": _key("string", "sensor name"),
         "sequence": _key("integer", "press sequence id (the train/val split is by sequence)"),
         "frame": _key("integer", "frame index within the sequence (the last one is at the force threshold, or "
