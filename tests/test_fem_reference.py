@@ -94,8 +94,8 @@ def test_half_space_shear_kernel_is_cerruti_far_from_the_cell():
 
 def test_curved_layer_fem_reduces_to_the_flat_layer_and_bounds_the_flat_model_on_a_finger():
     """The curved-layer FEM with a huge radius is the flat layer; on a finger (R = 14 mm, h = 2.5 mm, the
-    finray_baby cross-section) the engine's flat-layer model is too stiff at the apex and more so on the slope
-    (bench/bench_curved.py has every built-in curved sensor)."""
+    finray_baby cross-section) a flat layer of the gel's thickness is too stiff at the apex and more so on the
+    slope (why the engine takes a local thickness: the next test; bench/bench_curved.py has every curved sensor)."""
     from tacsim.mechanics.fem import CurvedLayerFEM
 
     # surface cells of 0.08 mm (0.05 before: 2x the time; the three ratios moved < 0.001): 0.07-0.09 all give these
@@ -119,3 +119,38 @@ def test_curved_layer_fem_reduces_to_the_flat_layer_and_bounds_the_flat_model_on
     apex = flat_model(14.0, 0.0) / curved(14.0, 0.0) - 1
     slope = flat_model(14.0, 5.0) / curved(14.0, 5.0) - 1   # 21 degrees
     assert 0.03 < apex < 0.2 and apex + 0.05 < slope < 0.4, (apex, slope)
+
+
+def test_local_thickness_brings_a_dome_apex_within_3_percent_of_the_curved_layer_fem():
+    """gs_360's dome (R 14, h 2.5 mm) pressed at its apex by a sphere (axisymmetric): the flat layer of the spec's
+    thickness is ~7 % too stiff, the flat layer of the engine's local thickness within 3 %."""
+    from tacsim.mechanics.engine import curved_layer_thickness
+    from tacsim.mechanics.fem import CurvedLayerFEM
+
+    nu, R, h, Rp, d, hf = 0.48, 14.0, 2.5, 4.0, 0.3, 0.08
+
+    def flat(h_layer):
+        fl = LayerFEM(E, nu, h_layer, L=12.0, fine_to=3.0, h_fine=hf, axisymmetric=True)
+        xs = fl.surface_x()
+        g = -np.sqrt(np.maximum(Rp ** 2 - xs ** 2, 0)) * (xs < Rp) + 1e3 * (xs >= Rp) + (R - np.sqrt(R * R - xs ** 2))
+        return fl.probe(lambda x: np.interp(x, xs, g - g.min()), d)[0]
+
+    fem = CurvedLayerFEM(E, nu, R, h, theta_max_deg=math.degrees(12 / R), h_fine=hf, axisymmetric=True,
+                         fine_to=3.0 / R)
+    curved = fem.probe(Rp, 0.0, d, vertical=True)[0]
+    assert flat(h) / curved - 1 > 0.04
+    assert abs(flat(curved_layer_thickness(h, R, 0.0)) / curved - 1) < 0.03
+
+
+def test_engine_solves_a_curved_gel_on_its_local_thickness():
+    from tacsim.mechanics.engine import layer_at
+    from tacsim.sensors import load_sensor
+
+    s = load_sensor("gs_360", overrides={"camera.resolution": [60, 80]})
+    h, R = s.gel.thickness_mm, s.spec["gel"]["dome_radius_mm"]
+    ny, nx = s.grid.ny, s.grid.nx
+    apex = layer_at(s, ny // 2, nx // 2).h
+    assert apex == pytest.approx(h * (1 + h / (2 * R)), rel=0.011)  # rounded to 1 % steps
+    assert layer_at(s, ny // 2, nx // 8).h > 1.05 * apex  # on the flank: the vertical thickness h / cos(theta)
+    flat = load_sensor("mini", overrides={"camera.resolution": [60, 80]})
+    assert layer_at(flat, 10, 10).h == flat.gel.thickness_mm

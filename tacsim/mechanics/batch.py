@@ -33,20 +33,20 @@ def press_batch(sensor, probe_zs, forces, tol=DEFAULT_TOL):
             setups[k] = setup
             todo.append(k)
     if todo:
-        solver = setups[todo[0]].solver
-        # presses whose windows have one shape are solved together (windows are rounded to 16 cells, so a batch has
-        # few shapes): a shared larger window would cost FFT work and change nothing
-        starts = {k: _window(solver, setups[k].hc, forces[k]) for k in todo}
+        # presses with one solver (a curved gel's local thickness picks one per press) whose windows have one shape
+        # are solved together (windows are rounded to 16 cells, so a batch has few shapes): a shared larger window
+        # would cost FFT work and change nothing
+        starts = {k: _window(setups[k].solver, setups[k].hc, forces[k]) for k in todo}
 
-        def shape(k):
+        def group_key(k):
             i0, i1, j0, j1 = starts[k][1]
-            return i1 - i0, j1 - j0
+            return setups[k].solver.layer.h, i1 - i0, j1 - j0
 
         sols = {}
-        for sh in sorted({shape(k) for k in todo}):
-            group = [k for k in todo if shape(k) == sh]
-            sols.update(zip(group, _solve(solver, [setups[k].hc for k in group], [forces[k] for k in group],
-                                          [starts[k] for k in group])))
+        for key in sorted({group_key(k) for k in todo}):
+            group = [k for k in todo if group_key(k) == key]
+            sols.update(zip(group, _solve(setups[group[0]].solver, [setups[k].hc for k in group],
+                                          [forces[k] for k in group], [starts[k] for k in group])))
         for k in todo:
             sol = sols[k]
             # a contact at its window's edge (its first window was too small): the single press grows the window

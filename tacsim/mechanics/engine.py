@@ -58,9 +58,48 @@ def solve_stride(sensor):
     return int(spec.get("mechanics", {}).get("solve_stride", 1))
 
 
-def solver_for(sensor, tol=DEFAULT_TOL, stride=1, large_strain=True):
-    """One ContactSolver (and its cached FFT kernels) per gel and solve grid spacing."""
+def surface_radius(sensor):
+    """The curved gel's smallest surface radius of curvature (mm: the dome's, or the finger's tighter one); None
+    for a flat gel."""
+    gel = (getattr(sensor, "spec", None) or {}).get("gel", {})
+    if gel.get("shape") not in ("dome", "finger"):
+        return None
+    radii = [gel[k] for k in ("dome_radius_mm", "finger_radius_x_mm", "finger_radius_y_mm") if gel.get(k)]
+    return min(radii) if radii else None
+
+
+THICKNESS_STEP = 1.01  # local thicknesses are rounded to 1 % steps: one solver (FFT kernels) per step
+
+
+def curved_layer_thickness(h, R, slope):
+    """The flat layer equivalent to a curved gel of thickness h and surface radius R where the surface rises with
+    gradient `slope` (tan of its tilt theta): h (1 + h / 2R) / cos(theta). The vertical thickness there is
+    h / cos(theta), and a layer over a convex core is stiffer than a flat one by ~h / 2R. Against the
+    curved-layer FEM (bench/bench_curved.py) it cut the flat model's error from +1..+14 % to -0.5..+2.5 % at the
+    apexes and from +24..+44 % to +7..+9 % at the edge of the gantry area (slopes 21-40 deg)."""
+    return h * (1 + h / (2 * R)) * math.sqrt(1 + slope * slope)
+
+
+def layer_at(sensor, i, j):
+    """The flat layer a press first touching grid cell (i, j) is solved on: the gel's own, or on a curved gel
+    (dome, finger) the curved_layer_thickness there."""
     layer = layer_of(sensor)
+    R = surface_radius(sensor)
+    if R is None:
+        return layer
+    z, dx = sensor.grid.surface_z, float(sensor.grid.dx_mm)
+    (i0, i1), (j0, j1) = (max(i - 1, 0), min(i + 1, z.shape[0] - 1)), (max(j - 1, 0), min(j + 1, z.shape[1] - 1))
+    gy = float(z[i1, j] - z[i0, j]) / (dx * max(i1 - i0, 1))  # the surface slope by central differences
+    gx = float(z[i, j1] - z[i, j0]) / (dx * max(j1 - j0, 1))
+    h = curved_layer_thickness(layer.h, R, math.hypot(gx, gy))
+    h = layer.h * THICKNESS_STEP ** round(math.log(h / layer.h) / math.log(THICKNESS_STEP))
+    return Layer(layer.E, layer.nu, h)
+
+
+def solver_for(sensor, tol=DEFAULT_TOL, stride=1, large_strain=True, layer=None):
+    """One ContactSolver (and its cached FFT kernels) per gel and solve grid spacing; `layer`: the flat layer to
+    solve on (default: the sensor's gel)."""
+    layer = layer_of(sensor) if layer is None else layer
     dx = float(sensor.grid.dx_mm) * stride
     key = (dx, layer, tol, bool(large_strain))
     if key not in _solvers:
@@ -198,8 +237,9 @@ def press_setup(sensor, probe_z, force=None, depth=None, shear=(0.0, 0.0), tol=D
         return _no_contact(grid, probe_z, first)
     h0 = (gap - first).clamp(max=NO_PROBE).contiguous()
     stride = solve_stride(sensor) if stride is None else int(stride)
+    i, j = divmod(int(torch.argmin(gap)), grid.nx)  # first touch: where a curved gel's local thickness is taken
     return PressSetup(probe_z, first, h0, block_mean(h0, stride), stride,
-                      solver_for(sensor, tol, stride, large_strain))
+                      solver_for(sensor, tol, stride, large_strain, layer_at(sensor, i, j)))
 
 
 def press_result(sensor, setup, sol, force=None, tang=None, iface=Interface("frictionless")):
