@@ -6,7 +6,7 @@ depth, fitted per nu as a polynomial in the strain and in the log of the fast mo
 a^2 / (depth h) (the engine knows the depth and the contact area of any probe, not a radius). Prints the
 coefficients table that tacsim/mechanics/large_strain.py holds, and the fit's residuals.
 
-    python bench/fit_large_strain.py --data /tmp/ls_fit.json     # ~25 min on 2 cores, then the fit
+    python bench/fit_large_strain.py --data /tmp/ls_fit.json     # ~15 min on 2 cores, then the fit
     python bench/fit_large_strain.py --data /tmp/ls_fit.json     # again: the fit only (the data is kept)
 """
 import argparse

@@ -1,11 +1,12 @@
 """Large-strain correction of the linear layer model: its force at a given depth times a stiffening factor.
 
 The layer kernels are linear elasticity. Against the finite-strain reference (a nearly incompressible neo-Hookean
-layer, tacsim.mechanics.fem_hyperelastic) a sphere pressed to a nominal strain depth/h of 0.5-0.7 needs up to
-~12 % (nu 0.49) to ~30 % (nu 0.45) more force than the linear model says, while the deformed surface at that depth
-stays within ~1-2 % of the depth of the linear one and the contact radius within ~2-4 % (bench/
-bench_large_strain.py). So a press keeps the linear solution's displacement field at its depth and scales the
-pressure (and the tangential traction) by a factor s >= ~1 of that depth:
+layer, tacsim.mechanics.fem_hyperelastic) a wide sphere pressed to a nominal strain depth/h of 0.7 needs up to
+~16 % (nu 0.49) to ~45 % (nu 0.45) more force than the linear model says, a small sphere on a thick gel up to ~13 %
+less, while the deformed surface at that depth stays within ~1-3 % of the depth of the linear one and the contact
+radius within ~5 % (bench/bench_large_strain.py). So a press keeps the linear solution's displacement field at
+its depth and scales the pressure (and the tangential traction) by a factor s of that depth (0.87-1.46 over the
+fit):
 
     ln s = sum_ij c_ij(nu) strain^i psi^j,   i = 1..4, j = 0..3,   psi = ln(a^2 / (depth h)),
 
