@@ -149,8 +149,15 @@ def test_engine_solves_a_curved_gel_on_its_local_thickness():
     s = load_sensor("gs_360", overrides={"camera.resolution": [60, 80]})
     h, R = s.gel.thickness_mm, s.spec["gel"]["dome_radius_mm"]
     ny, nx = s.grid.ny, s.grid.nx
-    apex = layer_at(s, ny // 2, nx // 2).h
+
+    def touching(sensor, i, j):  # a gap whose first touch is cell (i, j)
+        gap = torch.ones((sensor.grid.ny, sensor.grid.nx))
+        gap[i, j] = 0.0
+        return gap
+
+    apex = layer_at(s, touching(s, ny // 2, nx // 2)).h
     assert apex == pytest.approx(h * (1 + h / (2 * R)), rel=0.011)  # rounded to 1 % steps
-    assert layer_at(s, ny // 2, nx // 8).h > 1.05 * apex  # on the flank: the vertical thickness h / cos(theta)
+    # on the flank: the vertical thickness h / cos(theta)
+    assert layer_at(s, touching(s, ny // 2, nx // 8)).h > 1.05 * apex
     flat = load_sensor("mini", overrides={"camera.resolution": [60, 80]})
-    assert layer_at(flat, 10, 10).h == flat.gel.thickness_mm
+    assert layer_at(flat, touching(flat, 10, 10)).h == flat.gel.thickness_mm

@@ -80,13 +80,14 @@ def curved_layer_thickness(h, R, slope):
     return h * (1 + h / (2 * R)) * math.sqrt(1 + slope * slope)
 
 
-def layer_at(sensor, i, j):
-    """The flat layer a press first touching grid cell (i, j) is solved on: the gel's own, or on a curved gel
-    (dome, finger) the curved_layer_thickness there."""
+def layer_at(sensor, gap):
+    """The flat layer a press with this gap (probe underside minus gel surface on the grid) is solved on: the
+    gel's own, or on a curved gel (dome, finger) the curved_layer_thickness at the first-touch cell."""
     layer = layer_of(sensor)
     R = surface_radius(sensor)
     if R is None:
         return layer
+    i, j = divmod(int(torch.argmin(gap)), sensor.grid.nx)
     z, dx = sensor.grid.surface_z, float(sensor.grid.dx_mm)
     (i0, i1), (j0, j1) = (max(i - 1, 0), min(i + 1, z.shape[0] - 1)), (max(j - 1, 0), min(j + 1, z.shape[1] - 1))
     gy = float(z[i1, j] - z[i0, j]) / (dx * max(i1 - i0, 1))  # the surface slope by central differences
@@ -237,9 +238,8 @@ def press_setup(sensor, probe_z, force=None, depth=None, shear=(0.0, 0.0), tol=D
         return _no_contact(grid, probe_z, first)
     h0 = (gap - first).clamp(max=NO_PROBE).contiguous()
     stride = solve_stride(sensor) if stride is None else int(stride)
-    i, j = divmod(int(torch.argmin(gap)), grid.nx)  # first touch: where a curved gel's local thickness is taken
     return PressSetup(probe_z, first, h0, block_mean(h0, stride), stride,
-                      solver_for(sensor, tol, stride, large_strain, layer_at(sensor, i, j)))
+                      solver_for(sensor, tol, stride, large_strain, layer_at(sensor, gap)))
 
 
 def press_result(sensor, setup, sol, force=None, tang=None, iface=Interface("frictionless")):

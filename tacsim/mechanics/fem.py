@@ -28,6 +28,30 @@ def _graded(lo, hi, fine_to, h_fine, growth=1.15, h_max=None):
     return np.array(pts)
 
 
+def layer_mesh(h, L, fine_to, h_fine, axisymmetric, growth=1.15):
+    """The mesh of a layer 0 > y > -h over 0 < r < L (axisymmetric) or -L < x < L: spacing h_fine up to fine_to,
+    graded beyond; vertically fine near the surface, coarser towards the base (at most 8 surface cells per step)."""
+    from skfem import MeshTri
+
+    half = _graded(0.0, L, fine_to, h_fine, growth)
+    xs = half if axisymmetric else np.concatenate([-half[:0:-1], half])
+    ys = -_graded(0.0, h, min(h, 4 * h_fine), h_fine, growth, h_max=max(h_fine, h / 6))[::-1]
+    return MeshTri.init_tensor(xs, ys)
+
+
+def layer_dofs(locs, comp, h, L, axisymmetric):
+    """(surface x-DOFs, surface y-DOFs, both sorted by x; clamped DOFs: the base, the far side and, axisymmetric,
+    u_r on the axis) of a layer_mesh's P2 displacement, from its DOF locations and components."""
+    top = np.isclose(locs[1], 0.0)
+    top_x, top_y = np.nonzero(top & (comp == 0))[0], np.nonzero(top & (comp == 1))[0]
+    top_x, top_y = top_x[np.argsort(locs[0, top_x])], top_y[np.argsort(locs[0, top_y])]
+    assert np.allclose(locs[0, top_x], locs[0, top_y])
+    clamp = np.isclose(locs[1], -h) | np.isclose(np.abs(locs[0]), L)
+    if axisymmetric:
+        clamp |= np.isclose(locs[0], 0.0) & (comp == 0)  # u_r = 0 on the axis
+    return top_x, top_y, np.nonzero(clamp)[0]
+
+
 @dataclass
 class Surface:
     """Surface displacements at the surface P2 nodes (sorted by x or r)."""
@@ -74,39 +98,16 @@ class LayerFEM:
     """One mesh + assembled mixed stiffness for a layer; solve for tractions or a rigid probe."""
 
     def __init__(self, E, nu, h, L, fine_to, h_fine, axisymmetric=False, growth=1.15):
-        from skfem import MeshTri
-
         self.E, self.nu, self.h, self.L = E, nu, h, L
         self.axi = axisymmetric
         self.mu = E / (2 * (1 + nu))
-        if axisymmetric:
-            xs = _graded(0.0, L, fine_to, h_fine, growth)
-        else:
-            half = _graded(0.0, L, fine_to, h_fine, growth)
-            xs = np.concatenate([-half[:0:-1], half])
-        # vertical grading: fine near the surface, coarser towards the base (at most 8 surface cells per step)
-        ys = -_graded(0.0, h, min(h, 4 * h_fine), h_fine, growth, h_max=max(h_fine, h / 6))[::-1]
-        m = MeshTri.init_tensor(xs, ys)
-        self.mesh = m
-        self.K, self.bu, self.bp = _assemble(m, E, nu, axisymmetric)
+        self.mesh = layer_mesh(h, L, fine_to, h_fine, axisymmetric, growth)
+        self.K, self.bu, self.bp = _assemble(self.mesh, E, nu, axisymmetric)
         self.nu_dofs = self.bu.N
-        # DOFs: P2 displacement components at their locations
-        locs = self.bu.doflocs
-        self.locs = locs
-        nd = self.bu.N
-        comp = np.arange(nd) % 2  # ElementVector interleaves components
-        self.comp = comp
-        top = np.isclose(locs[1], 0.0)
-        self.top_x = np.nonzero(top & (comp == 0))[0]
-        self.top_y = np.nonzero(top & (comp == 1))[0]
-        ox = np.argsort(locs[0, self.top_x])
-        oy = np.argsort(locs[0, self.top_y])
-        self.top_x, self.top_y = self.top_x[ox], self.top_y[oy]
-        assert np.allclose(locs[0, self.top_x], locs[0, self.top_y])
-        clamp = np.isclose(locs[1], -h) | np.isclose(np.abs(locs[0]), L)
-        if axisymmetric:
-            clamp |= np.isclose(locs[0], 0.0) & (comp == 0)  # u_r = 0 on the axis
-        self.clamped = np.nonzero(clamp)[0]
+        # DOFs: P2 displacement components at their locations (ElementVector interleaves components)
+        self.locs = self.bu.doflocs
+        self.comp = np.arange(self.bu.N) % 2
+        self.top_x, self.top_y, self.clamped = layer_dofs(self.locs, self.comp, h, L, axisymmetric)
 
     def surface_x(self):
         return self.locs[0, self.top_x]

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tacsim.mechanics.fem import _graded
+from tacsim.mechanics.fem import layer_dofs, layer_mesh
 
 
 @dataclass
@@ -183,24 +183,10 @@ class HyperelasticLayer:
     linear reference's (tacsim.mechanics.fem.LayerFEM): spacing h_fine up to fine_to, graded beyond."""
 
     def __init__(self, E, nu, h, L, fine_to, h_fine, axisymmetric=True, growth=1.15):
-        from skfem import MeshTri
-
         self.h, self.L, self.axi = h, L, axisymmetric
-        half = _graded(0.0, L, fine_to, h_fine, growth)
-        xs = half if axisymmetric else np.concatenate([-half[:0:-1], half])
-        zs = -_graded(0.0, h, min(h, 4 * h_fine), h_fine, growth, h_max=max(h_fine, h / 6))[::-1]
-        self.fem = HyperelasticFEM(MeshTri.init_tensor(xs, zs), E, nu, axisymmetric)
-        locs, comp = self.fem.locs, self.fem.comp
-        top = np.isclose(locs[1], 0.0)
-        self.top_x = np.nonzero(top & (comp == 0))[0]
-        self.top_z = np.nonzero(top & (comp == 1))[0]
-        self.top_x = self.top_x[np.argsort(locs[0, self.top_x])]
-        self.top_z = self.top_z[np.argsort(locs[0, self.top_z])]
-        self.X = locs[0, self.top_x]
-        clamp = np.isclose(locs[1], -h) | np.isclose(np.abs(locs[0]), L)
-        if axisymmetric:
-            clamp |= np.isclose(locs[0], 0.0) & (comp == 0)  # u_r = 0 on the axis
-        self.clamped = np.nonzero(clamp)[0]
+        self.fem = HyperelasticFEM(layer_mesh(h, L, fine_to, h_fine, axisymmetric, growth), E, nu, axisymmetric)
+        self.top_x, self.top_z, self.clamped = layer_dofs(self.fem.locs, self.fem.comp, h, L, axisymmetric)
+        self.X = self.fem.locs[0, self.top_x]
         # penalty per surface node, in proportion to the node's own stiffness (E, times r where the integrals are
         # weighted by r): penetrations ~1e-5 of the cell size. One stiffness for all nodes (1e4 E L) left the nodes
         # near the axis 1e7 times stiffer than the gel there and Newton converged only linearly
