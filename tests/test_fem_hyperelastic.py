@@ -96,3 +96,16 @@ def test_small_strain_cylinder_and_flat_punch_match_the_linear_fem():
         lambda r: np.where(r <= 1.0 + 1e-9, 0.0, 10.0), 0.02)
     punch = HyperelasticLayer(E, NU, H, **mesh).press_punch(1.0, [0.02])[-1]
     assert punch.force_N == pytest.approx(f_lin, rel=0.005)
+
+
+def test_contact_edge_lies_inside_the_node_spacing():
+    """The gap outside a smooth contact opens as (x - a)^(3/2): the edge is placed where that reaches zero, not at
+    the midpoint of the last node in contact and the next (off by up to half a spacing)."""
+    from tacsim.mechanics.fem_hyperelastic import _contact_edge
+
+    xs = np.linspace(0.0, 2.0, 11)  # spacing 0.2
+    for a in (1.03, 1.1, 1.17):
+        gap = np.where(xs > a, 0.3 * np.clip(xs - a, 0, None) ** 1.5, 0.0)
+        k = int(np.nonzero(xs <= a)[0].max())
+        assert _contact_edge(xs, k, gap) == pytest.approx(a, abs=1e-9)
+    assert _contact_edge(xs, 5) == pytest.approx(1.1)  # no gap (a punch): the midpoint

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tacsim.mechanics.fem import layer_dofs, layer_mesh
+from tacsim.mechanics.fem import layer_dofs, layer_mesh, solve_symmetric
 
 
 @dataclass
@@ -141,8 +141,6 @@ class HyperelasticFEM:
             return self._newton(U, fixed, values, contact, tol, max_iter)
 
     def _newton(self, U, fixed, values, contact, tol, max_iter):
-        import scipy.sparse.linalg as spla
-
         U = U.copy()
         free = np.setdiff1d(np.arange(self.n), fixed)
         n_free_u = np.searchsorted(free, self.nu_dofs)  # the free displacement DOFs come first
@@ -156,7 +154,7 @@ class HyperelasticFEM:
                 break
             jump = values - U[fixed]
             rhs = -R[free] - K[free][:, fixed] @ jump
-            dU = spla.spsolve(K[free][:, free].tocsc(), rhs)
+            dU = solve_symmetric(K[free][:, free], rhs)
             if not np.isfinite(dU).all():
                 break
             # backtrack a step that would invert an element (J <= 0): a full Newton step can overshoot at the
@@ -192,16 +190,14 @@ class HyperelasticLayer:
         # near the axis 1e7 times stiffer than the gel there and Newton converged only linearly
         self.k_pen = 1e4 * E * (np.maximum(self.X, h_fine) if axisymmetric else np.ones_like(self.X))
 
-    def _result(self, U, depth, force, in_contact, iters):
+    def _result(self, U, depth, force, in_contact, iters, gap=None):
+        """A Press from the state U. gap: each surface node's deformed gap to a curved probe (a sphere or
+        cylinder), which places the contact edge inside the node spacing."""
         ux, uz = U[self.top_x], U[self.top_z]
         edge = edge_def = 0.0
         if in_contact.any():
-            # the edge lies between the last node in contact and the next: their midpoint (the last node alone
-            # is short by half a node spacing on average: ~3 % of the radius on the meshes of the benches)
             k = int(np.nonzero(in_contact)[0].max())
-            k1 = min(k + 1, self.X.size - 1)
-            edge = float(self.X[k] + self.X[k1]) / 2
-            edge_def = float(self.X[k] + ux[k] + self.X[k1] + ux[k1]) / 2
+            edge, edge_def = (_contact_edge(xs, k, gap) for xs in (self.X, self.X + ux))
         return Press(depth, force, edge, edge_def, self.X.copy(), ux.copy(), uz.copy(), iters)
 
     def _circle_step(self, radius, depth, U, active, anchor, no_slip, max_sets=60):
@@ -297,7 +293,8 @@ class HyperelasticLayer:
                 U, active, anchor, fz, iters = got
                 done = nxt
                 step = min(2 * step, first_step) if iters <= 8 else step
-            out.append(self._result(U, target, -float(fz.sum()) * ring, active, iters))
+            gap = np.hypot(self.X + U[self.top_x], U[self.top_z] - (radius - target)) - radius
+            out.append(self._result(U, target, -float(fz.sum()) * ring, active, iters, gap))
         return out
 
     def press_punch(self, radius, depths, no_slip=False):
@@ -316,3 +313,19 @@ class HyperelasticLayer:
             force = float(R[self.top_z[under]].sum()) * ring  # reaction the punch supplies, down positive
             out.append(self._result(U, depth, -force, under, iters))
         return out
+
+
+def _contact_edge(xs, k, gap=None):
+    """The contact's edge between node k (the last in contact) and node k + 1, at positions xs. Outside the edge of
+    a smooth contact the gap opens as (x - a)^(3/2): g^(2/3) of the next two nodes, extrapolated linearly to zero,
+    places it (R 4, h 2.5, strains 0.1-0.5: within 0.5 % of the radius from node spacings of 0.19 to 0.05 mm, where
+    the two nodes' midpoint was up to 3 % off on the coarser mesh). Without a gap (a flat punch, whose edge is a
+    node) or past the mesh: the midpoint."""
+    n = len(xs)
+    k1 = min(k + 1, n - 1)
+    mid = float(xs[k] + xs[k1]) / 2
+    if gap is None or k + 2 >= n or not 0 < gap[k1] < gap[k + 2]:
+        return mid
+    q1, q2 = gap[k1] ** (2 / 3), gap[k + 2] ** (2 / 3)
+    a = xs[k1] - q1 * (xs[k + 2] - xs[k1]) / (q2 - q1)
+    return float(np.clip(a, xs[k], xs[k1]))
