@@ -254,8 +254,9 @@ def _kill_first_ray_chunk_worker(stop, killed):
             try:
                 pid = int(cmdline.parent.name)
                 if cmdline.read_bytes().startswith(b"ray::_run_chunk") and _descends_from(pid, me):
+                    nice = int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[16])
                     os.kill(pid, signal.SIGKILL)
-                    killed.append(pid)
+                    killed.append((pid, nice))
                     return
             except OSError:
                 continue
@@ -278,6 +279,7 @@ def test_ray_local_run_is_byte_identical_and_survives_a_dead_worker(small_spec, 
         stop.set()
         killer.join()
     assert killed, "no Ray worker was seen running a chunk"
+    assert killed[0][1] == 0, "Ray's workers ran niceness 15: beside any other job they crawl"
     assert shard_bytes(tmp_path) == shard_bytes(dataset)
     keys = list(read_samples(tmp_path / "cnc_mini_small"))
     assert len(keys) == len(set(keys)) == 30

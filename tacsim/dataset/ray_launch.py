@@ -5,6 +5,9 @@ robot) between the chunks it runs (tacsim.dataset.jobs.worker_job). Results come
 commits each chunk exactly once, atomically, in whatever order they finish: a chunk whose worker died is run
 again by Ray (max_retries) and, since a chunk is a pure function of (parameters, id), gives the same bytes.
 """
+import contextlib
+import os
+
 from tacsim.errors import UserError
 
 MAX_RETRIES = 3            # runs of a chunk whose worker process died before Ray gives up
@@ -28,13 +31,29 @@ def connect(address, workers):
         return False
     try:
         if address == "local":
-            ray.init(num_cpus=workers, include_dashboard=False, object_store_memory=LOCAL_OBJECT_STORE,
-                     log_to_driver=False, configure_logging=False)
+            # Ray starts its workers at niceness 15 (made for a cluster's driver to keep its share); here they do
+            # all the work, and beside any other job at niceness 0 they got ~3 % of a core: the Ray test took 54 s
+            # instead of 13 beside two busy processes. A value the user set (RAY_worker_niceness) is kept.
+            with _env_default("RAY_worker_niceness", "0"):
+                ray.init(num_cpus=workers, include_dashboard=False, object_store_memory=LOCAL_OBJECT_STORE,
+                         log_to_driver=False, configure_logging=False)
         else:
             ray.init(address=address, log_to_driver=False, configure_logging=False)
     except (ConnectionError, ValueError, RuntimeError) as e:
         raise UserError(f"--ray {address}: cannot start or reach Ray ({str(e).splitlines()[0]})") from None
     return True
+
+
+@contextlib.contextmanager
+def _env_default(name, value):
+    """os.environ[name] = value unless set, for the processes started meanwhile; as it was afterwards."""
+    was_set = name in os.environ
+    os.environ.setdefault(name, value)
+    try:
+        yield
+    finally:
+        if not was_set:
+            os.environ.pop(name, None)
 
 
 def _run_chunk(params, chunk_id):
