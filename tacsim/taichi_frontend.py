@@ -17,7 +17,7 @@ runs `import torch` each time; its answer cannot change within a process, so it 
 press on `mini`, ~26 launches: 28.2 -> 25.5 ms, interleaved in one process on the 2-core VM).
 
 Import this module right after `import taichi` in a module that defines kernels; it patches once. If a Taichi
-version lacks either function, that one is left alone.
+version lacks any of these functions, that one is left alone.
 """
 import functools
 import linecache

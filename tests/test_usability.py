@@ -330,3 +330,16 @@ def test_taichi_frontend_patch_keeps_taichi_s_class_body_test():
     assert OneLine.answer == (True, True)
     assert seen[0][0] == seen[0][1] and seen[1] == (False, False)
     assert kernel_impl._inside_class is taichi_frontend._inside_class
+
+
+def test_taichi_frontend_asks_has_pytorch_once_with_taichi_s_answer():
+    """Every kernel launch asked Taichi's has_pytorch() per array argument (an environment read and an import each
+    time); the patch keeps its answer and asks once, for Taichi's launch path and its helpers alike."""
+    from taichi.lang import kernel_impl, util
+
+    from tacsim import taichi_frontend  # noqa: F401
+
+    assert kernel_impl.has_pytorch is util.has_pytorch
+    assert kernel_impl.has_pytorch() is True and kernel_impl.has_pytorch.__wrapped__() is True
+    kernel_impl.has_pytorch()
+    assert kernel_impl.has_pytorch.cache_info().misses == 1
