@@ -32,8 +32,9 @@ def connect(address, workers):
     try:
         if address == "local":
             # Ray starts its workers at niceness 15 (made for a cluster's driver to keep its share); here they do
-            # all the work, and beside any other job at niceness 0 they got ~3 % of a core: the Ray test took 54 s
-            # instead of 13 beside two busy processes. A value the user set (RAY_worker_niceness) is kept.
+            # all the work, and beside any other job at niceness 0 they got ~3 % of a core: beside two busy
+            # processes the Ray test took 54 s (20 s at niceness 0, 13 s alone). A RAY_worker_niceness the user set
+            # is kept.
             with _env_default("RAY_worker_niceness", "0"):
                 ray.init(num_cpus=workers, include_dashboard=False, object_store_memory=LOCAL_OBJECT_STORE,
                          log_to_driver=False, configure_logging=False)
