@@ -12,7 +12,8 @@
 5. experiments/REPORT.md with the tables and PNG plots (experiments/figures/); the quick and GPU scales write
    REPORT_quick.md / REPORT_gpu.md (figures in REPORT_quick_figures/, REPORT_gpu_figures/).
 Every run's config is written to OUT/configs/<run>.yaml (rerun one by hand with `t3 finetune --config ...`);
-a run whose eval.json exists is not run again, so an interrupted `make experiments` continues where it stopped.
+a run whose eval.json exists is not run again and one stopped midway resumes from its newest checkpoint, so an
+interrupted `make experiments` continues where it stopped.
 """
 from __future__ import annotations
 
@@ -32,6 +33,15 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 from report import write_report  # noqa: E402
 CLS, POSE = "top1", "rmse_mm"
+
+
+def train_args(command: str, config: Path, run_dir: Path) -> list:
+    """The `t3 pretrain|finetune` arguments of one run: with --resume where a stopped run left a checkpoint (the
+    trainer refuses to start over one, so without it an interrupted `make experiments` failed at that run)."""
+    from tacsim.t3.train.loop import latest_checkpoint
+
+    resume = run_dir.is_dir() and latest_checkpoint(run_dir) is not None
+    return [command, "--config", str(config), "--quiet"] + (["--resume"] if resume else [])
 
 
 def say(msg: str):
@@ -107,7 +117,7 @@ class Experiments:
         if not (run_dir / "eval.json").exists():
             t0 = time.time()
             say(f"== t3 {command} {name}")
-            if t3_main([command, "--config", str(config), "--quiet"]) != 0:
+            if t3_main(train_args(command, config, run_dir)) != 0:
                 raise SystemExit(f"t3 {command} --config {config} failed")
             (run_dir / "wall_s.txt").write_text(f"{time.time() - t0:.1f}\n")
         rows = json.loads((run_dir / "eval.json").read_text())

@@ -318,3 +318,25 @@ def test_demo_ends_with_scratch_vs_pretrained(capsys):
     out = capsys.readouterr().out
     assert "from scratch" in out and "16.30" in out
     assert "does not help yet" in scratch_vs_pretrained(runs(8.0, 9.0), target, 150)
+
+
+def test_experiments_resume_a_run_stopped_midway(root, tmp_path):
+    """experiments/run.py reruns every run without eval.json: one stopped after a checkpoint continues from it
+    (the trainer refuses to start over a checkpoint, so without --resume `make experiments` failed there)."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "experiments" / "run.py"
+    spec = importlib.util.spec_from_file_location("experiments_run", path)
+    experiments = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(experiments)
+    run_dir = tmp_path / "runs" / "stopped"
+    raw = config(root, run_dir, [{"folder": "gantry_svelte", "sensor": "svelte", "task": "cls_cnc"}],
+                 phase="multitask", steps=4)
+    cfg_path = tmp_path / "stopped.yaml"
+    cfg_path.write_text(yaml.safe_dump(raw))
+    assert "--resume" not in experiments.train_args("pretrain", cfg_path, run_dir)  # nothing there yet
+    assert not Trainer(validate(raw), quiet=True).run(stop_at=2)["finished"]
+    args = experiments.train_args("pretrain", cfg_path, run_dir)
+    assert args[-1] == "--resume"
+    assert t3_main(args) == 0 and (run_dir / "eval.json").exists()
