@@ -233,11 +233,19 @@ def test_parts_then_merge_are_byte_identical_to_one_run(small_spec, dataset, tmp
         assert "--part" in capsys.readouterr().err
 
 
+PPID, NICE = 1, 16  # positions in /proc/PID/stat after the command name (fields 4 and 19 of proc(5))
+
+
+def _stat_field(pid, index):
+    """One integer field of /proc/PID/stat, counted after the parenthesised command name (which may hold spaces)."""
+    return int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[index])
+
+
 def _descends_from(pid, ancestor):
     """Whether process `pid` is a descendant of `ancestor` (its parent chain in /proc)."""
     while pid > 1:
         try:
-            pid = int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[1])
+            pid = _stat_field(pid, PPID)
         except (OSError, IndexError, ValueError):
             return False
         if pid == ancestor:
@@ -254,7 +262,7 @@ def _kill_first_ray_chunk_worker(stop, killed):
             try:
                 pid = int(cmdline.parent.name)
                 if cmdline.read_bytes().startswith(b"ray::_run_chunk") and _descends_from(pid, me):
-                    nice = int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[16])
+                    nice = _stat_field(pid, NICE)
                     os.kill(pid, signal.SIGKILL)
                     killed.append((pid, nice))
                     return
