@@ -1,4 +1,5 @@
-"""The README's pictures. docs/builtin_presses.png: a sphere press on every built-in sensor (`gallery`).
+"""The README's pictures. docs/builtin_presses.png: a sphere press on every built-in sensor (`gallery`);
+docs/insertion_episode.png: the insertion task (`insertion_strip`).
 docs/real_vs_tacsim.png: one real GelSight R1.5 frame of a 2 mm-radius ball press (the
 calibration data pack the PyPI package taxim ships) beside tacsim's render of a sphere:r=2 press at the same
 place with the built-in `gelsight_r15` as shipped (its learned shading, sensors/calibrate_builtins.py, fitted on
@@ -63,18 +64,60 @@ def gallery(out):
     print(f"wrote {out} ({Path(out).stat().st_size // 1024} KB)", file=sys.stderr)
 
 
+def insertion_strip(out):
+    """docs/insertion_episode.png: the insertion task (tacsim.tasks.insertion) with the USB part: an expert
+    episode (side camera and the change of both fingertip frames at its first, middle and last step) and a push
+    1.5 mm off the holes that jams (the pins on the board; the grasp loaded until the part slips in the hand)."""
+    import matplotlib.pyplot as plt
+
+    from tacsim.tasks.insertion import InsertionEnv, expert_action
+
+    def change(img, bg):
+        return np.clip(128 + 3 * (img.astype(np.float32) - bg), 0, 255).astype(np.uint8)
+
+    with InsertionEnv("usb", camera_px=160, seed=0) as env:
+        bg = env.sensor.render(None, noise=False).astype(np.float32)
+        frames = [(env.reset(0), "start")]
+        done = False
+        while not done:
+            obs, done, info = env.step(expert_action(env))
+            frames.append((obs, f"step {info['step']}: {info['contact']}, {info['depth_mm']:.1f} mm in"))
+        shown = [frames[0], frames[len(frames) // 2], frames[-1]]
+        env.reset(0)
+        env.state.hand_cmd_mm[0] += 1.5
+        for _ in range(6):
+            obs, _, info = env.step([0.0, 0.0, -1.0])
+        shown.append((obs, f"1.5 mm off the holes, pushed: {info['contact']},\n"
+                           f"{info['force_N'][2]:.1f} N, slipped {info['slipped_mm']:.1f} mm in the hand"))
+    fig, axes = plt.subplots(3, len(shown), figsize=(2.6 * len(shown), 6.4), dpi=80)
+    for j, (obs, title) in enumerate(shown):
+        axes[0, j].imshow(obs["camera"])
+        axes[0, j].set_title(title, fontsize=8)
+        for i, side in ((1, "left"), (2, "right")):
+            axes[i, j].imshow(change(obs["tactile"][side], bg))
+            axes[i, j].set_title(f"{side} Wedge, change x3", fontsize=8)
+    for ax in axes.flat:
+        ax.set_axis_off()
+    fig.suptitle("Insertion in simulation: USB part, 12 pins, 0.4 mm clearance (expert episode; a jam)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(out, dpi=80, pil_kwargs={"optimize": True})
+    print(f"wrote {out} ({Path(out).stat().st_size // 1024} KB)", file=sys.stderr)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--press", type=int, default=None,
                     help="which real press (default: the held-out (odd) press nearest the image centre)")
     ap.add_argument("--out", default=str(HERE / "real_vs_tacsim.png"))
     ap.add_argument("--gallery", default=str(HERE / "builtin_presses.png"), help="the built-in sensors' figure")
+    ap.add_argument("--insertion", default=str(HERE / "insertion_episode.png"), help="the insertion task's figure")
     args = ap.parse_args(argv)
 
     import matplotlib
 
     matplotlib.use("Agg")
     gallery(args.gallery)
+    insertion_strip(args.insertion)
     import matplotlib.pyplot as plt
 
     from tacsim.sensors import calibrate as cal

@@ -1,0 +1,164 @@
+"""The insertion task (tacsim.tasks.insertion): the pin-board contact alone, then the Panda environment."""
+import json
+
+import numpy as np
+import pytest
+
+from tacsim.errors import UserError
+from tacsim.tasks.insertion import (BOARD_FRICTION, PARTS, PIN_LENGTH_MM, SEATED_MM, Contact, InsertionEnv,
+                                    PinBoardContact, expert_action)
+
+K = 1.5   # N/mm, the spring between the commanded hand and the part
+
+
+def _board(part="usb", clearance=0.4):
+    return PinBoardContact(PARTS[part], (0.0, 0.0), 0.0, clearance)
+
+
+def _free_at(board, e_mm, tip_mm):
+    """The part origin with its pins' lateral error e and tips tip_mm above the board."""
+    return np.array([e_mm[0], e_mm[1], tip_mm - board.part.tip_z_mm])
+
+
+def test_misaligned_pins_rest_on_the_board_and_stick_under_a_push():
+    b = _board()
+    above = Contact(_free_at(b, (0.5, 0.0), 1.0), np.zeros(3), 0.0, "free")
+    c = b.solve(_free_at(b, (0.5, 0.0), -2.0), above, K)         # 2 mm past the board top
+    assert c.state == "blocked" and c.depth_mm == 0.0
+    assert b.tip_height(c.position_mm[2]) == pytest.approx(0.0)
+    assert c.force_N[2] == pytest.approx(2.0 * K)                  # the spring's push, nothing more
+    # a lateral pull under the friction limit does not move the part; beyond it, it slides
+    small = b.solve(_free_at(b, (0.5 + 0.9 * BOARD_FRICTION * 2.0, 0.0), -2.0), c, K)
+    assert small.position_mm[0] == pytest.approx(0.5) and small.state == "blocked"
+    big = b.solve(_free_at(b, (3.0, 0.0), -2.0), c, K)
+    assert big.position_mm[0] == pytest.approx(3.0 - BOARD_FRICTION * 2.0)
+
+
+def test_aligned_pins_slide_in_against_their_friction_and_seat():
+    b = _board()
+    friction = PARTS["usb"].friction_N
+    above = Contact(_free_at(b, (0.1, 0.0), 1.0), np.zeros(3), 0.0, "free")
+    # a push weaker than the pins' friction leaves them at the board top
+    weak = b.solve(_free_at(b, (0.1, 0.0), -0.5 * friction / K), above, K)
+    assert weak.state == "inserted" and weak.depth_mm < 1e-6
+    # a stronger one moves them in until the spring balances the friction
+    strong = b.solve(_free_at(b, (0.1, 0.0), -2.0 - friction / K), weak, K)
+    assert strong.depth_mm == pytest.approx(2.0) and strong.force_N[2] == pytest.approx(friction)
+    seated = b.solve(_free_at(b, (0.1, 0.0), -10.0), strong, K)
+    assert seated.state == "seated" and seated.depth_mm == pytest.approx(PIN_LENGTH_MM)
+    # in the holes the walls stop a lateral move at the clearance, and their normal force adds friction
+    wall = b.solve(_free_at(b, (1.2, 0.0), -2.5 - friction / K), strong, K)
+    assert wall.position_mm[0] == pytest.approx(0.2)
+    assert wall.force_N[0] == pytest.approx(K * (0.2 - 1.2))
+    assert wall.depth_mm < strong.depth_mm + 0.5                    # the wall's friction held it back
+
+
+def test_zero_clearance_never_lets_a_pin_in():
+    b = _board(clearance=0.0)
+    c = Contact(_free_at(b, (1e-4, 0.0), 1.0), np.zeros(3), 0.0, "free")
+    for _ in range(5):
+        c = b.solve(_free_at(b, (1e-4, 0.0), -3.0), c, K)
+    assert c.state == "blocked" and c.depth_mm == 0.0
+
+
+@pytest.fixture(scope="module")
+def env():
+    e = InsertionEnv("toggle", camera_px=32, seed=3)
+    yield e
+    e.close()
+
+
+def test_the_expert_seats_every_part_on_a_fixed_seed():
+    for name in PARTS:
+        with InsertionEnv(name, camera_px=0, tactile=False, seed=0) as e:
+            for episode in range(2):
+                e.reset(episode)
+                done = False
+                while not done:
+                    _, done, info = e.step(expert_action(e))
+                assert info["success"], (name, episode, info)
+                assert info["depth_mm"] >= SEATED_MM and info["step"] <= 15
+
+
+def test_zero_clearance_jams_the_expert_and_loads_the_grasp():
+    with InsertionEnv("toggle", clearance_mm=0.0, camera_px=0, tactile=False) as e:
+        e.reset(0)
+        infos = []
+        done = False
+        while not done:   # centred on the holes by the expert, and always pushing down
+            _, done, info = e.step(expert_action(e)[:2].tolist() + [-1.0])
+            infos.append(info)
+    assert not infos[-1]["success"] and max(i["depth_mm"] for i in infos) == 0.0
+    # pushing on a jam loads the grasp until the part slips in the hand (and at last slides out of it)
+    assert infos[-1]["slipped_mm"] > 1.0 and (infos[-1]["lost"] or infos[-1]["step"] == 30)
+    assert any(i["contact"] == "blocked" and i["force_N"][2] > 0.5 for i in infos)
+
+
+def _shift_px(a, b, axis):
+    """How many pixels frame b's print lies beyond frame a's along an image axis (0: rows, 1: columns): the
+    lag that best aligns their profiles of the change from the no-contact frame."""
+    pa, pb = (np.abs(x).mean(axis=(1 - axis, 2)) for x in (a, b))
+    pa, pb = pa - pa.mean(), pb - pb.mean()
+    lags = np.arange(-40, 41)
+    return int(lags[np.argmax([np.dot(pa, np.roll(pb, -k)) for k in lags])])
+
+
+def test_tactile_frames_follow_the_in_hand_pose_and_the_load(env):
+    """The grip pad's print on the left gel moves by the in-hand offset, and by the gels' deflection under a
+    jam's load (mm / the camera's mm per pixel)."""
+    env.reset(0)
+    bg = env.sensor.render(None, noise=False).astype(float)
+    env.state.offset_mm[:] = 0.0
+    base = env._observe()["tactile"]["left"] - bg
+    env.state.offset_mm[0] = 1.0                 # 1 mm along the part
+    moved = env._observe()["tactile"]["left"] - bg
+    mm_per_px = env.sensor.spec["camera"]["view_width_mm"] / env.sensor.image_size[1]
+    assert abs(abs(_shift_px(base, moved, 1)) * mm_per_px - 1.0) < 0.15
+    # the board pushing the part up by 3 N drags the print along the gel by 3 N / (2 k) (towards the palm)
+    env.state.offset_mm[0] = 0.0
+    env.state.contact.force_N[:] = (0.0, 0.0, 3.0)
+    loaded = env._observe()["tactile"]["left"] - bg
+    assert abs(_shift_px(base, loaded, 0) * mm_per_px - 3.0 / (2 * env.k_gel)) < 0.15
+
+
+def test_bad_arguments_are_one_line_errors(env):
+    with pytest.raises(UserError, match="part 'dsub'"):
+        InsertionEnv("dsub")
+    env.reset(1)
+    with pytest.raises(UserError, match="action"):
+        env.step([0.0, 1.0])
+    with pytest.raises(UserError, match="clearance_mm"):
+        PinBoardContact(PARTS["toggle"], (0, 0), 0.0, -0.1)
+
+
+
+def test_demonstrations_are_fota_datasets_that_resume(tmp_path, monkeypatch):
+    from tacsim.dataset.check import check_path
+    from tacsim.dataset.shards import iter_samples, list_shards
+    from tacsim.tasks import demos
+
+    out = tmp_path / "demos"
+    args = dict(part="toggle", out=out, episodes=2, seed=1, camera_px=32)
+    real, ran = demos.episode_samples, []
+
+    def dies_at_episode_1(env, episode, split_seed):
+        ran.append(episode)
+        if ran == [0, 1]:
+            raise KeyboardInterrupt
+        return real(env, episode, split_seed)
+
+    monkeypatch.setattr(demos, "episode_samples", dies_at_episode_1)
+    with pytest.raises(KeyboardInterrupt):
+        demos.record(**args)
+    paths = demos.record(**args)
+    assert ran == [0, 1, 1]                         # resumed: episode 0 was not run again
+    report = check_path(out, progress=False)
+    assert report["ok"], report
+    keys = {}
+    for m, path in paths.items():
+        samples = [s for split in ("train", "val") for sh in list_shards(path / split) for s in iter_samples(sh)]
+        keys[m] = sorted(k for k, _ in samples)
+        labels = [json.loads(mem["json"]) for _, mem in samples]
+        assert {lab["episode"] for lab in labels} == {0, 1} and all(lab["success"] for lab in labels)
+    assert keys["left"] == keys["right"] == keys["camera"]
+    assert demos.record(**args) == paths            # finished: nothing to do
