@@ -320,9 +320,7 @@ def test_demo_ends_with_scratch_vs_pretrained(capsys):
     assert "does not help yet" in scratch_vs_pretrained(runs(8.0, 9.0), target, 150)
 
 
-def test_experiments_resume_a_run_stopped_midway(root, tmp_path):
-    """experiments/run.py reruns every run without eval.json: one stopped after a checkpoint continues from it
-    (the trainer refuses to start over a checkpoint, so without --resume `make experiments` failed there)."""
+def _experiments_module():
     import importlib.util
     from pathlib import Path
 
@@ -330,6 +328,13 @@ def test_experiments_resume_a_run_stopped_midway(root, tmp_path):
     spec = importlib.util.spec_from_file_location("experiments_run", path)
     experiments = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(experiments)
+    return experiments
+
+
+def test_experiments_resume_a_run_stopped_midway(root, tmp_path):
+    """experiments/run.py reruns every run without eval.json: one stopped after a checkpoint continues from it
+    (the trainer refuses to start over a checkpoint, so without --resume `make experiments` failed there)."""
+    experiments = _experiments_module()
     run_dir = tmp_path / "runs" / "stopped"
     raw = config(root, run_dir, [{"folder": "gantry_svelte", "sensor": "svelte", "task": "cls_cnc"}],
                  phase="multitask", steps=4)
@@ -340,3 +345,17 @@ def test_experiments_resume_a_run_stopped_midway(root, tmp_path):
     args = experiments.train_args("pretrain", cfg_path, run_dir)
     assert args[-1] == "--resume"
     assert t3_main(args) == 0 and (run_dir / "eval.json").exists()
+
+
+def test_experiments_train_on_every_core(tmp_path):
+    """Each run of experiments/run.py asks for all cores: the trainer's default falls to one thread when the load
+    average is high, and there the load is the pipeline's own previous run (every run went at 1 thread)."""
+    import os
+    from pathlib import Path
+
+    experiments = _experiments_module()
+    plan = yaml.safe_load((Path(experiments.__file__).parent / "plan.yaml").read_text())
+    exp = experiments.Experiments(plan, "quick", tmp_path, tmp_path / "REPORT_quick.md")
+    path = exp.config("x", [{"folder": "f", "sensor": "mini", "task": "cls_cnc"}], "finetune", 2)
+    cfg = yaml.safe_load(path.read_text())
+    assert cfg["train"]["threads"] == os.cpu_count()
