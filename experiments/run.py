@@ -97,10 +97,7 @@ class Experiments:
                "augment": {"random_crop": False, "flips": False, "jitter": None},
                "train": {"phase": phase, "steps": steps, "lr": s["lr"], "warmup_steps": max(1, steps // 10),
                          "weight_decay": 0.05, "mask_ratio": mask_ratio, "checkpoint_every": 0, "eval_every": 0,
-                         "eval_batches": None, "log_every": 5, "precision": "bf16", "recon_images": 8,
-                         # every core: the trainer's default drops to 1 thread when the load average is high,
-                         # and here the load is this pipeline's own previous run (MAE, 1 thread: 8.7 img/s; 2: 12.4)
-                         "threads": s.get("threads") or os.cpu_count() or 1}}
+                         "eval_batches": None, "log_every": 5, "precision": "bf16", "recon_images": 8}}
         if init_parts:
             raw["model"]["init_parts"] = init_parts
         if phase == "mae":   # the plan's phase I objective (t3/model.py mae_loss, MAE_MASKINGS)

@@ -2,6 +2,7 @@
 import copy
 import csv
 import json
+import time
 
 import numpy as np
 import pytest
@@ -347,15 +348,28 @@ def test_experiments_resume_a_run_stopped_midway(root, tmp_path):
     assert t3_main(args) == 0 and (run_dir / "eval.json").exists()
 
 
-def test_experiments_train_on_every_core(tmp_path):
-    """Each run of experiments/run.py asks for all cores: the trainer's default falls to one thread when the load
-    average is high, and there the load is the pipeline's own previous run (every run went at 1 thread)."""
-    import os
-    from pathlib import Path
 
-    experiments = _experiments_module()
-    plan = yaml.safe_load((Path(experiments.__file__).parent / "plan.yaml").read_text())
-    exp = experiments.Experiments(plan, "quick", tmp_path, tmp_path / "REPORT_quick.md")
-    path = exp.config("x", [{"folder": "f", "sensor": "mini", "task": "cls_cnc"}], "finetune", 2)
-    cfg = yaml.safe_load(path.read_text())
-    assert cfg["train"]["threads"] == os.cpu_count()
+def test_threads_follow_what_other_processes_use_now(monkeypatch):
+    """default_threads: all cores when the machine is idle now, however busy it was a minute ago (the load
+    average had every run of `make pretrain` / `make experiments` on 1 thread: their own previous work), and
+    1 thread while other processes keep half the cores busy (measured: real busy processes)."""
+    import os
+    import subprocess
+    import sys
+
+    from tacsim.t3.train import loop
+    from tacsim.t3.train.loop import busy_cores, default_threads
+
+    cores = os.cpu_count()
+    with monkeypatch.context() as m:
+        m.setattr(os, "getloadavg", lambda: (9.0, 9.0, 9.0))
+        m.setattr(loop, "busy_cores", lambda: 0.0)
+        assert default_threads() == cores
+    spinners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(max(1, cores // 2 + 1))]
+    try:
+        time.sleep(0.3)
+        assert busy_cores() > 0.5 * cores and default_threads() == 1
+    finally:
+        for s in spinners:
+            s.kill()
+            s.wait()

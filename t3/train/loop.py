@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import math
 import os
+import time
 from pathlib import Path
 
 import numpy as np
@@ -52,17 +53,42 @@ class Dist:
         return box[0]
 
 
+def busy_cores(window_s: float = 0.25) -> float | None:
+    """How many cores other processes keep busy now: the machine's non-idle share of /proc/stat's CPU time over
+    a short window in which this process sleeps, times the core count (None without /proc/stat).
+
+    Not the load average: its minute-long memory holds this process's own past work (`make pretrain` and
+    `make experiments` start a run right after generating data or after another run), which had every such
+    run trained on 1 thread (experiments' MAE: 8.7 img/s against 12.4 on 2)."""
+    def ticks():
+        with open("/proc/stat") as f:
+            v = [int(x) for x in f.readline().split()[1:9]]   # user nice system idle iowait irq softirq steal
+        return sum(v), v[3] + v[4]
+
+    try:
+        total0, idle0 = ticks()
+        time.sleep(window_s)
+        total1, idle1 = ticks()
+    except (OSError, ValueError, IndexError):
+        return None
+    if total1 <= total0:
+        return None
+    return (1.0 - (idle1 - idle0) / (total1 - total0)) * (os.cpu_count() or 1)
+
+
 def default_threads(local_world: int = 1) -> int:
-    """torch threads per process: the cores shared among local ranks, but 1 on a busy machine -- with other
-    jobs running, OpenMP threads wait for descheduled peers (measured 3-4x slower than 1 thread here)."""
+    """torch threads per process: the cores shared among local ranks, but 1 while other processes keep half the
+    cores busy -- with other jobs running, OpenMP threads wait for descheduled peers (measured 3-4x slower than
+    1 thread here)."""
     cores = os.cpu_count() or 1
     threads = max(1, cores // local_world)
-    try:
-        if os.getloadavg()[0] > 0.5 * cores:
-            threads = 1
-    except OSError:
-        pass
-    return threads
+    busy = busy_cores()
+    if busy is None:
+        try:
+            busy = os.getloadavg()[0]
+        except OSError:
+            busy = 0.0
+    return 1 if busy > 0.5 * cores else threads
 
 
 # ----------------------------------------------------------------------------------------------
