@@ -287,7 +287,8 @@ def test_ray_local_run_is_byte_identical_and_survives_a_dead_worker(small_spec, 
         stop.set()
         killer.join()
     assert killed, "no Ray worker was seen running a chunk"
-    assert killed[0][1] == 0, "Ray's workers ran niceness 15: beside any other job they crawl"
+    # at the caller's niceness (0 in CI; the suite run under `nice` gives its workers as much), not Ray's 15
+    assert killed[0][1] == os.nice(0), "Ray's workers ran niceness 15: beside any other job they crawl"
     assert shard_bytes(tmp_path) == shard_bytes(dataset)
     keys = list(read_samples(tmp_path / "cnc_mini_small"))
     assert len(keys) == len(set(keys)) == 30
