@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test install bench clean experiments pretrain
+.PHONY: demo test install bench clean experiments pretrain insertion
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -34,6 +34,12 @@ pretrain: $(STAMP)
 	test -f out/pretrain/data/index.json || $(BIN)/tacsim generate --plan configs/pretrain/data_plan.yaml --out out/pretrain/data --workers 2
 	OMP_WAIT_POLICY=PASSIVE $(BIN)/t3 pretrain --config configs/pretrain/phase1_mae.yaml $(if $(wildcard runs/tacsim_phase1/checkpoints),--resume,)
 	OMP_WAIT_POLICY=PASSIVE $(BIN)/t3 pretrain --config configs/pretrain/phase2_multitask.yaml $(if $(wildcard runs/tacsim_phase2/checkpoints),--resume,)
+
+# The T3 paper's insertion experiment in simulation (docs/insertion.md): demonstrations, three behaviour-cloned
+# policies (no touch, a T3 encoder from scratch, the tacsim-pretrained one from `make pretrain`), evaluation
+# -> out/insertion/REPORT.md. Resumes where it stopped.
+insertion: pretrain
+	OMP_WAIT_POLICY=PASSIVE $(BIN)/tacsim insertion --out out/insertion --checkpoint runs/tacsim_phase2/final
 
 bench: $(STAMP)
 	for b in bench/*.py; do $(BIN)/python $$b || exit 1; done

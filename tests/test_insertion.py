@@ -132,13 +132,12 @@ def test_bad_arguments_are_one_line_errors(env):
 
 
 
-def test_demonstrations_are_fota_datasets_that_resume(tmp_path, monkeypatch):
-    from tacsim.dataset.check import check_path
-    from tacsim.dataset.shards import iter_samples, list_shards
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    """Two expert episodes recorded by a run stopped after the first and resumed: (args, paths, episodes run)."""
     from tacsim.tasks import demos
 
-    out = tmp_path / "demos"
-    args = dict(part="toggle", out=out, episodes=2, seed=1, camera_px=32)
+    args = dict(part="toggle", out=tmp_path_factory.mktemp("demos"), episodes=2, seed=1, camera_px=32)
     real, ran = demos.episode_samples, []
 
     def dies_at_episode_1(env, episode, split_seed):
@@ -147,12 +146,24 @@ def test_demonstrations_are_fota_datasets_that_resume(tmp_path, monkeypatch):
             raise KeyboardInterrupt
         return real(env, episode, split_seed)
 
-    monkeypatch.setattr(demos, "episode_samples", dies_at_episode_1)
-    with pytest.raises(KeyboardInterrupt):
-        demos.record(**args)
-    paths = demos.record(**args)
+    demos.episode_samples = dies_at_episode_1
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            demos.record(**args)
+        paths = demos.record(**args)
+    finally:
+        demos.episode_samples = real
+    return args, paths, ran
+
+
+def test_demonstrations_are_fota_datasets_that_resume(recorded):
+    from tacsim.dataset.check import check_path
+    from tacsim.dataset.shards import iter_samples, list_shards
+    from tacsim.tasks import demos
+
+    args, paths, ran = recorded
     assert ran == [0, 1, 1]                         # resumed: episode 0 was not run again
-    report = check_path(out, progress=False)
+    report = check_path(args["out"], progress=False)
     assert report["ok"], report
     keys = {}
     for m, path in paths.items():
@@ -162,3 +173,32 @@ def test_demonstrations_are_fota_datasets_that_resume(tmp_path, monkeypatch):
         assert {lab["episode"] for lab in labels} == {0, 1} and all(lab["success"] for lab in labels)
     assert keys["left"] == keys["right"] == keys["camera"]
     assert demos.record(**args) == paths            # finished: nothing to do
+
+
+def test_a_cloned_policy_reloads_and_acts_deterministically(recorded, tmp_path):
+    from tacsim.tasks.evaluate import evaluate
+    from tacsim.tasks.policy import act, load_policy, train_policy
+
+    args = recorded[0]
+    out = train_policy("scratch", args["out"], "toggle", tmp_path / "policy", steps=3, batch_size=4, img_size=32)
+    with InsertionEnv("toggle", camera_px=32, seed=5) as e:
+        obs = e.reset(0)
+    actions = []
+    for _ in range(2):
+        policy, inputs, record = load_policy(out)
+        actions.append(act(policy, inputs, obs))
+    assert record["arm"] == "scratch" and record["demos"] > 0
+    assert np.array_equal(actions[0], actions[1]) and np.all(np.abs(actions[0]) <= 1.0)
+    res = evaluate("toggle", episodes=1, seed=7, policy_dir=out, max_steps=3, progress=False)
+    assert res["episodes"] == 1 and 0.0 <= res["success"] <= 1.0
+    with pytest.raises(UserError, match="not a policy folder"):
+        load_policy(args["out"])
+
+
+def test_the_insertion_command_refuses_bad_input_in_one_line(tmp_path, capsys):
+    from tacsim.cli import main
+
+    assert main(["insertion", "--out", str(tmp_path), "--workers", "0"]) == 2
+    assert main(["insertion", "--out", str(tmp_path), "--checkpoint", str(tmp_path / "nothing")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and "--workers 0" in err[0] and "no such checkpoint" in err[1]

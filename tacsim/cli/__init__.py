@@ -21,6 +21,8 @@ COMMANDS = {
     "flat-filter": ("tacsim.dataset.flatfilter", "score frames for contact / no contact"),
     "calibrate": ("tacsim.sensors.calibrate_cli", "fit a sensor's appearance to real ball presses (writes a spec)"),
     "import": ("tacsim.dataset.real_frames", "a folder of real frames + a CSV of labels -> a FoTa-format dataset"),
+    "insertion": ("tacsim.tasks.experiment", "the T3 paper's insertion experiment in simulation: demonstrations, "
+                                             "behaviour cloning with and without a T3 encoder, evaluation"),
 }
 
 

@@ -230,10 +230,11 @@ class InsertionEnv:
     (STATE_KEYS: the hand's measured position relative to the holes, mm, and the finger opening), `camera`
     (uint8 [camera_px, camera_px, 3]) and `tactile` ({"left", "right"}: uint8 frames of the sensor). An action:
     the hand's move (mm, world x, y, z), clipped to +-MAX_STEP_MM per axis. tactile=False / camera_px=0 skip those
-    renders (the expert's demonstrations still need them; a scripted check may not)."""
+    renders (the expert's demonstrations still need them; a scripted check may not); max_steps: the episode
+    limit (default MAX_STEPS, the paper's)."""
 
     def __init__(self, part="toggle", sensor="wedge", clearance_mm=CLEARANCE_MM, grip_force_N=GRIP_FORCE_N,
-                 camera_px=96, tactile=True, seed=0, noise=True):
+                 camera_px=96, tactile=True, seed=0, noise=True, max_steps=None):
         from tacsim.probes.probe import Probe
         from tacsim.protocols.franka import FrankaRig
 
@@ -252,6 +253,7 @@ class InsertionEnv:
         board_z = PART_POSITION_MM[2] + self.part.tip_z_mm - START_HEIGHT_MM
         self.board = PinBoardContact(self.part, PART_POSITION_MM[:2], board_z, clearance_mm)
         self.seed, self.camera_px, self.tactile, self.noise = int(seed), camera_px, bool(tactile), bool(noise)
+        self.max_steps = MAX_STEPS if max_steps is None else int(max_steps)   # fewer: quick checks only
         self.part_index = sorted(PARTS).index(self.part.name) if self.part.name in PARTS else len(PARTS)
         self.state = None
         self._bodies = None
@@ -291,7 +293,7 @@ class InsertionEnv:
         st.step += 1
         obs = self._observe()
         success = c.depth_mm >= SEATED_MM and not st.lost
-        done = success or st.lost or st.step >= MAX_STEPS
+        done = success or st.lost or st.step >= self.max_steps
         info = {"success": bool(success), "step": st.step, "depth_mm": c.depth_mm, "contact": c.state,
                 "force_N": c.force_N.tolist(), "offset_mm": st.offset_mm.tolist(), "slipped_mm": st.slipped_mm,
                 "lost": st.lost}
