@@ -137,11 +137,13 @@ def write_report(ex, parts: dict):
              f"{', '.join(d['gantry'])} and {d['zero_shot']} (zero-shot only), Franka {s['franka_frames']} steps per "
              f"side on {d['franka']['sensor']} ({', '.join(d['franka']['tools'])}); 80/20 train/val by sequence")
     L.append(f"- model T3-{s['size']} at {s['img_size']}×{s['img_size']} px, batch {s['batch_size']}, AdamW lr "
-             f"{s['lr']}, bf16; MAE {s['mae_steps']} steps (mask 0.8), multi-task {s['multitask_steps']} steps, "
+             f"{s['lr']}, {precision()}; MAE {s['mae_steps']} steps (mask 0.8), multi-task {s['multitask_steps']} steps, "
              f"fine-tuning {s['finetune_steps']} steps; seeds {s['seeds']}; evaluation on the whole val split; "
              f"input background: {s['background']} (median: each dataset's median frame subtracted, "
              f"`data.background`)")
     L.append(f"- every run's config: `{ex.out}/configs/<run>.yaml` (rerun one with `t3 finetune --config ...`)\n")
+
+    pretraining_section(ex, L, rel)
 
     # main table
     if "main" in parts:
@@ -286,6 +288,68 @@ def write_report(ex, parts: dict):
     for name_, r in sorted(ex.results.items()):
         L.append(f"| {name_} | {r['wall_s']:.0f} |")
     ex.report_path.write_text("\n".join(L) + "\n")
+
+
+def precision() -> str:
+    """What the configs' bf16 becomes on this machine (fp32 on a CPU without native bf16)."""
+    from tacsim.t3.train.cpu import resolve_precision
+
+    import torch
+
+    real = resolve_precision("bf16", "cuda" if torch.cuda.is_available() else "cpu")
+    return "bf16" if real == "bf16" else "fp32 (bf16 asked; this CPU has no native bf16)"
+
+
+def pretraining_section(ex, L, rel):
+    """Phase I and II on their own val splits: where phase I's reconstruction is better than the flat level, and
+    which of phase II's tasks it learnt (each against its baseline), with phase I's reconstruction pictures."""
+    import json
+    import shutil
+
+    size = ex.s["size"]
+    p1, p2 = (ex.out / "runs" / f"{k}_{size}_m80" for k in ("mae", "multitask"))
+    if not (p1 / "eval.json").exists():
+        return
+    L.append("## Pre-training I and II on their own val splits\n")
+    L.append(f"Phase I (`mae_loss: {ex.plan.get('mae_loss', 'paper')}`, `mae_masking: "
+             f"{ex.plan.get('mae_masking', 'random')}`), {ex.s['mae_steps']} steps: the masked patches' error "
+             "against predicting each patch's flat level (1.0 = no better than flat; contact patches hold the "
+             "print, flat ones are within 3 sigma of the image's noise floor, relative to their own tiny energy).\n")
+    L.append("| dataset | val loss | contact patches | flat patches |")
+    L.append("|---|---|---|---|")
+    for r in json.loads((p1 / "eval.json").read_text()):
+        L.append(f"| {r['dataset']} | {r['loss']:.3f} | {r.get('objective_contact', float('nan')):.3f} | "
+                 f"{r.get('objective_flat', float('nan')):.2f} |")
+    recon = sorted((p1 / "recon").glob("*.png"))[:2]
+    if recon:
+        ex.figures.mkdir(parents=True, exist_ok=True)
+        L.append("\nReconstructions at the last step (each row one val image: the input | what the encoder sees "
+                 "(masked) | the reconstruction, the visible patches pasted in):\n")
+        for png in recon:
+            dst = ex.figures / f"phase1_{png.name.split('_', 2)[-1]}"
+            shutil.copyfile(png, dst)
+            L.append(f"![{dst.stem}]({rel(dst)})")
+        L.append("")
+    if (p2 / "eval.json").exists():
+        L.append(f"Phase II (multi-task from phase I), {ex.s['multitask_steps']} steps: every task on its val "
+                 "split against its baseline (regression: the train labels' mean; classes: chance). A task that "
+                 "is not better than its baseline was not learnt.\n")
+        L.append("| dataset | task | val | baseline | learnt |")
+        L.append("|---|---|---|---|---|")
+        for r in json.loads((p2 / "eval.json").read_text()):
+            if "top1" in r:
+                val, base = f"top-1 {100 * r['top1']:.1f}%", f"{100 * CHANCE_CNC:.1f}%"
+                ok = r["top1"] > 1.5 * CHANCE_CNC
+            else:
+                key = "rmse_mm" if "rmse_mm" in r else "rmse"
+                unit = "mm" if key == "rmse_mm" else r.get("unit", "")
+                val, base = f"RMSE {r[key]:.2f} {unit}", f"{r['baseline_' + key]:.2f}"
+                ok = r[key] < 0.9 * r["baseline_" + key]
+                if "rmse_contact_radius_mm" in r:
+                    val += f" (radius {r['rmse_contact_radius_mm']:.2f})"
+                    base += f" (radius {r['baseline_rmse_contact_radius_mm']:.2f})"
+            L.append(f"| {r['dataset']} | {r['task']} | {val} | {base} | {'yes' if ok else '**no**'} |")
+        L.append("\n(learnt: top-1 over 1.5 x chance, or RMSE under 0.9 x the baseline)\n")
 
 
 def _run_name(ex, img: int, pair: str) -> str:
