@@ -151,8 +151,9 @@ class InsertionState:
 
 
 def clamp_to_disc(v: np.ndarray, radius: float) -> np.ndarray:
+    """v, or v pulled back onto the disc of that radius (the hole walls)."""
     n = float(np.hypot(*v))
-    return v if n <= radius else v * (radius / n) if n > 0 else v
+    return v * (radius / n) if n > radius else v
 
 
 class PinBoardContact:

@@ -179,12 +179,12 @@ def train_policy(arm: str, demo_root, part: str, out, steps: int = 300, batch_si
     inputs = Inputs(img_size, demos[0]["camera"].shape[0], norm, background)
     policy = InsertionPolicy(arm, t3, sensor)
     # the dataset once as tensors (a few thousand steps at most)
-    S = torch.stack([inputs.state([d["labels"][k] for k in STATE_KEYS]) for d in demos])
-    C = torch.stack([inputs.camera(d["camera"]) for d in demos])
-    A = torch.tensor([[d["labels"][k] for k in ACTION_KEYS] for d in demos], dtype=torch.float32)
+    states = torch.stack([inputs.state([d["labels"][k] for k in STATE_KEYS]) for d in demos])
+    cameras = torch.stack([inputs.camera(d["camera"]) for d in demos])
+    actions = torch.tensor([[d["labels"][k] for k in ACTION_KEYS] for d in demos], dtype=torch.float32)
     if t3 is not None:
-        L_ = torch.stack([inputs.tactile(d["left"]) for d in demos])
-        R_ = torch.stack([inputs.tactile(d["right"]) for d in demos])
+        lefts = torch.stack([inputs.tactile(d["left"]) for d in demos])
+        rights = torch.stack([inputs.tactile(d["right"]) for d in demos])
     groups = [{"params": [p for n, p in policy.named_parameters() if not n.startswith("t3.")], "lr": lr}]
     if t3 is not None:
         groups.append({"params": list(policy.t3.parameters()),
@@ -197,9 +197,9 @@ def train_policy(arm: str, demo_root, part: str, out, steps: int = 300, batch_si
     bar = tqdm(range(steps), desc=f"bc {part}/{arm}", unit="step")
     for _ in bar:
         idx = torch.as_tensor(rng.integers(0, len(demos), min(batch_size, len(demos))))
-        extra = (L_[idx], R_[idx]) if t3 is not None else ()
-        pred = policy(S[idx], C[idx], *extra)
-        loss = (((pred - A[idx]) / MAX_STEP_MM) ** 2).mean()
+        extra = (lefts[idx], rights[idx]) if t3 is not None else ()
+        pred = policy(states[idx], cameras[idx], *extra)
+        loss = (((pred - actions[idx]) / MAX_STEP_MM) ** 2).mean()
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
