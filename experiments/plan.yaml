@@ -3,7 +3,7 @@
 #
 #   quick    (QUICK=1 make experiments): the whole pipeline end to end, <= 15 min on 2 idle cores; too short for
 #            the numbers to mean much
-#   default  (make experiments): <= 90 min on 2 idle cores
+#   default  (make experiments): <= 90 min on 2 idle cores with native bf16 (AMX); ~2x that in fp32 (AVX2)
 #   gpu      (python experiments/run.py --scale gpu): paper-like sizes (224 px, thousands of steps) for one GPU
 
 data:
@@ -64,7 +64,8 @@ scales:
     workers: 1
     background: median            # data.background of every run (none = the paper's raw input)
   default:
-    # measured end to end on the idle 2-core machine (2026-12-17): 69 min (4 min of data, 49 t3 runs)
+    # measured end to end (4 min of data, 49 t3 runs): 69 min in bf16 on an idle 2-core AMX machine (2026-12-17);
+    # 135 min in fp32 on the 2-core AVX2 VM (2026-12-22, a CI run beside part of it): over the 90 min there
     gantry_frames: 1500
     franka_frames: 300
     img_size: 96

@@ -297,11 +297,12 @@ class Experiments:
         p1, p2 = self.pretraining()
         self.timings["pre-training I + II"] = time.time() - t
         self.timings["total"] = time.time() - t0
-        for key, fn in (("main", lambda: self.main_arms(p1, p2)), ("resolution", self.resolution),
-                        ("background", self.background), ("labels", lambda: self.label_curve(p2)),
-                        ("mask", self.mask_sweep), ("zero_shot", lambda: self.zero_shot(p2)),
-                        ("sizes", lambda: self.sizes(p1) if self.s["small"] else {}),
-                        ("attention", lambda: self.attention(p2))):
+        # the floors' experiments first (main arms, zero-shot), the sweeps that cost most last: a run stopped
+        # early still leaves the tables that matter most
+        for key, fn in (("main", lambda: self.main_arms(p1, p2)), ("zero_shot", lambda: self.zero_shot(p2)),
+                        ("attention", lambda: self.attention(p2)), ("labels", lambda: self.label_curve(p2)),
+                        ("background", self.background), ("resolution", self.resolution),
+                        ("mask", self.mask_sweep), ("sizes", lambda: self.sizes(p1) if self.s["small"] else {})):
             t = time.time()
             parts[key] = fn()
             self.timings[key] = time.time() - t
