@@ -29,6 +29,16 @@ def crop(img, centre, size=CROP):
     return img[v0:v0 + size, u0:u0 + size]
 
 
+def save_panels(fig, axes, out, title):
+    """A grid of picture panels without axes, titled, written as an optimised PNG."""
+    for ax in axes.flat:
+        ax.set_axis_off()
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(out, dpi=80, pil_kwargs={"optimize": True})
+    print(f"wrote {out} ({Path(out).stat().st_size // 1024} KB)", file=sys.stderr)
+
+
 def gallery(out):
     """docs/builtin_presses.png: a 2 mm sphere pressed at mid force range into every built-in sensor as shipped,
     cropped to 3 contact radii around it (the learned shading on gelsight_r15 / mini / mini_nomarkers, extended
@@ -56,12 +66,7 @@ def gallery(out):
         a = cal.contact_radius_mm(res) / float(sensor.view.footprint_mm[int(v), int(u)])
         ax.imshow(crop(img, (u, v), size=int(min(6 * a, *img.shape[:2]))))
         ax.set_title(f"{title}\n{(lo + hi) / 2:.2g} N", fontsize=8)
-    for ax in axes.flat:
-        ax.set_axis_off()
-    fig.suptitle("A 2 mm-radius sphere pressed into every built-in sensor (crops of 6 contact radii)", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(out, dpi=80, pil_kwargs={"optimize": True})
-    print(f"wrote {out} ({Path(out).stat().st_size // 1024} KB)", file=sys.stderr)
+    save_panels(fig, axes, out, "A 2 mm-radius sphere pressed into every built-in sensor (crops of 6 contact radii)")
 
 
 def insertion_strip(out):
@@ -96,12 +101,7 @@ def insertion_strip(out):
         for i, side in ((1, "left"), (2, "right")):
             axes[i, j].imshow(change(obs["tactile"][side], bg))
             axes[i, j].set_title(f"{side} Wedge, change x3", fontsize=8)
-    for ax in axes.flat:
-        ax.set_axis_off()
-    fig.suptitle("Insertion in simulation: USB part, 12 pins, 0.4 mm clearance (expert episode; a jam)", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(out, dpi=80, pil_kwargs={"optimize": True})
-    print(f"wrote {out} ({Path(out).stat().st_size // 1024} KB)", file=sys.stderr)
+    save_panels(fig, axes, out, "Insertion in simulation: USB part, 12 pins, 0.4 mm clearance (expert episode; a jam)")
 
 
 def main(argv=None):

@@ -128,7 +128,7 @@ def record(part: str, out, episodes: int, seed: int = 0, workers: int = 1, senso
     if workers == 1 or len(todo) <= 1:
         with InsertionEnv(**env_args) as env:
             for ep, s in todo:
-                commit(*(ep, episode_samples(env, ep, s)))
+                commit(ep, episode_samples(env, ep, s))
             background = env.sensor.render(None, rng=0, noise=False)
     else:
         # forkserver: a clean interpreter per worker (Taichi and pybullet are not fork-safe once initialised)

@@ -29,7 +29,7 @@ the part (x) and the approach (z), the Franka hand's coupled fingers centring th
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -147,7 +147,6 @@ class InsertionState:
     step: int = 0
     slipped_mm: float = 0.0   # in-hand slip so far
     lost: bool = False        # the part slid out of the grasp
-    history: list = field(default_factory=list)
 
 
 def clamp_to_disc(v: np.ndarray, radius: float) -> np.ndarray:
@@ -298,7 +297,6 @@ class InsertionEnv:
         info = {"success": bool(success), "step": st.step, "depth_mm": c.depth_mm, "contact": c.state,
                 "force_N": c.force_N.tolist(), "offset_mm": st.offset_mm.tolist(), "slipped_mm": st.slipped_mm,
                 "lost": st.lost}
-        st.history.append(info)
         return obs, done, info
 
     # -- what the robot measures ---------------------------------------------------------------------------
