@@ -4,7 +4,8 @@ The gel is a linear-elastic layer bonded to a rigid backing (tacsim.mechanics) w
 large-strain correction (tacsim.mechanics.large_strain), validated against a finite-strain FEM up to a nominal
 strain of 0.7; a rubber layer pressed by more than its own thickness is not a layer any more. The nominal strain
 of a press is its indentation depth over the gel thickness, depth_mm / thickness_mm:
-- strain >= 1 (the probe would pass through the gel into the backing): refused, with a UserError;
+- strain >= 1 (the probe would pass through the gel into the backing): refused, with a UserError (a solved
+  press: BeyondGelError);
 - strain > STRAIN_WARN: accepted but flagged (`strain_warning` in `tacsim press` output and in dataset labels,
   counted by `tacsim check` and in metadata.json): beyond the validated range, the forces there are estimates.
 Every number a press is given must be finite; a probe that does not reach the gel is "no contact" (force 0),
@@ -12,7 +13,7 @@ which `tacsim press` says in words and in its JSON (`"contact": false`).
 """
 import math
 
-from tacsim.errors import UserError
+from tacsim.errors import BeyondGelError, UserError
 
 # Nominal strain above which a press is flagged: the top of the validated range. With the large-strain correction
 # the fast model's sphere forces are within 0.5 % of the finite-strain FEM up to strain 0.7 on spheres the fit
@@ -68,7 +69,7 @@ def check_result(sensor, res, force=None):
     h = thickness(sensor)
     if not math.isfinite(res.depth_mm) or res.depth_mm >= STRAIN_MAX * h:
         what = f"force {force:g} N" if force is not None else "this press"
-        raise UserError(f"press: {what} drives the probe {res.depth_mm:.3g} mm into the {h:g} mm gel of "
+        raise BeyondGelError(f"press: {what} drives the probe {res.depth_mm:.3g} mm into the {h:g} mm gel of "
                         f"{_name(sensor)}: beyond the gel, outside the model's validity (depth < thickness); "
                         f"use a lower force (the sensor's range is {fmt_range(sensor)} N)")
     return res

@@ -94,6 +94,25 @@ def test_zero_clearance_jams_the_expert_and_loads_the_grasp():
     assert any(i["contact"] == "blocked" and i["force_N"][2] > 0.5 for i in infos)
 
 
+# A cloned policy's pushes in test episode 25 (seed 1000) on toggle: the jam slips the part ~13.5 mm up in the hand,
+# until the pads' sliver left on the gels cannot carry the grip (the press would pass through the gel). That
+# grasp is lost, and it is the same episode whether the frames are rendered or not.
+SLIP_OUT_ACTIONS = [[-0.26, -0.46, -0.96], [-0.24, 0.05, -0.96], [0.07, 0.06, -0.88]] + [[0.0, 0.05, -0.98]] * 17
+
+
+def test_a_grasp_slipped_to_a_sliver_of_the_pads_is_lost_with_or_without_frames():
+    ends = []
+    for tactile in (False, True):
+        with InsertionEnv("toggle", camera_px=0, tactile=tactile, seed=1000) as e:
+            e.reset(25)
+            for a in SLIP_OUT_ACTIONS:
+                obs, done, info = e.step(a)
+                if done:
+                    break
+            ends.append((info["lost"], info["step"], info["slipped_mm"]))
+    assert ends[0] == ends[1] and ends[0][0] and ends[0][2] > 10.0
+
+
 def _shift_px(a, b, axis):
     """How many pixels frame b's print lies beyond frame a's along an image axis (0: rows, 1: columns): the
     lag that best aligns their profiles of the change from the no-contact frame."""

@@ -33,7 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tacsim.errors import UserError
+from tacsim.errors import BeyondGelError, UserError
 
 CLEARANCE_MM = 0.4          # paper: 0.4 mm between pins and holes (here: hole diameter minus pin diameter)
 BOARD_THICKNESS_MM = 1.6    # a standard PCB: a seated part's pins pass through it
@@ -344,21 +344,22 @@ class InsertionEnv:
         # renderer shades uz at the grid points, where a tangential displacement alone changes nothing: the
         # print is pressed at the deflected pose instead.
         q, per_side = self._grasp(f / (2.0 * self.k_gel))
-        if per_side is None:             # lost: the gels see nothing
-            per_side = {side: (None, None, None) for side in ("left", "right")}
+        # Each gel carries the grip force (plus half the load along the closing axis). Solved whether or not the
+        # frames are rendered: it decides whether the grasp holds, the same for every policy.
+        presses = {}
+        for side, (T_ws, _, probe_z) in (per_side or {}).items():
+            normal = self.grip_force_N + 0.5 * float(f @ -T_ws[:3, 2])   # sensor z points out of the gel
+            try:
+                presses[side] = press(self.sensor, probe_z, force=max(normal, 0.05))
+            except BeyondGelError:       # the pad slid up to a sliver of the gel that cannot carry the grip
+                st.lost, presses = True, {}
+                break
         hand = self.hand_position()
         obs = {"state": np.array([*(hand - np.array([*self.board.hole, self.board.board_z])),
                                   (q[-2] + q[-1]) * 1000.0], dtype=np.float32)}
-        if self.tactile:
-            obs["tactile"] = {}
-            for side, (T_ws, _, probe_z) in per_side.items():
-                if T_ws is None:
-                    obs["tactile"][side] = self.sensor.render(None, rng=self.rng, noise=self.noise)
-                    continue
-                R = T_ws[:3, :3]
-                normal = self.grip_force_N + 0.5 * float(f @ -R[:, 2])   # sensor z points out of the gel
-                res = press(self.sensor, probe_z, force=max(normal, 0.05))
-                obs["tactile"][side] = self.sensor.render(res, rng=self.rng, noise=self.noise)
+        if self.tactile:             # lost: the gels see nothing
+            obs["tactile"] = {side: self.sensor.render(presses.get(side), rng=self.rng, noise=self.noise)
+                              for side in ("left", "right")}
         if self.camera_px:
             obs["camera"] = self._camera()
         return obs
