@@ -159,11 +159,11 @@ def recorded(tmp_path_factory):
     args = dict(part="toggle", out=tmp_path_factory.mktemp("demos"), episodes=2, seed=1, camera_px=32)
     real, ran = demos.episode_samples, []
 
-    def dies_at_episode_1(env, episode, split_seed):
+    def dies_at_episode_1(env, episode, *rest):
         ran.append(episode)
         if ran == [0, 1]:
             raise KeyboardInterrupt
-        return real(env, episode, split_seed)
+        return real(env, episode, *rest)
 
     demos.episode_samples = dies_at_episode_1
     try:
@@ -192,6 +192,19 @@ def test_demonstrations_are_fota_datasets_that_resume(recorded):
         assert {lab["episode"] for lab in labels} == {0, 1} and all(lab["success"] for lab in labels)
     assert keys["left"] == keys["right"] == keys["camera"]
     assert demos.record(**args) == paths            # finished: nothing to do
+
+
+def test_a_misjudging_expert_jams_and_its_labels_show_the_recovery():
+    """Demonstrations with a pose error: the executed expert misses the holes and jams; the labels are the true
+    expert's (lift and re-centre on the jam), and the episode still ends seated."""
+    from tacsim.tasks import demos
+
+    with InsertionEnv("toggle", camera_px=16, seed=1) as env:
+        clean = [lab for *_, lab in demos.episode_samples(env, 1, 1)["left"]]
+        noisy = [lab for *_, lab in demos.episode_samples(env, 1, 1, pose_error_mm=1.0)["left"]]
+    assert "blocked" not in {lab["contact"] for lab in clean}
+    jams = [lab for lab in noisy if lab["contact"] == "blocked"]
+    assert jams and all(lab["action_z_mm"] > 0 for lab in jams) and noisy[0]["success"]
 
 
 def test_a_cloned_policy_reloads_and_acts_deterministically(recorded, tmp_path):

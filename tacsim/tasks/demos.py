@@ -4,6 +4,13 @@ sets are split by side) and `insertion_<part>_camera` (the side camera), one sam
 same key in all three. Every sample's labels: the robot state (STATE_KEYS), the expert's action (action_x_mm, ..),
 the episode and step, the episode's outcome, and what only the simulator knows (the true in-hand offset, the
 contact state and force). One chunk per episode: an interrupted run resumes, episodes run in parallel workers.
+
+pose_error_mm > 0: the robot is driven by an expert that misjudges the part's in-hand offset along the part
+(zero-mean normal, this std, drawn per episode) until its first jam, and by the true expert after it, while every
+label stays the true expert's action for the state reached (as DART, Laskey et al. 2017, labels perturbed
+rollouts). The expert knows the true pose and never misses the holes, so without this the demonstrations show
+no misaligned or jammed state, and a cloned policy never sees how to recover from one -- nor the tactile
+frames of a jam, which are what it must read.
 """
 from __future__ import annotations
 
@@ -19,6 +26,7 @@ MODALITIES = ("left", "right", "camera")
 ACTION_KEYS = ("action_x_mm", "action_y_mm", "action_z_mm")
 JPEG_QUALITY = 90
 VAL_FRACTION = 0.2
+MAX_POSE_ERROR_MM = 5.0
 
 
 def _number(doc):
@@ -46,12 +54,14 @@ def dataset_names(part: str) -> dict:
     return {m: f"insertion_{part}_{m}" for m in MODALITIES}
 
 
-def episode_samples(env: InsertionEnv, episode: int, split_seed: int) -> dict:
+def episode_samples(env: InsertionEnv, episode: int, split_seed: int, pose_error_mm: float = 0.0) -> dict:
     """One expert episode -> {modality: [(key, split, jpg, labels)]}."""
     from tacsim.dataset.shards import assign_split
     from tacsim.io import encode_jpeg
 
     split = assign_split(episode, split_seed, VAL_FRACTION)
+    error = np.zeros(3)   # drawn apart from the env's own draws
+    error[0] = np.random.default_rng([split_seed, env.part_index, int(episode), 1]).normal(0.0, pose_error_mm)
     obs = env.reset(episode)
     steps, done = [], False
     while not done:
@@ -63,7 +73,9 @@ def episode_samples(env: InsertionEnv, episode: int, split_seed: int) -> dict:
                   "contact": st.contact.state, "depth_mm": float(st.contact.depth_mm),
                   "force_z_N": float(st.contact.force_N[2])}
         steps.append((obs, labels))
-        obs, done, info = env.step(action)
+        if st.contact.state == "blocked":   # a jam: the misjudging expert now knows better
+            error[:] = 0.0
+        obs, done, info = env.step(expert_action(env, error) if error.any() else action)
     out = {m: [] for m in MODALITIES}
     for obs, labels in steps:
         labels.update(success=bool(info["success"]), episode_steps=int(info["step"]))
@@ -85,14 +97,16 @@ def _init_worker(kwargs):
 
 
 def _run_episode(args):
-    episode, split_seed = args
-    return episode, episode_samples(_worker["env"], episode, split_seed)
+    episode, split_seed, pose_error_mm = args
+    return episode, episode_samples(_worker["env"], episode, split_seed, pose_error_mm)
 
 
 def record(part: str, out, episodes: int, seed: int = 0, workers: int = 1, sensor: str = "wedge",
-           camera_px: int = 96, overwrite: bool = False) -> dict:
+           camera_px: int = 96, pose_error_mm: float = 0.0, overwrite: bool = False) -> dict:
     """Record `episodes` expert episodes of one part (episode ids 0..episodes-1, drawn from `seed`) into the three
-    datasets under `out`. -> {modality: dataset folder}. A rerun with the same arguments resumes."""
+    datasets under `out`, driven by an expert that misjudges the in-hand pose by `pose_error_mm` (std; module
+    docstring). -> {modality:
+    dataset folder}. A rerun with the same arguments resumes."""
     from tacsim.dataset.shards import DatasetWriter
     from tacsim.progress import note, tqdm
 
@@ -101,8 +115,11 @@ def record(part: str, out, episodes: int, seed: int = 0, workers: int = 1, senso
         raise UserError(f"episodes={episodes!r}: must be an integer >= 1")
     if not (isinstance(workers, int) and workers >= 1):
         raise UserError(f"workers={workers!r}: must be an integer >= 1")
+    if not (isinstance(pose_error_mm, (int, float)) and 0.0 <= pose_error_mm <= MAX_POSE_ERROR_MM):
+        raise UserError(f"pose_error_mm={pose_error_mm!r}: must be a number in 0..{MAX_POSE_ERROR_MM:g} (mm)")
     env_args = {"part": part_obj.name, "sensor": sensor, "camera_px": camera_px, "seed": int(seed)}
-    meta = {"task": "insertion", "expert": "true in-hand pose", "episodes": episodes, **env_args}
+    meta = {"task": "insertion", "expert": "true in-hand pose", "episodes": episodes,
+            "pose_error_mm": float(pose_error_mm), **env_args}
     names = dataset_names(part_obj.name)
     paths = {m: Path(out) / names[m] for m in MODALITIES}
     if not overwrite and all(DatasetWriter.complete_with(out, names[m], {**meta, "modality": m})
@@ -111,7 +128,7 @@ def record(part: str, out, episodes: int, seed: int = 0, workers: int = 1, senso
         return paths
     writers = {m: DatasetWriter(out, names[m], {**meta, "modality": m}, overwrite=overwrite) for m in MODALITIES}
     done = set.intersection(*(w.done_chunks() for w in writers.values()))
-    todo = [(ep, int(seed)) for ep in range(episodes) if ep not in done]
+    todo = [(ep, int(seed), float(pose_error_mm)) for ep in range(episodes) if ep not in done]
     if done:
         note(f"insertion demos {part_obj.name}: resuming, {len(done)} of {episodes} episodes already written")
     bar = tqdm(total=len(todo), desc=f"demos {part_obj.name}", unit="episode")
@@ -127,8 +144,8 @@ def record(part: str, out, episodes: int, seed: int = 0, workers: int = 1, senso
 
     if workers == 1 or len(todo) <= 1:
         with InsertionEnv(**env_args) as env:
-            for ep, s in todo:
-                commit(ep, episode_samples(env, ep, s))
+            for ep, s, sigma in todo:
+                commit(ep, episode_samples(env, ep, s, sigma))
             background = env.sensor.render(None, rng=0, noise=False)
     else:
         # forkserver: a clean interpreter per worker (Taichi and pybullet are not fork-safe once initialised)

@@ -17,10 +17,16 @@ from pathlib import Path
 from tacsim.errors import UserError
 from tacsim.tasks.insertion import PARTS
 
-SCALES = {   # quick: the pipeline end to end in under a minute, nothing learnt
-    "default": {"episodes": 40, "steps": 300, "batch": 32, "test_episodes": 50, "max_steps": None},
-    "quick": {"episodes": 2, "steps": 3, "batch": 4, "test_episodes": 1, "max_steps": 3},
+# default: demonstrations by an expert that misjudges the in-hand pose until its first jam (pose_error_mm, std;
+# tacsim.tasks.demos): 40 demonstrations of the true expert alone, 300 steps, a 96 px camera (2026-12-22) gave no
+# touch 34 %, scratch 22 % on toggle: the clones pushed on every jam until the part slid out of the hand.
+# quick: the pipeline end to end in a couple of minutes, nothing learnt.
+SCALES = {
+    "default": {"episodes": 120, "pose_error_mm": 1.0, "steps": 400, "batch": 32, "test_episodes": 50,
+                "max_steps": None},
+    "quick": {"episodes": 2, "pose_error_mm": 1.0, "steps": 3, "batch": 4, "test_episodes": 1, "max_steps": 3},
 }
+CAMERA_PX = 64   # the side camera (its ResNet18 is most of a no-touch policy's training time at 96 px)
 DEMO_SEED, TEST_SEED = 0, 1000
 ARMS = ("none", "scratch", "t3")
 PAPER = ("The paper (real robot, 15 episodes per part, a human's demonstrations, an ImageNet ResNet18): the T3 encoder "
@@ -29,7 +35,7 @@ PAPER = ("The paper (real robot, 15 episodes per part, a human's demonstrations,
 
 
 def run_all(out: Path, checkpoint: str | None, scale: str = "default", parts=tuple(PARTS), workers: int = 2,
-            camera_px: int = 96) -> dict:
+            camera_px: int = CAMERA_PX) -> dict:
     from tacsim.progress import note
     from tacsim.tasks import demos
     from tacsim.tasks.evaluate import evaluate
@@ -44,7 +50,8 @@ def run_all(out: Path, checkpoint: str | None, scale: str = "default", parts=tup
     t0 = time.time()
     results = {}
     for part in parts:
-        demos.record(part, out / "demos", s["episodes"], seed=DEMO_SEED, workers=workers, camera_px=camera_px)
+        demos.record(part, out / "demos", s["episodes"], seed=DEMO_SEED, workers=workers, camera_px=camera_px,
+                     pose_error_mm=s["pose_error_mm"])
         for arm in arms:
             pdir = out / "policies" / f"{part}_{arm}"
             if not (pdir / "policy.json").exists():
@@ -87,17 +94,22 @@ def episode_gif(policy_dir: Path, part: str, path: Path, max_steps=None):
 
 
 def write_report(out: Path, results: dict, parts, arms, scale: str, wall_s: float):
+    s = SCALES[scale]
+    n = next(iter(results.values()))["episodes"]
     lines = [f"# Insertion in simulation (scale `{scale}`)\n",
-             f"Success rate and mean steps of the successful episodes over "
-             f"{next(iter(results.values()))['episodes']} test episodes per part and policy (test seed {TEST_SEED}; "
-             f"demonstrations from seed {DEMO_SEED}); wall time of this invocation {wall_s / 60:.1f} min.\n",
+             f"Success rate ± its binomial standard error, mean steps of the successful episodes and the episodes "
+             f"that lost the part, over {n} test episodes per part and policy (test seed {TEST_SEED}); each policy "
+             f"one training seed (0), cloned in {s['steps']} steps from {s['episodes']} demonstrations (seed "
+             f"{DEMO_SEED}, pose error {s['pose_error_mm']:g} mm until the first jam). Wall time of this invocation "
+             f"{wall_s / 60:.1f} min.\n",
              "| part | " + " | ".join(arms) + " |", "|---|" + "---|" * len(arms)]
     for part in parts:
         cells = []
         for arm in arms:
             r = results[(part, arm)]
-            steps = "-" if r["steps_of_successes"] is None else f"{r['steps_of_successes']:.1f}"
-            cells.append(f"{100 * r['success']:.0f} % ({steps} steps)")
+            p, steps = r["success"], "-" if r["steps_of_successes"] is None else f"{r['steps_of_successes']:.1f}"
+            cells.append(f"{100 * p:.0f} ± {100 * (p * (1 - p) / r['episodes']) ** 0.5:.0f} % ({steps} steps, "
+                         f"{r['lost']} lost)")
         lines.append(f"| {part} | " + " | ".join(cells) + " |")
     lines.append(f"\n{PAPER}.\n\n![one test episode](episode.gif)\n")
     (out / "REPORT.md").write_text("\n".join(lines))

@@ -407,12 +407,13 @@ class InsertionEnv:
         self.close()
 
 
-def expert_action(env: InsertionEnv) -> np.ndarray:
+def expert_action(env: InsertionEnv, offset_error_mm=None) -> np.ndarray:
     """The scripted expert: a planner that knows the part's true in-hand pose. Above the board it hovers the pins
     1 mm up while it centres them over the holes, then descends; blocked, it lifts; inserted, it keeps centred and
-    pushes down until the part is seated (the spring must beat the pins' friction, so it pushes past the part)."""
+    pushes down until the part is seated (the spring must beat the pins' friction, so it pushes past the part).
+    offset_error_mm (3,): plan with the in-hand offset wrong by this much (an expert that misjudges the pose)."""
     st, board = env.state, env.board
-    free = st.hand_cmd_mm + st.offset_mm
+    free = st.hand_cmd_mm + st.offset_mm + (0.0 if offset_error_mm is None else np.asarray(offset_error_mm))
     e = free[:2] - board.hole
     aligned = np.hypot(*e) <= 0.25 * board.radial
     tip = board.tip_height(st.contact.position_mm[2])
