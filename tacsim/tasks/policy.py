@@ -155,8 +155,10 @@ def load_demos(root, part: str, split: str = "train") -> list:
 
 
 def train_policy(arm: str, demo_root, part: str, out, steps: int = 300, batch_size: int = 32, lr: float = 3e-4,
-                 seed: int = 0, checkpoint: str | None = None, sensor: str = "wedge", img_size: int = 64) -> Path:
-    """Behaviour cloning of one arm on one part's demonstrations -> the policy folder `out`."""
+                 seed: int = 0, checkpoint: str | None = None, sensor: str = "wedge", img_size: int = 64,
+                 encoder_lr_scale: float = ENCODER_LR_SCALE) -> Path:
+    """Behaviour cloning of one arm on one part's demonstrations -> the policy folder `out`. encoder_lr_scale:
+    the pre-trained (t3) encoder's lr as a share of `lr`."""
     from tacsim.io import write_dir_atomically
     from tacsim.progress import tqdm
     from tacsim.tasks.demos import ACTION_KEYS, dataset_names
@@ -188,7 +190,7 @@ def train_policy(arm: str, demo_root, part: str, out, steps: int = 300, batch_si
     groups = [{"params": [p for n, p in policy.named_parameters() if not n.startswith("t3.")], "lr": lr}]
     if t3 is not None:
         groups.append({"params": list(policy.t3.parameters()),
-                       "lr": lr * (ENCODER_LR_SCALE if arm == "t3" else 1.0)})
+                       "lr": lr * (encoder_lr_scale if arm == "t3" else 1.0)})
     opt = torch.optim.AdamW(groups, weight_decay=0.05)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda k: min(1.0, (k + 1) / max(1, steps // 10))
                                               * 0.5 * (1 + np.cos(np.pi * k / steps)))
@@ -209,6 +211,7 @@ def train_policy(arm: str, demo_root, part: str, out, steps: int = 300, batch_si
     record = {"arm": arm, "part": part, "sensor": sensor, "img_size": img_size, "camera_px": inputs.camera_px,
               "tactile_norm": [list(norm[0]), list(norm[1])], "background": mode, "checkpoint": checkpoint,
               "steps": steps, "batch_size": batch_size, "lr": lr, "seed": seed, "demos": len(demos),
+              "encoder_lr_scale": encoder_lr_scale if arm == "t3" else None,
               "loss_first_last": [float(np.mean(losses[:10])), float(np.mean(losses[-10:]))],
               "t3_architecture": None}
     if t3 is not None:
