@@ -105,8 +105,7 @@ def record(part: str, out, episodes: int, seed: int = 0, workers: int = 1, senso
            camera_px: int = 96, pose_error_mm: float = 0.0, overwrite: bool = False) -> dict:
     """Record `episodes` expert episodes of one part (episode ids 0..episodes-1, drawn from `seed`) into the three
     datasets under `out`, driven by an expert that misjudges the in-hand pose by `pose_error_mm` (std; module
-    docstring). -> {modality:
-    dataset folder}. A rerun with the same arguments resumes."""
+    docstring). -> {modality: dataset folder}. A rerun with the same arguments resumes."""
     from tacsim.dataset.shards import DatasetWriter
     from tacsim.progress import note, tqdm
 
