@@ -70,8 +70,8 @@ def check_result(sensor, res, force=None):
     if not math.isfinite(res.depth_mm) or res.depth_mm >= STRAIN_MAX * h:
         what = f"force {force:g} N" if force is not None else "this press"
         raise BeyondGelError(f"press: {what} drives the probe {res.depth_mm:.3g} mm into the {h:g} mm gel of "
-                        f"{_name(sensor)}: beyond the gel, outside the model's validity (depth < thickness); "
-                        f"use a lower force (the sensor's range is {fmt_range(sensor)} N)")
+                             f"{_name(sensor)}: beyond the gel, outside the model's validity (depth < thickness); "
+                             f"use a lower force (the sensor's range is {fmt_range(sensor)} N)")
     return res
 
 
