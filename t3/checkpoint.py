@@ -10,6 +10,7 @@ The original layout (shared/FOTA_FORMAT.md) is a directory of plain pickled stat
 It stores no architecture: the size is named by the user and checked against the tensor shapes.
 """
 import datetime
+import hashlib
 import json
 import sys
 from pathlib import Path
@@ -76,6 +77,18 @@ def save_checkpoint(path, model: T3, meta: dict, train_state: dict | None = None
         (tmp / ARCH_FILE).write_text(text)
 
     write_dir_atomically(Path(path), ARCH_FILE, write)
+
+
+def weights_digest(path) -> str:
+    """sha256 of a checkpoint's weights (every file but the optimizer state; either layout): what a run built on
+    it records, so that work cached from another checkpoint of the same path is not reused."""
+    folder = _resolve(path)
+    h = hashlib.sha256()
+    for file in sorted(f for f in folder.iterdir() if f.is_file() and f.name not in (ARCH_FILE, TRAIN_STATE)):
+        h.update(file.name.encode())
+        with open(file, "rb") as f:
+            h.update(hashlib.file_digest(f, "sha256").digest())
+    return h.hexdigest()
 
 
 def read_checkpoint_json(path) -> dict:

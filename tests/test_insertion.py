@@ -232,5 +232,32 @@ def test_the_insertion_command_refuses_bad_input_in_one_line(tmp_path, capsys):
 
     assert main(["insertion", "--out", str(tmp_path), "--workers", "0"]) == 2
     assert main(["insertion", "--out", str(tmp_path), "--checkpoint", str(tmp_path / "nothing")]) == 2
+    assert main(["insertion", "--out", str(tmp_path), "--arms", "t3", "--checkpoint", "none"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 2 and "--workers 0" in err[0] and "no such checkpoint" in err[1]
+    assert len(err) == 3 and "--workers 0" in err[0] and "no such checkpoint" in err[1]
+    assert "--arms t3 needs --checkpoint" in err[2]
+    assert not any(tmp_path.iterdir())                  # nothing written
+
+
+def test_a_new_checkpoint_clones_the_t3_arm_again_and_only_then(tmp_path):
+    """`tacsim insertion --arms t3` after `make pretrain` made a new checkpoint at the same path: the cached t3
+    policy (and its evaluation) from the old weights must not be reused; with the same weights it is."""
+    import torch
+
+    from tacsim.t3.checkpoint import save_checkpoint, weights_digest
+    from tacsim.t3.model import build_t3
+    from tacsim.tasks.experiment import run_all
+
+    ck = tmp_path / "ck"
+    policy_json = tmp_path / "out" / "policies" / "toggle_t3" / "policy.json"
+    digests = []
+    for seed in (0, 1, 1):
+        if len(digests) < 2:
+            torch.manual_seed(seed)
+            save_checkpoint(ck, build_t3("tiny", {"wedge": "wedge"}, {}, img_size=32), {})
+        run_all(tmp_path / "out", str(ck), "quick", parts=("toggle",), workers=1, arms=("t3",))
+        record = json.loads(policy_json.read_text())
+        digests.append((record["checkpoint_sha256"], policy_json.stat().st_mtime_ns))
+    assert digests[0][0] != digests[1][0] == weights_digest(ck)     # cloned again from the new weights
+    assert digests[2] == digests[1]                                  # same weights: the policy is kept
+    assert sorted(p.name for p in (tmp_path / "out" / "evals").iterdir()) == ["toggle_t3.json"]

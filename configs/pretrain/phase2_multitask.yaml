@@ -7,8 +7,10 @@
 #   pose_estimation_6d_<sensor>   Franka: the relative 6D pose of two frames
 # Batch shares: equal per entry times `weight` (contact 4, dense 2, the rest 1; the calibration ball of the two
 # sensors with real data, ball/, 12 each: 26 % of the batches go to those two, 70 % to the contact head). 32 pairs at equal shares and lr 1e-3 learnt nothing in 1,000 steps (every regression at its
-# baseline; one pair alone learns in 200): each pair needs hundreds of batches. No crops or flips: locations are
-# labels.
+# baseline; one pair alone learns in 200): each pair needs hundreds of batches. 8,000 steps (3,000 until
+# 2026-12-24): at 3,000 the wedge, svelte and digit heads stayed at their baselines (wedge contact 5.94 mm against
+# 6.67); at 8,000 the wedge and digit learn (wedge spheres 3.88 mm, R1.5 ball 0.65 mm, was 1.76). No crops or
+# flips: locations are labels.
 #   t3 pretrain --config configs/pretrain/phase2_multitask.yaml
 run:
   name: tacsim_phase2
@@ -69,12 +71,12 @@ augment:
   jitter: {brightness: 0.1, contrast: 0.1, saturation: 0.1, hue: 0.02}
 train:
   phase: multitask
-  steps: 3000
+  steps: 8000
   lr: 5.0e-4
   weight_decay: 0.05
   warmup_steps: 50
   precision: bf16
-  checkpoint_every: 500
-  eval_every: 1500
+  checkpoint_every: 1000
+  eval_every: 2000
   eval_batches: 4
   log_every: 20

@@ -110,7 +110,7 @@ def demo_verdict(checkpoint="runs/tacsim_phase2/final", out="out/demo/transfer",
     checkpoint, score the 24 held-out real presses, and say which won (or, without the checkpoint, how to make
     it). -> the verdict line."""
     if not (Path(checkpoint) / "checkpoint.json").is_file():
-        verdict = (f"real-task transfer: no tacsim-pretrained checkpoint at {checkpoint}; `make pretrain` (~40 min on "
+        verdict = (f"real-task transfer: no tacsim-pretrained checkpoint at {checkpoint}; `make pretrain` (~1 h on "
                    f"2 cores) makes it and `python bench/bench_transfer.py` measures it (docs/t3.md, "
                    f"'Pre-training on tacsim data')")
         say(verdict)

@@ -35,8 +35,13 @@ PAPER = ("The paper (real robot, 15 episodes per part, a human's demonstrations,
 
 
 def run_all(out: Path, checkpoint: str | None, scale: str = "default", parts=tuple(PARTS), workers: int = 2,
-            camera_px: int = CAMERA_PX) -> dict:
+            camera_px: int = CAMERA_PX, arms=ARMS) -> dict:
+    """Every stage of the experiment for `arms` (the t3 arm only with a checkpoint). A t3 policy cloned from
+    another checkpoint than `checkpoint` (weights_digest) is cloned and evaluated again."""
+    import shutil
+
     from tacsim.progress import note
+    from tacsim.t3.checkpoint import weights_digest
     from tacsim.tasks import demos
     from tacsim.tasks.evaluate import evaluate
     from tacsim.tasks.policy import train_policy
@@ -45,7 +50,10 @@ def run_all(out: Path, checkpoint: str | None, scale: str = "default", parts=tup
     if checkpoint is not None and not Path(checkpoint).exists():
         raise UserError(f"--checkpoint {checkpoint}: no such checkpoint (make pretrain writes "
                         "runs/tacsim_phase2/final)")
-    arms = [a for a in ARMS if a != "t3" or checkpoint is not None]
+    if "t3" in arms and checkpoint is None and tuple(arms) != ARMS:
+        raise UserError("--arms t3 needs --checkpoint (a tacsim-pretrained T3, e.g. runs/tacsim_phase2/final)")
+    arms = [a for a in ARMS if a in arms and (a != "t3" or checkpoint is not None)]
+    digest = None if checkpoint is None else weights_digest(checkpoint)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
     results = {}
@@ -54,11 +62,16 @@ def run_all(out: Path, checkpoint: str | None, scale: str = "default", parts=tup
                      pose_error_mm=s["pose_error_mm"])
         for arm in arms:
             pdir = out / "policies" / f"{part}_{arm}"
+            cache = out / "evals" / f"{part}_{arm}.json"
+            if (arm == "t3" and (pdir / "policy.json").exists()
+                    and json.loads((pdir / "policy.json").read_text()).get("checkpoint_sha256") != digest):
+                note(f"{pdir}: cloned from another checkpoint than {checkpoint}; cloning it again")
+                shutil.rmtree(pdir)
+                cache.unlink(missing_ok=True)
             if not (pdir / "policy.json").exists():
                 note(f"== behaviour cloning {part} / {arm}")
                 train_policy(arm, out / "demos", part, pdir, steps=s["steps"], batch_size=s["batch"],
                              checkpoint=checkpoint if arm == "t3" else None)
-            cache = out / "evals" / f"{part}_{arm}.json"
             if not cache.exists():
                 note(f"== evaluate {part} / {arm}")
                 res = evaluate(part, s["test_episodes"], TEST_SEED, policy_dir=pdir, max_steps=s["max_steps"])
@@ -121,11 +134,13 @@ def add_arguments(p):
                    help="the tacsim-pretrained T3 of the t3 arm (make pretrain writes it); 'none' leaves that arm out")
     p.add_argument("--quick", action="store_true", help="a seconds-long pass through every stage (nothing learnt)")
     p.add_argument("--workers", type=int, default=2, help="processes recording demonstrations")
+    p.add_argument("--arms", nargs="+", choices=ARMS, default=list(ARMS),
+                   help="the policies to clone and evaluate (default: all; e.g. --arms t3 after a new checkpoint)")
 
 
 def run(args):
     if args.workers < 1:
         raise UserError(f"--workers {args.workers}: must be >= 1")
     ckpt = None if args.checkpoint == "none" else args.checkpoint
-    run_all(Path(args.out), ckpt, "quick" if args.quick else "default", workers=args.workers)
+    run_all(Path(args.out), ckpt, "quick" if args.quick else "default", workers=args.workers, arms=tuple(args.arms))
     return 0

@@ -161,6 +161,7 @@ def train_policy(arm: str, demo_root, part: str, out, steps: int = 300, batch_si
     the pre-trained (t3) encoder's lr as a share of `lr`."""
     from tacsim.io import write_dir_atomically
     from tacsim.progress import tqdm
+    from tacsim.t3.checkpoint import weights_digest
     from tacsim.tasks.demos import ACTION_KEYS, dataset_names
 
     torch.manual_seed(seed)
@@ -210,6 +211,7 @@ def train_policy(arm: str, demo_root, part: str, out, steps: int = 300, batch_si
     bar.close()
     record = {"arm": arm, "part": part, "sensor": sensor, "img_size": img_size, "camera_px": inputs.camera_px,
               "tactile_norm": [list(norm[0]), list(norm[1])], "background": mode, "checkpoint": checkpoint,
+              "checkpoint_sha256": None if checkpoint is None else weights_digest(checkpoint),
               "steps": steps, "batch_size": batch_size, "lr": lr, "seed": seed, "demos": len(demos),
               "encoder_lr_scale": encoder_lr_scale if arm == "t3" else None,
               "loss_first_last": [float(np.mean(losses[:10])), float(np.mean(losses[-10:]))],
