@@ -93,12 +93,13 @@ class TaximRender:
 
 # what --fit refits (the rest stays the spec's). Left out: albedo (only its product with the colours is seen) and
 # ambient (a real no-contact frame replaces the rendered one, so a uniform light cancels from every press)
-FIT_FIELDS = ("led_xyz", "led_rgb", "led_falloff", "specular", "shininess")
+FIT_FIELDS = ("led_xyz", "led_rgb", "led_falloff", "specular", "shininess", "light_spread_deg")
+SPREAD_MAX_DEG = 60.0  # the spec's bound on optics.light_spread_deg
 
 
 def fit_leds(spec_name, presses, train, depth_scale=1.0, scale=4, max_nfev=100):
-    """Least squares of the LED model's light positions, colours x intensities, distance falloff, specular weight
-    and shininess on the training presses (contact-disk residuals at 1/scale of the pixels; each
+    """Least squares of the LED model's light positions, colours x intensities, distance falloff, specular weight,
+    shininess and the lights' angular spread on the training presses (contact-disk residuals at 1/scale of the pixels; each
     press at `depth_scale` times the depth matching its labelled radius, as the rows are scored), from the spec's
     values. -> the fitted Optics (resolution-free: positions in mm)."""
     from scipy.optimize import least_squares
@@ -113,8 +114,9 @@ def fit_leds(spec_name, presses, train, depth_scale=1.0, scale=4, max_nfev=100):
     names = [n for n in start.vector_names() if n.split("[")[0] in FIT_FIELDS]
     pick = np.array([n.split("[")[0] in FIT_FIELDS for n in start.vector_names()])
     full = start.to_vector()
-    lo = np.where([n.startswith(("led_rgb", "led_falloff", "specular")) for n in names], 0.0,
+    lo = np.where([n.startswith(("led_rgb", "led_falloff", "specular", "light_spread")) for n in names], 0.0,
                   np.where([n == "shininess" for n in names], 1.0, -np.inf))
+    hi = np.where([n == "light_spread_deg" for n in names], SPREAD_MAX_DEG, np.inf)
 
     def optics(x):
         v = full.copy()
@@ -126,8 +128,8 @@ def fit_leds(spec_name, presses, train, depth_scale=1.0, scale=4, max_nfev=100):
         return np.concatenate([(sensor.render_float(r)[m] - small.images[k][m]).ravel()
                                for r, m, k in zip(sims, masks, train)])
 
-    x0 = np.maximum(full[pick], lo)
-    fit = least_squares(residual, x0, bounds=(lo, np.full(len(x0), np.inf)), max_nfev=max_nfev, diff_step=1e-3,
+    x0 = np.clip(full[pick], lo, hi)
+    fit = least_squares(residual, x0, bounds=(lo, hi), max_nfev=max_nfev, diff_step=1e-3,
                         x_scale="jac")
     print(f"  {spec_name}: LED refit rms {np.sqrt(np.mean(residual(x0) ** 2)):.2f} -> "
           f"{np.sqrt(np.mean(fit.fun ** 2)):.2f} grey levels on {len(train)} presses ({fit.nfev} evaluations)",
@@ -143,7 +145,8 @@ def led_yaml(optics):
         half = f"{1 / np.sqrt(fall):.1f}" if fall > 0 else "null"
         lines.append(f"    - colour: {[round(float(c) / peak, 3) for c in rgb]}  intensity: {peak:.3f}  "
                      f"position_mm: {[round(float(c), 2) for c in xyz]}  half_distance_mm: {half}")
-    lines.append(f"  specular: {optics.specular:.3f}  shininess: {optics.shininess:.3f}")
+    lines.append(f"  specular: {optics.specular:.3f}  shininess: {optics.shininess:.3f}  "
+                 f"light_spread_deg: {optics.light_spread_deg:.1f}")
     return "\n".join(lines)
 
 

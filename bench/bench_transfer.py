@@ -10,7 +10,9 @@ training pool (a seeded subset, `train_limit`) and scores the whole test half:
   phase II  from the multi-task checkpoint (tacsim labels); its `contact_xyr` head and normalisation
             (`norm_from: init`) carry over
 One pre-trained pair of checkpoints (`make pretrain`: configs/pretrain/) serves every cell. Baselines: the
-mean of the training presses' labels, and the difference-image centroid (location only).
+mean of the training presses' labels, the difference-image centroid (location only), and the detected print
+(`detect_ball`'s centre, no label) shifted by the training presses' mean label offset: about the best that
+reading the image can score against labels that sit off the prints (taxim's Mini).
 
     python bench/bench_transfer.py                      # 2 sensors x 3 counts x 3 seeds x 3 arms
     python bench/bench_transfer.py --quick              # seconds per cell: what the tests run
@@ -27,7 +29,8 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")   # before torch loads (2 co
 
 import numpy as np  # noqa: E402
 
-from tacsim.t3.studies.transfer import ARMS, LRS, SETS, cell_config, import_real, mean_baseline, run_cell  # noqa: E402
+from tacsim.t3.studies.transfer import (ARMS, LRS, SETS, cell_config, detected_baseline, import_real,  # noqa: E402
+                                        mean_baseline, run_cell)
 
 def fmt(values):
     v = np.asarray(values, float)
@@ -78,6 +81,7 @@ def main(argv=None):
         for count in counts:
             for seed in args.seeds:
                 mloc, mrad = mean_baseline(real, count, seed)
+                dloc = detected_baseline(real, count, seed)
                 for arm in args.arms:
                     init = {"scratch": None, "phase1": args.phase1, "phase2": args.phase2}[arm]
                     loc, rad, secs = run_cell(cell_config(arm, init, key, real, count, seed, out, args.steps, lrs[arm],
@@ -85,6 +89,7 @@ def main(argv=None):
                     results.append({"sensor": key, "count": count or len(real["train"]), "seed": seed, "arm": arm,
                                     "location_rmse_mm": loc, "radius_rmse_mm": rad, "seconds": round(secs, 1),
                                     "mean_location_rmse_mm": mloc, "mean_radius_rmse_mm": mrad,
+                                    "detected_location_rmse_mm": dloc,
                                     "centroid_location_rmse_mm": real["centroid_rmse"]})
                     print(f"{key} n={count or 'all'} seed {seed} {arm}: location {loc:.3f} mm, radius {rad:.3f} mm "
                           f"({secs:.0f} s)", file=sys.stderr)
@@ -110,6 +115,8 @@ def main(argv=None):
             lines.append(f"| {key} | {count} | mean of the training labels | "
                          f"{fmt([r['mean_location_rmse_mm'] for r in per_seed])} | "
                          f"{fmt([r['mean_radius_rmse_mm'] for r in per_seed])} | – |")
+            lines.append(f"| {key} | {count} | detected print + the training labels' mean offset | "
+                         f"{fmt([r['detected_location_rmse_mm'] for r in per_seed])} | – | – |")
         centroid = [r for r in results if r["sensor"] == key][0]["centroid_location_rmse_mm"]
         lines.append(f"| {key} | – | difference-image centroid | {centroid:.3f} | – | – |")
     table = "\n".join(lines)

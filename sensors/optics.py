@@ -81,7 +81,7 @@ class Optics:
     light_spread_deg: float = 0.0  # angular radius of each light as the membrane sees it (0 = point sources)
 
     VECTOR_FIELDS = ("led_xyz", "led_rgb", "led_falloff", "albedo", "ambient", "specular", "shininess",
-                     "vignetting", "noise_std", "marker_rgb")
+                     "vignetting", "noise_std", "marker_rgb", "light_spread_deg")
 
     @classmethod
     def from_spec(cls, spec):

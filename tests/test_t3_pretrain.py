@@ -223,6 +223,18 @@ def test_transfer_bench_quick_mode(checkpoints, tmp_path, capsys):
     assert all(r["sensor"] == "r15" and r["count"] == 4 and np.isfinite(r["location_rmse_mm"]) for r in res)
     # the mean baseline is the real labels' spread, as bench_sim2real measured it (4.4 mm on the R1.5 half)
     assert 3.0 < res[0]["mean_location_rmse_mm"] < 6.0
+    # the detected print sits on the R1.5's labels (0.13 mm rms with the whole training half)
+    assert res[0]["detected_location_rmse_mm"] < 0.3
+
+
+def test_the_minis_labels_sit_off_its_prints(tmp_path):
+    """Why the Mini's transfer floor (30 % under scratch's 0.39 mm at 8 presses: 0.27) is out of reach: taxim's
+    Mini labels sit ~0.3 mm rms from the prints, so even the detected print, shifted by the training half's mean
+    offset, scores ~0.32 mm against them on the held-out half."""
+    from tacsim.t3.studies.transfer import detected_baseline, import_real
+
+    real = import_real("mini", tmp_path)
+    assert 0.28 < detected_baseline(real, None, 0) < 0.4
 
 
 def test_transfer_cells_take_their_checkpoints_input_and_a_small_lr(checkpoints, tmp_path):

@@ -31,7 +31,7 @@ SCRATCH_BACKGROUND = "none"
 
 def import_real(sensor_key, out: Path):
     """taxim's presses of one sensor -> out/real_<key> (train = even presses, val = odd) and the baselines."""
-    from tacsim.dataset.real_presses import centroid_baseline, import_presses, radii_mm
+    from tacsim.dataset.real_presses import centroid_baseline, import_presses, labels_mm, radii_mm
     from tacsim.sensors import calibrate as cal
     from tacsim.sensors import load_sensor
 
@@ -43,19 +43,34 @@ def import_real(sensor_key, out: Path):
     xy = import_presses(presses, sensor, out, f"real_{sensor_key}", train, test, (240, 320))
     r = radii_mm(sensor, presses.centres, presses.radii)
     cent = centroid_baseline(presses, sensor, test)
-    return {"sensor": spec, "train": train, "test": test, "xy": xy, "r": r,
+    detected = labels_mm(sensor, cal.with_detected(presses).centres)
+    return {"sensor": spec, "train": train, "test": test, "xy": xy, "r": r, "detected_xy": detected,
             "centroid_rmse": float(np.sqrt(np.mean(np.sum((cent - xy[test]) ** 2, axis=1))))}
 
 
-def mean_baseline(real, count, seed):
-    """RMSE of predicting the mean label of the cell's training presses (the same seeded subset as train_limit)."""
+def cell_pool(real, count, seed):
+    """The training presses of a cell: the same seeded subset of the pool as the trainer's train_limit."""
     pool = np.asarray(real["train"])
     if count is not None and count < len(pool):
         pool = pool[np.sort(np.random.default_rng([seed, 7]).choice(len(pool), count, replace=False))]
-    test = real["test"]
+    return pool
+
+
+def mean_baseline(real, count, seed):
+    """RMSE of predicting the mean label of the cell's training presses."""
+    pool, test = cell_pool(real, count, seed), real["test"]
     loc = np.sqrt(np.mean(np.sum((real["xy"][pool].mean(0) - real["xy"][test]) ** 2, axis=1)))
     rad = np.sqrt(np.mean((real["r"][pool].mean() - real["r"][test]) ** 2))
     return float(loc), float(rad)
+
+
+def detected_baseline(real, count, seed):
+    """Location RMSE of the print itself: each held-out press's detected ball centre (`detect_ball`, no label)
+    shifted by the mean label - detected offset of the cell's training presses. Where labels and prints disagree
+    (taxim's Mini: ~0.3 mm rms) this is about the best a model that reads the image can score against the labels."""
+    pool, test = cell_pool(real, count, seed), real["test"]
+    offset = (real["xy"][pool] - real["detected_xy"][pool]).mean(0)
+    return float(np.sqrt(np.mean(np.sum((real["detected_xy"][test] + offset - real["xy"][test]) ** 2, axis=1))))
 
 
 def checkpoint_background(init, sensor: str) -> str:
