@@ -227,6 +227,28 @@ def test_a_cloned_policy_reloads_and_acts_deterministically(recorded, tmp_path):
         load_policy(args["out"])
 
 
+def test_cloning_and_evaluating_in_a_worker_equal_doing_it_in_process(recorded, tmp_path):
+    """`tacsim insertion` clones and evaluates in worker processes: the policy's weights and every episode's
+    outcome must be those of the same job run in this process, so the published tables stand."""
+    import multiprocessing as mp
+
+    import torch
+
+    from tacsim.tasks.evaluate import evaluate
+    from tacsim.tasks.experiment import JOB_THREADS, _clone, _evaluate_into, _init_job_worker
+
+    demo_root = recorded[0]["out"]
+    torch.set_num_threads(JOB_THREADS)
+    here_dir = _clone("scratch", demo_root, "toggle", tmp_path / "here", 3, 4, None)
+    here = evaluate("toggle", episodes=2, seed=7, policy_dir=here_dir, max_steps=6, progress=False)
+    with mp.get_context("forkserver").Pool(1, _init_job_worker) as pool:
+        there_dir = pool.apply(_clone, ("scratch", demo_root, "toggle", tmp_path / "there", 3, 4, None))
+        there = pool.apply(_evaluate_into, (tmp_path / "eval.json", "toggle", 2, 7, there_dir, 6))
+    assert (here_dir / "policy.pt").read_bytes() == (there_dir / "policy.pt").read_bytes()
+    assert there == here == json.loads((tmp_path / "eval.json").read_text())
+    assert any(e["force_N"] > 0 for e in here["per_episode"])   # a float every action shaped, equal to the bit
+
+
 def test_the_insertion_command_refuses_bad_input_in_one_line(tmp_path, capsys):
     from tacsim.cli import main
 

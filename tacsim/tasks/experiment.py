@@ -5,12 +5,15 @@
 For each part: expert demonstrations (`tacsim.tasks.demos`), the three behaviour-cloned policies
 (`tacsim.tasks.policy`: no touch, a T3 encoder from scratch, the tacsim-pretrained T3 encoder), each evaluated on
 seeded test episodes whose seed differs from the demonstrations'; then OUT/REPORT.md (the table beside the
-paper's result) and OUT/episode.gif (one test episode of the pre-trained policy: camera | left | right). Every
-stage is kept on disk and skipped when done, so a stopped run resumes.
+paper's result) and OUT/episode.gif (one test episode of the pre-trained policy: camera | left | right). The
+cloning and evaluation jobs run in `--workers` processes, each on one torch thread. Every stage is kept on disk
+and skipped when done, so a stopped run resumes.
 """
 from __future__ import annotations
 
+import contextlib
 import json
+import multiprocessing as mp
 import time
 from pathlib import Path
 
@@ -28,6 +31,7 @@ SCALES = {
 }
 CAMERA_PX = 64   # the side camera (its ResNet18 is most of a no-touch policy's training time at 96 px)
 DEMO_SEED, TEST_SEED = 0, 1000
+JOB_THREADS = 1   # torch threads per cloning / evaluation job: one job per core
 ARMS = ("none", "scratch", "t3")
 PAPER = ("The paper (real robot, 15 episodes per part, a human's demonstrations, an ImageNet ResNet18): the T3 encoder "
          "above scratch by 25 % and no touch by 53 % in success, on every part, with fewer steps; vision-only "
@@ -43,8 +47,6 @@ def run_all(out: Path, checkpoint: str | None, scale: str = "default", parts=tup
     from tacsim.progress import note
     from tacsim.t3.checkpoint import weights_digest
     from tacsim.tasks import demos
-    from tacsim.tasks.evaluate import evaluate
-    from tacsim.tasks.policy import train_policy
 
     s = SCALES[scale]
     if checkpoint is not None and not Path(checkpoint).exists():
@@ -56,33 +58,80 @@ def run_all(out: Path, checkpoint: str | None, scale: str = "default", parts=tup
     digest = None if checkpoint is None else weights_digest(checkpoint)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
-    results = {}
-    for part in parts:
+    for part in parts:   # the demonstrations first: their workers keep both cores busy
         demos.record(part, out / "demos", s["episodes"], seed=DEMO_SEED, workers=workers, camera_px=camera_px,
                      pose_error_mm=s["pose_error_mm"])
-        for arm in arms:
-            pdir = out / "policies" / f"{part}_{arm}"
-            cache = out / "evals" / f"{part}_{arm}.json"
-            if (arm == "t3" and (pdir / "policy.json").exists()
-                    and json.loads((pdir / "policy.json").read_text()).get("checkpoint_sha256") != digest):
-                note(f"{pdir}: cloned from another checkpoint than {checkpoint}; cloning it again")
-                shutil.rmtree(pdir)
-                cache.unlink(missing_ok=True)
-            if not (pdir / "policy.json").exists():
-                note(f"== behaviour cloning {part} / {arm}")
-                train_policy(arm, out / "demos", part, pdir, steps=s["steps"], batch_size=s["batch"],
-                             checkpoint=checkpoint if arm == "t3" else None)
+    # Cloning and evaluation run as jobs in `workers` processes (one torch thread each, as every published row was
+    # made): a policy depends on its seed and demonstrations only, an episode on its seed and the policy, not on
+    # the process. One after another in this process they left a core idle (~75 of the default's ~90 min).
+    def submit(fn, *job_args):
+        nonlocal pool
+        if pool is None:   # forkserver: Taichi and pybullet are not fork-safe once initialised
+            pool = stack.enter_context(mp.get_context("forkserver").Pool(workers, _init_job_worker))
+        return pool.apply_async(fn, job_args)
+
+    pool, todo, evals = None, [], []
+    with contextlib.ExitStack() as stack:
+        for part in parts:
+            for arm in arms:
+                pdir = out / "policies" / f"{part}_{arm}"
+                cache = out / "evals" / f"{part}_{arm}.json"
+                if (arm == "t3" and (pdir / "policy.json").exists()
+                        and json.loads((pdir / "policy.json").read_text()).get("checkpoint_sha256") != digest):
+                    note(f"{pdir}: cloned from another checkpoint than {checkpoint}; cloning it again")
+                    shutil.rmtree(pdir)
+                    cache.unlink(missing_ok=True)
+                clone = None
+                if not (pdir / "policy.json").exists():
+                    note(f"== behaviour cloning {part} / {arm}")
+                    clone = submit(_clone, arm, out / "demos", part, pdir, s["steps"], s["batch"],
+                                   checkpoint if arm == "t3" else None)
+                todo.append((part, arm, pdir, cache, clone))
+        for part, arm, pdir, cache, clone in todo:   # each evaluation once its policy is there
+            if clone is not None:
+                clone.get()   # a worker's error surfaces here
             if not cache.exists():
                 note(f"== evaluate {part} / {arm}")
-                res = evaluate(part, s["test_episodes"], TEST_SEED, policy_dir=pdir, max_steps=s["max_steps"])
-                cache.parent.mkdir(parents=True, exist_ok=True)
-                cache.write_text(json.dumps(res, indent=1))
-            results[(part, arm)] = json.loads(cache.read_text())
+                evals.append((part, arm, submit(_evaluate_into, cache, part, s["test_episodes"], TEST_SEED, pdir,
+                                                s["max_steps"])))
+        for part, arm, job in evals:
+            res = job.get()
+            note(f"evaluated {part} / {arm}: success {res['success']:.0%} over {res['episodes']} episodes")
+    results = {(part, arm): json.loads((out / "evals" / f"{part}_{arm}.json").read_text())
+               for part in parts for arm in arms}
     gif = out / "episode.gif"
     if not gif.exists():
         episode_gif(out / "policies" / f"{parts[-1]}_{arms[-1]}", parts[-1], gif, s["max_steps"])
     write_report(out, results, parts, arms, scale, time.time() - t0)
     return results
+
+
+def _init_job_worker():
+    import torch
+
+    from tacsim.runtime import ti_init
+
+    ti_init()   # Taichi's default pool, as in the process that ran these jobs before
+    torch.set_num_threads(JOB_THREADS)
+
+
+def _clone(arm, demo_root, part, policy_dir, steps, batch_size, checkpoint):
+    """One policy's behaviour cloning (a worker's job)."""
+    from tacsim.tasks.policy import train_policy
+
+    return train_policy(arm, demo_root, part, policy_dir, steps=steps, batch_size=batch_size, checkpoint=checkpoint)
+
+
+def _evaluate_into(cache: Path, part, episodes, seed, policy_dir, max_steps) -> dict:
+    """One policy's evaluation (a worker's job), written to `cache` atomically."""
+    from tacsim.tasks.evaluate import evaluate
+
+    res = evaluate(part, episodes, seed, policy_dir=policy_dir, max_steps=max_steps, progress=False)
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    tmp = cache.with_suffix(".tmp")
+    tmp.write_text(json.dumps(res, indent=1))
+    tmp.replace(cache)
+    return res
 
 
 def episode_gif(policy_dir: Path, part: str, path: Path, max_steps=None):
@@ -133,7 +182,8 @@ def add_arguments(p):
     p.add_argument("--checkpoint", default="runs/tacsim_phase2/final",
                    help="the tacsim-pretrained T3 of the t3 arm (make pretrain writes it); 'none' leaves that arm out")
     p.add_argument("--quick", action="store_true", help="a seconds-long pass through every stage (nothing learnt)")
-    p.add_argument("--workers", type=int, default=2, help="processes recording demonstrations")
+    p.add_argument("--workers", type=int, default=2,
+                   help="processes recording demonstrations, then cloning and evaluating the policies (one core each)")
     p.add_argument("--arms", nargs="+", choices=ARMS, default=list(ARMS),
                    help="the policies to clone and evaluate (default: all; e.g. --arms t3 after a new checkpoint)")
 
