@@ -54,7 +54,7 @@ def main(argv=None):
                                            max_steps=scale["max_steps"], progress=False)
     t_seq = time.time() - t
 
-    run = out / "overlapped"
+    run = out / "parallel"
     run.mkdir(exist_ok=True)
     if not (run / "demos").exists():
         (run / "demos").symlink_to(out / "demos")
