@@ -32,6 +32,7 @@ import numpy as np
 from tacsim.sensors import calibrate as cal
 from tacsim.sensors import load_sensor
 from tacsim.sensors.shading import load_fit_report
+from tacsim.sensors.spec import LIGHT_SPREAD_MAX_DEG
 
 BALL_RADIUS_MM = 2.0
 # (parametric spec, taxim calibration set, calibration base spec)
@@ -94,7 +95,6 @@ class TaximRender:
 # what --fit refits (the rest stays the spec's). Left out: albedo (only its product with the colours is seen) and
 # ambient (a real no-contact frame replaces the rendered one, so a uniform light cancels from every press)
 FIT_FIELDS = ("led_xyz", "led_rgb", "led_falloff", "specular", "shininess", "light_spread_deg")
-SPREAD_MAX_DEG = 60.0  # the spec's bound on optics.light_spread_deg
 
 
 def fit_leds(spec_name, presses, train, depth_scale=1.0, scale=4, max_nfev=100):
@@ -116,7 +116,7 @@ def fit_leds(spec_name, presses, train, depth_scale=1.0, scale=4, max_nfev=100):
     full = start.to_vector()
     lo = np.where([n.startswith(("led_rgb", "led_falloff", "specular", "light_spread")) for n in names], 0.0,
                   np.where([n == "shininess" for n in names], 1.0, -np.inf))
-    hi = np.where([n == "light_spread_deg" for n in names], SPREAD_MAX_DEG, np.inf)
+    hi = np.where([n == "light_spread_deg" for n in names], LIGHT_SPREAD_MAX_DEG, np.inf)   # the spec's bound
 
     def optics(x):
         v = full.copy()

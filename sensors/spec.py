@@ -94,6 +94,7 @@ from tacsim.schema import RGB, Field, Schema, Vec3, check
 # the LED model's fields: unused while optics.calibration names a learned model
 LED_MODEL_KEYS = ("leds", "albedo", "specular", "shininess", "ambient", "light_spread_deg", "shadows")
 LIGHT_SPREAD_DEG = 25.0  # choice: smooth shading across a 2 mm-ball dent on every built-in (tests/test_optics_render)
+LIGHT_SPREAD_MAX_DEG = 60.0
 
 Pos = Annotated[float, Field(gt=0.0)]
 Pos2 = Annotated[list[Pos], Field(min_length=2, max_length=2)]
@@ -150,7 +151,7 @@ class Optics(Schema):
     ambient: RGB = Field([0.0, 0.0, 0.0], description="ambient light")
     vignetting: float = Field(0.0, ge=0.0, lt=1.0, description="corner brightness loss")
     shadows: bool = Field(False, description="cast shadows")
-    light_spread_deg: float = Field(LIGHT_SPREAD_DEG, ge=0.0, le=60.0,
+    light_spread_deg: float = Field(LIGHT_SPREAD_DEG, ge=0.0, le=LIGHT_SPREAD_MAX_DEG,
                                     description="angular radius of each light as the membrane sees it, degrees")
     noise_std: float = Field(0.0, ge=0.0, le=50.0, description="camera noise std (grey levels)")
     jpeg_quality: int = Field(90, ge=1, le=100, description="JPEG quality")

@@ -124,13 +124,12 @@ def _clone(arm, demo_root, part, policy_dir, steps, batch_size, checkpoint):
 
 def _evaluate_into(cache: Path, part, episodes, seed, policy_dir, max_steps) -> dict:
     """One policy's evaluation (a worker's job), written to `cache` atomically."""
+    from tacsim.io import atomic_write
     from tacsim.tasks.evaluate import evaluate
 
     res = evaluate(part, episodes, seed, policy_dir=policy_dir, max_steps=max_steps, progress=False)
     cache.parent.mkdir(parents=True, exist_ok=True)
-    tmp = cache.with_suffix(".tmp")
-    tmp.write_text(json.dumps(res, indent=1))
-    tmp.replace(cache)
+    atomic_write(cache, json.dumps(res, indent=1))
     return res
 
 
