@@ -9,6 +9,7 @@ End to end, "wall" is the whole command (interpreter start, imports, planning, w
 "loop" the frames/s the command itself reports (from its first chunk request to its last chunk written).
 """
 import argparse
+import functools
 import os
 import re
 import shutil
@@ -82,12 +83,34 @@ def stage_split(sensor_name, n):
 RATE = re.compile(r"(\d+) frames in ([\d.]+) s \(([\d.]+) frames/s")
 
 
+# the top-level folders pyproject.toml maps into the tacsim package (package-dir)
+MAPPED = ("sensors", "probes", "t3", "configs")
+
+
+@functools.lru_cache(maxsize=None)
+def import_root(root):
+    """A folder whose `tacsim` package is the checkout at `root`, sub-packages included. PYTHONPATH=root alone
+    is not enough: tacsim.sensors (sensors/), tacsim.t3 (t3/), ... are not under root/tacsim, so the editable
+    install's finder would import them from this checkout instead and the comparison would mix two versions."""
+    if os.path.realpath(root) == os.path.realpath(ROOT):
+        return root
+    shadow = os.path.join(tempfile.mkdtemp(prefix="tacsim_old_"), "tacsim")
+    os.makedirs(shadow)
+    for name in os.listdir(os.path.join(root, "tacsim")):
+        os.symlink(os.path.join(root, "tacsim", name), os.path.join(shadow, name))
+    for name in MAPPED:
+        if os.path.isdir(os.path.join(root, name)) and not os.path.exists(os.path.join(shadow, name)):
+            os.symlink(os.path.join(root, name), os.path.join(shadow, name))
+    return os.path.dirname(shadow)
+
+
 def run_command(root, argv):
     """(wall seconds, frames, the command's own frames/s) of `python -m tacsim generate argv` run from `root`."""
     out = tempfile.mkdtemp(prefix="tacsim_bench_")
-    env = dict(os.environ, PYTHONPATH=root)
+    path = import_root(root)   # also the working folder: `python -m` puts it first on sys.path
+    env = dict(os.environ, PYTHONPATH=path)
     t0 = time.perf_counter()
-    r = subprocess.run([sys.executable, "-m", "tacsim", "generate", *argv, "--out", out], cwd=root, env=env,
+    r = subprocess.run([sys.executable, "-m", "tacsim", "generate", *argv, "--out", out], cwd=path, env=env,
                        capture_output=True, text=True)
     wall = time.perf_counter() - t0
     shutil.rmtree(out, ignore_errors=True)

@@ -29,8 +29,7 @@ import taichi as ti
 
 import tacsim.taichi_frontend  # noqa: F401  (before the kernels below: faster kernel building)
 from tacsim.io import decode_jpeg, encode_jpeg
-from tacsim.sensors.shading import (N_NORMAL_TERMS, N_POSITION_TERMS, NORMAL_TERMS, POSITION_TERMS, LearnedShading,
-                                    load_learned)
+from tacsim.sensors.shading import LearnedShading, load_learned
 
 # Channels of the packed surface field [ny, nx, 7] and of the per-pixel view map [H, W, 8].
 N_SURF = 7      # normal x, y, z (out of the gel), uz, ux, uy, deformed height
@@ -42,10 +41,9 @@ P_PITCH, P_RADIUS, P_JITTER, P_SEED, P_HAS_MARKERS, P_SHADOWS, P_DX, P_NOISE, P_
 P_MK_SOFT, P_MK_SIZE, P_MK_GREY = 29, 30, 31  # marker edge softness, size and grey-level variation
 P_LEARNED = 32          # 1 = learned shading (see LearnedShading)
 P_SPREAD = 33           # sin of the lights' angular radius (light_spread_deg)
-P_NLIM = 34             # the learned model's normal_limit
 # (P_HAS_MARKERS, P_SHADOWS and P_LEARNED describe the optics to readers of the vector; the render kernels take
 # them as compile-time switches, Sensor._flags)
-N_PARAMS = 35
+N_PARAMS = 34
 MARKER_INVERSE_STEPS = 4  # fixed-point steps inverting m -> m + u(m) (|du/dm| < 0.5: error < 0.5^4 of u)
 SHADOW_STEPS = 24       # shadow rays march this many steps of SHADOW_STEP_CELLS grid cells towards each light
 SHADOW_STEP_CELLS = 2.0
@@ -171,15 +169,7 @@ class Optics:
         p[P_MK_SOFT], p[P_MK_SIZE], p[P_MK_GREY] = self.marker_softness, self.marker_size_jitter, self.marker_grey_jitter
         p[P_LEARNED] = 0.0 if self.learned is None else 1.0
         p[P_SPREAD] = np.sin(np.radians(self.light_spread_deg))
-        p[P_NLIM] = 1.0 if self.learned is None else self.learned.normal_limit
         return p
-
-    def coef_table(self):
-        """[n_features, 3] float32 for the kernel: the learned model's coefficients (one zero row without one)."""
-        if self.learned is None:
-            return np.zeros((1, 3), dtype=np.float32)
-        return np.ascontiguousarray(self.learned.coef, dtype=np.float32)
-
 
 # ----------------------------------------------------------------------------------------------------------------
 # Taichi kernels (outer loop over rows runs in parallel, inner loop serial: the fastest form on the CPU here).
@@ -283,16 +273,38 @@ def _hash01(a: ti.i32, b: ti.i32, seed: ti.i32, salt: ti.i32):
 
 
 @ti.func
-def _gauss3(r: ti.i32, c: ti.i32, seed: ti.i32):
+def _gauss3(r: ti.i32, c: ti.i32, cols: ti.template()):
     """Three standard normal numbers for pixel (r, c): each the sum of the four bytes of one hash (Irwin-Hall,
-    rescaled to unit variance; within 3.5 sigma, which camera noise never needs to exceed)."""
+    rescaled to unit variance; within 3.5 sigma, which camera noise never needs to exceed). The hash of channel k
+    is _mix(r ^ _mix(c ^ _mix(seed ^ (k + 1)))); its column part comes from `noise_columns`."""
     z = ti.Vector([0.0, 0.0, 0.0])
     for k in ti.static(range(3)):
-        h = _mix(ti.cast(r, ti.u32) ^ _mix(ti.cast(c, ti.u32) ^ _mix(ti.cast(seed, ti.u32) ^ ti.u32(k + 1))))
+        h = _mix(ti.cast(r, ti.u32) ^ ti.cast(cols[k, c], ti.u32))
         total = ti.cast(h & ti.u32(255), ti.f32) + ti.cast((h >> 8) & ti.u32(255), ti.f32) \
             + ti.cast((h >> 16) & ti.u32(255), ti.f32) + ti.cast(h >> 24, ti.f32)
         z[k] = (total + 2.0 - 512.0) * (1.7320508 / 256.0)
     return z
+
+
+def _mix_np(h):
+    """_mix on numpy uint32 arrays (the same bits)."""
+    h = np.asarray(h, np.uint32)
+    h = h ^ (h >> np.uint32(16))
+    h = h * np.uint32(0x7feb352d)
+    h = h ^ (h >> np.uint32(15))
+    h = h * np.uint32(0x846ca68b)
+    return h ^ (h >> np.uint32(16))
+
+
+def noise_columns(seed, width):
+    """[3, width] int32 (the bits of u32) _mix(c ^ _mix(seed ^ (k + 1))) for channel k and column c: the part of
+    every pixel's noise hash that depends on the column only, hashed once per image instead of per pixel (seed < 0,
+    no noise: zeros)."""
+    if seed < 0:
+        return np.zeros((3, width), np.int32)
+    with np.errstate(over="ignore"):
+        salt = _mix_np(np.uint32(seed) ^ np.arange(1, 4, dtype=np.uint32))
+        return _mix_np(np.arange(width, dtype=np.uint32)[None, :] ^ salt[:, None]).view(np.int32)
 
 
 @ti.func
@@ -325,22 +337,6 @@ def _marker_ink(mx: ti.f32, my: ti.f32, prm: ti.template(), footprint: ti.f32):
 
 
 @ti.func
-def _learned(coef: ti.template(), a: ti.f32, b: ti.f32, u: ti.f32, v: ti.f32):
-    """LearnedShading.F at one pixel, unrolled at compile time in the order of `monomials()`."""
-    pos = ti.Vector([0.0] * N_POSITION_TERMS)
-    for m in ti.static(range(N_POSITION_TERMS)):
-        pos[m] = _power(u, POSITION_TERMS[m][0]) * _power(v, POSITION_TERMS[m][1])
-    col = ti.Vector([0.0, 0.0, 0.0])
-    for k in ti.static(range(N_NORMAL_TERMS)):
-        fa = _power(a, NORMAL_TERMS[k][0]) * _power(b, NORMAL_TERMS[k][1])
-        for m in ti.static(range(N_POSITION_TERMS)):
-            f = fa * pos[m]
-            row = k * N_POSITION_TERMS + m
-            col += f * ti.Vector([coef[row, 0], coef[row, 1], coef[row, 2]])
-    return col
-
-
-@ti.func
 def _power(x, n: ti.template()):
     """x ** n for a compile-time integer n >= 0 (unrolled products)."""
     y = 1.0
@@ -350,23 +346,18 @@ def _power(x, n: ti.template()):
 
 
 @ti.func
-def _shade(surf: ti.template(), view: ti.template(), leds: ti.template(), coef: ti.template(), prm: ti.template(),
+def _shade(surf: ti.template(), view: ti.template(), leds: ti.template(), shade: ti.template(), prm: ti.template(),
            r: ti.i32, c: ti.i32, learned: ti.template(), shadows: ti.template()):
     """Linear colour (0..255) of pixel (r, c) without markers and noise, and the sampled surface there. learned,
-    shadows: compile-time flags (a kernel per combination: each sensor compiles and runs only its own branch)."""
+    shadows: compile-time flags (a kernel per combination: each sensor compiles and runs only its own branch);
+    shade: with learned, the learned model's colour of every pixel ([3, H, W], LearnedShading.shade)."""
     col = ti.Vector([prm[P_HOUSING], prm[P_HOUSING + 1], prm[P_HOUSING + 2]])
     s = ti.Vector([0.0] * N_SURF)
     if ti.static(learned):
         if view[r, c, 7] > 0.0:
             s = _sample(surf, view[r, c, 0], view[r, c, 1])
-            H, W = view.shape[0], view.shape[1]
-            a, b = s[0], s[1]
-            ab = ti.sqrt(a * a + b * b)
-            if ab > prm[P_NLIM]:   # steeper than the fit saw: its steepest look (LearnedShading.normal_limit)
-                a, b = a * prm[P_NLIM] / ab, b * prm[P_NLIM] / ab
             # grey levels already (vignetting included: the model is per pixel); undo the scaling applied below
-            col = _learned(coef, a, b, (2.0 * c - (W - 1)) / (W - 1), (2.0 * r - (H - 1)) / (H - 1)) \
-                / (255.0 * view[r, c, 6])
+            col = ti.Vector([shade[0, r, c], shade[1, r, c], shade[2, r, c]]) / (255.0 * view[r, c, 6])
     elif view[r, c, 7] > 0.0:
         s = _sample(surf, view[r, c, 0], view[r, c, 1])
         n = -ti.Vector([s[0], s[1], s[2]]).normalized()  # membrane normal seen from inside the gel
@@ -414,30 +405,31 @@ def _shade(surf: ti.template(), view: ti.template(), leds: ti.template(), coef: 
 
 @ti.kernel
 def render_linear(surf: ti.types.ndarray(dtype=ti.f32, ndim=3), view: ti.types.ndarray(dtype=ti.f32, ndim=3),
-                 leds: ti.types.ndarray(dtype=ti.f32, ndim=2), coef: ti.types.ndarray(dtype=ti.f32, ndim=2),
+                 leds: ti.types.ndarray(dtype=ti.f32, ndim=2), shade: ti.types.ndarray(dtype=ti.f32, ndim=3),
                  prm: ti.types.ndarray(dtype=ti.f32, ndim=1), out: ti.types.ndarray(dtype=ti.f32, ndim=3),
                  learned: ti.template(), shadows: ti.template()):
     """Shading only, as floats (the reference render of the undeformed gel that a real frame replaces)."""
     H, W = view.shape[0], view.shape[1]
     for r in range(H):
         for c in range(W):
-            col, s = _shade(surf, view, leds, coef, prm, r, c, learned, shadows)
+            col, s = _shade(surf, view, leds, shade, prm, r, c, learned, shadows)
             for k in ti.static(range(3)):
                 out[r, c, k] = col[k]
 
 
 @ti.kernel
 def render_image(surf: ti.types.ndarray(dtype=ti.f32, ndim=3), view: ti.types.ndarray(dtype=ti.f32, ndim=3),
-                 leds: ti.types.ndarray(dtype=ti.f32, ndim=2), coef: ti.types.ndarray(dtype=ti.f32, ndim=2),
+                 leds: ti.types.ndarray(dtype=ti.f32, ndim=2), shade: ti.types.ndarray(dtype=ti.f32, ndim=3),
                  prm: ti.types.ndarray(dtype=ti.f32, ndim=1), offset: ti.types.ndarray(dtype=ti.f32, ndim=3), noise_seed: ti.i32,
+                 noise_cols: ti.types.ndarray(dtype=ti.i32, ndim=2),
                  out: ti.types.ndarray(dtype=ti.u8, ndim=3),
                  learned: ti.template(), shadows: ti.template(), markers: ti.template()):
     """The final image: shading + background offset, markers, noise (std prm[P_NOISE], drawn from noise_seed;
-    noise_seed < 0: none), rounded to uint8 RGB."""
+    noise_seed < 0: none; noise_cols: `noise_columns(noise_seed, W)`), rounded to uint8 RGB."""
     H, W = view.shape[0], view.shape[1]
     for r in range(H):
         for c in range(W):
-            col, s = _shade(surf, view, leds, coef, prm, r, c, learned, shadows)
+            col, s = _shade(surf, view, leds, shade, prm, r, c, learned, shadows)
             col += ti.Vector([offset[r, c, 0], offset[r, c, 1], offset[r, c, 2]])
             if ti.static(markers):
                 if view[r, c, 7] > 0.0:
@@ -457,7 +449,7 @@ def render_image(surf: ti.types.ndarray(dtype=ti.f32, ndim=3), view: ti.types.nd
                     ink = ti.Vector([prm[P_MARKER], prm[P_MARKER + 1], prm[P_MARKER + 2]]) * (255.0 * view[r, c, 6])
                     col = col * (1.0 - cover) + ink * cover
             if noise_seed >= 0:
-                col += _gauss3(r, c, noise_seed) * prm[P_NOISE]
+                col += _gauss3(r, c, noise_cols) * prm[P_NOISE]
             for k in ti.static(range(3)):
                 out[r, c, k] = ti.cast(ti.min(ti.max(ti.round(col[k]), 0.0), 255.0), ti.u8)
 

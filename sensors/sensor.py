@@ -92,6 +92,11 @@ class Sensor:
                                  device=self.device)
         self._frame = None
         self._shadow_feats = None  # shadows.ShadowFeatures of this grid, built when first needed
+        # kept across set_optics while the learned model stays (the randomiser sets new optics for every draw):
+        self._learned_state = None     # [(its coefficients' bytes, normal limit), the coefficients as a tensor,
+        #                                the position terms, the undeformed membrane's shade]
+        self._shadow_kernels = None    # (its shadow weights' bytes, their combined spectra)
+        self._no_shade = torch.zeros((3, 1, 1), dtype=torch.float32, device=self.device)
         if spec["optics"]["background"] != "render":
             self._frame = torch.from_numpy(load_frame(spec["optics"]["background"], self.image_size)).to(self.device)
         self.set_optics(Optics.from_spec(spec))
@@ -105,11 +110,13 @@ class Sensor:
         self.optics = optics
         self._view = torch.from_numpy(self.view.packed(optics.vignetting)).to(self.device).contiguous()
         self._leds = torch.from_numpy(optics.led_table()).to(self.device).contiguous()
-        self._coef = torch.from_numpy(optics.coef_table()).to(self.device).contiguous()
+        self._set_learned(optics.learned)
         self._prm = torch.from_numpy(optics.param_vector(self.camera.distance_mm, self.grid.dx_mm)).to(self.device)
-        self._shadow_kernels = None  # the learned model's in-gel shadow term (sensors/shadows.py), if it has one
-        if optics.learned is not None and np.any(optics.learned.shadow):
-            self._shadow_kernels = self._shadow_features().combined(optics.learned.shadow)
+        if optics.learned is None or not np.any(optics.learned.shadow):
+            self._shadow_kernels = None   # the learned model's in-gel shadow term (sensors/shadows.py), if it has one
+        elif self._shadow_kernels is None or self._shadow_kernels[0] != optics.learned.shadow.tobytes():
+            self._shadow_kernels = (optics.learned.shadow.tobytes(),
+                                    self._shadow_features().combined(optics.learned.shadow))
         H, W = self.image_size
         if self._frame is None:
             self._offset = torch.zeros((H, W, 3), dtype=torch.float32, device=self.device)
@@ -117,13 +124,40 @@ class Sensor:
             # A real frame replaces the rendered background: out = frame + render(deformed) - render(undeformed).
             self._offset = self._frame - self._linear(None)
 
+    def _set_learned(self, learned):
+        """The learned model's coefficients and per-pixel position terms as tensors."""
+        if learned is None:
+            self._learned_state = None
+            return
+        key = (np.asarray(learned.coef, np.float32).tobytes(), learned.normal_limit)
+        if self._learned_state is None or self._learned_state[0] != key:
+            coef = torch.from_numpy(np.asarray(learned.coef, np.float32)).to(self.device)
+            self._learned_state = [key, coef, learned.position_terms(*self.image_size, self.device), None]
+
+    def _shade_table(self, undeformed=False):
+        """The render kernels' per-pixel learned colour on the surface packed last ([3, H, W]; a dummy without a
+        learned model). undeformed: that surface is the undeformed membrane (its shade is computed once)."""
+        if self._learned_state is None:
+            return self._no_shade
+        if undeformed and self._learned_state[3] is not None:
+            return self._learned_state[3]
+        normals = torch.empty((*self.image_size, 3), dtype=torch.float32, device=self.device)
+        optics_mod.sample_normals(self._surf, self._view, normals)
+        _, coef, pos, _ = self._learned_state
+        shade = self.optics.learned.shade(normals, pos, coef).contiguous()
+        if undeformed:
+            self._learned_state[3] = shade
+        return shade
+
     def _flags(self):
         """The render kernels' compile-time switches: (learned shading, cast shadows)."""
         return self.optics.learned is not None, bool(self.optics.shadows)
 
-    def _render_packed(self, offset, noise_seed, out):
-        """The image kernel on the surface packed last (uint8 [H, W, 3] into `out`; noise_seed < 0: no noise)."""
-        optics_mod.render_image(self._surf, self._view, self._leds, self._coef, self._prm, offset, noise_seed, out,
+    def _render_packed(self, offset, noise_seed, out, undeformed=False):
+        """The image kernel on the surface packed last (uint8 [H, W, 3] into `out`; noise_seed < 0: no noise;
+        undeformed: that surface is the undeformed membrane)."""
+        optics_mod.render_image(self._surf, self._view, self._leds, self._shade_table(undeformed), self._prm, offset,
+                                noise_seed, optics_mod.noise_columns(noise_seed, self.image_size[1]), out,
                                 *self._flags(), self.optics.marker_pitch_mm > 0)
 
     def set_background_frame(self, frame, optics=None):
@@ -173,7 +207,7 @@ class Sensor:
             return self._offset
         lim = self.optics.learned.uz_limit_mm
         uz = self._fields(res)[0].clamp(-lim, lim)   # the deepest the fit saw (LearnedShading.uz_limit_mm)
-        return self._offset + shadows.to_pixels(self._shadow_features().colour(uz, self._shadow_kernels), self._view)
+        return self._offset + shadows.to_pixels(self._shadow_features().colour(uz, self._shadow_kernels[1]), self._view)
 
     def shadow_features(self, res):
         """Per pixel, the shadow features A_{k,L} of a press (sensors/shadows.py): float32 [H, W, N] numpy, what the
@@ -184,7 +218,8 @@ class Sensor:
     def _linear(self, res):
         self._pack(res)
         out = torch.empty((*self.image_size, 3), dtype=torch.float32, device=self.device)
-        optics_mod.render_linear(self._surf, self._view, self._leds, self._coef, self._prm, out, *self._flags())
+        optics_mod.render_linear(self._surf, self._view, self._leds, self._shade_table(res is None), self._prm, out,
+                                 *self._flags())
         return out
 
     # -- rendering ----------------------------------------------------------------------------------------------
@@ -200,7 +235,7 @@ class Sensor:
             # One draw from rng seeds the counter-based noise generator inside the kernel (fast, same on GPU).
             seed = int(np.random.default_rng(rng).integers(0, 2**31 - 1))
         out = torch.empty((*self.image_size, 3), dtype=torch.uint8, device=self.device)
-        self._render_packed(self._offset_for(res), seed, out)
+        self._render_packed(self._offset_for(res), seed, out, undeformed=res is None)
         image = out.cpu().numpy()
         if jpeg_quality is not None:
             image = optics_mod.jpeg_roundtrip(image, jpeg_quality)

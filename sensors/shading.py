@@ -51,6 +51,37 @@ class LearnedShading:
         pu = [u ** i * v ** j for i, j in POSITION_TERMS]
         return np.stack([x * y for x in na for y in pu], axis=-1)
 
+    def position_terms(self, H, W, device="cpu"):
+        """[len(POSITION_TERMS), H * W] float32 torch: each pixel's position monomials (u, v in [-1, 1])."""
+        import torch
+
+        v, u = torch.meshgrid(torch.linspace(-1.0, 1.0, H, device=device), torch.linspace(-1.0, 1.0, W, device=device),
+                              indexing="ij")
+        u, v = u.reshape(-1), v.reshape(-1)
+        return torch.stack([u ** i * v ** j for i, j in POSITION_TERMS])
+
+    def shade(self, normals, pos, coef):
+        """F at every pixel (torch): normals [H, W, 3] unit outward normals (0 off the gel), pos from
+        `position_terms`, coef this model's coefficients as a float32 tensor -> [3, H, W] grey levels. One matmul
+        over the monomials, in rows of pixels (SIMD): as per-pixel scalar sums it was the render kernel's
+        costliest part."""
+        import torch
+
+        H, W = normals.shape[:2]
+        a, b = normals[..., 0].reshape(-1), normals[..., 1].reshape(-1)
+        norm = torch.sqrt(a * a + b * b)
+        # steeper than the fit saw: its steepest look (normal_limit)
+        shorten = torch.where(norm > self.normal_limit, self.normal_limit / norm.clamp(min=1e-30), 1.0)
+        a, b = a * shorten, b * shorten
+        a_pow, b_pow = [torch.ones_like(a)], [torch.ones_like(b)]
+        for _ in range(DEGREE_NORMAL):
+            a_pow.append(a_pow[-1] * a)
+            b_pow.append(b_pow[-1] * b)
+        na = torch.stack([a_pow[i] * b_pow[j] for i, j in NORMAL_TERMS])                # [K, HW]
+        weights = coef.reshape(N_NORMAL_TERMS, N_POSITION_TERMS * 3).T                  # [P*3, K]
+        per_position = (weights @ na).reshape(N_POSITION_TERMS, 3, -1)                 # [P, 3, HW]
+        return (per_position * pos[:, None, :]).sum(dim=0).reshape(3, H, W)
+
 
 def load_learned(path):
     """The LearnedShading of a calibration file (`tacsim calibrate`); a bad file is a UserError naming it."""

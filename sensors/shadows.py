@@ -17,6 +17,7 @@ import math
 import numpy as np
 import torch
 import torch.nn.functional as F
+from scipy.fft import next_fast_len
 
 DIRECTIONS = 8                 # in-plane directions, every 45 degrees
 LENGTHS_MM = (0.4, 1.2)        # fall-off lengths of the blocked light
@@ -48,7 +49,9 @@ class ShadowFeatures:
         ny, nx = grid_shape
         self.shape = (ny, nx)
         self.radius = int(math.ceil(REACH * max(LENGTHS_MM) / dx)) + 1
-        self.fft_shape = (ny + 2 * self.radius, nx + 2 * self.radius)
+        # a linear (not circular) convolution needs n + 2 radius; the next 5-smooth size is a faster FFT (mini:
+        # 402 x 482 = 2*3*67 x 2*241, 8.8 ms per press at one thread; 405 x 486, 6.6 ms)
+        self.fft_shape = tuple(next_fast_len(n + 2 * self.radius, real=True) for n in (ny, nx))
         kernels = np.stack([_line_kernel(dx, 2 * math.pi * k / DIRECTIONS, length, self.radius)
                             for length in LENGTHS_MM for k in range(DIRECTIONS)])
         self.spectra = torch.fft.rfft2(torch.as_tensor(kernels, dtype=torch.float32, device=device),

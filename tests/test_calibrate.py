@@ -228,3 +228,45 @@ def test_calibrate_a_marker_sensor_masks_its_dots(tmp_path, capsys):
     calibrated = load_sensor(str(out))
     assert calibrated.spec["markers"] is not None     # ... and the marker model paints them back
     assert cal.marker_dots(calibrated.background().astype(np.float32), dot_px).sum() > 0.5 * before
+
+
+def test_the_render_evaluates_the_learned_model_as_fitted():
+    """The render's matmul form of F (LearnedShading.shade) is the fit's design matrix times the coefficients,
+    normals steeper than the limit shortened to it."""
+    import torch
+
+    rng = np.random.default_rng(3)
+    H, W = 7, 9
+    fit = shading.LearnedShading(coef=rng.normal(0, 20, (shading.LearnedShading.N_FEATURES, 3)), normal_limit=0.4)
+    ab = rng.uniform(-0.6, 0.6, (H, W, 2))
+    normals = np.concatenate([ab, np.sqrt(np.clip(1 - (ab ** 2).sum(-1, keepdims=True), 0, 1))], axis=-1)
+    got = fit.shade(torch.tensor(normals, dtype=torch.float32), fit.position_terms(H, W),
+                    torch.tensor(fit.coef, dtype=torch.float32)).numpy().transpose(1, 2, 0)
+    norm = np.linalg.norm(ab, axis=-1, keepdims=True)
+    a, b = np.moveaxis(np.where(norm > 0.4, ab * 0.4 / norm, ab), -1, 0)
+    v, u = np.meshgrid(np.linspace(-1, 1, H), np.linspace(-1, 1, W), indexing="ij")
+    want = fit.features(a, b, u, v) @ fit.coef
+    assert (norm > 0.4).any() and (norm < 0.4).any()
+    np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-3 * np.abs(want).max())
+
+
+def test_new_learned_optics_replace_what_the_sensor_kept_of_the_old():
+    """The sensor keeps its learned model's tensors and the undeformed shade across set_optics (the randomiser
+    sets optics for every draw): other coefficients or another normal limit must render as a fresh sensor does."""
+    import dataclasses
+
+    from tacsim.mechanics import shapes
+
+    over = {"camera.resolution": [60, 80], "mechanics.dx_mm": 0.24}
+    s = load_sensor("mini_nomarkers", over)
+    res = press(s, shapes.heightfield(s.grid, "sphere:r=2", x=0.5, y=-0.3), depth=0.15)
+    before = s.render_float(res)
+    fit = s.optics.learned
+    for other in (dataclasses.replace(fit, coef=fit.coef * 1.1), dataclasses.replace(fit, normal_limit=0.05)):
+        optics = dataclasses.replace(s.optics, learned=other)
+        s.set_optics(optics)
+        fresh = load_sensor("mini_nomarkers", over)
+        fresh.set_optics(optics)
+        np.testing.assert_array_equal(s.render_float(res), fresh.render_float(res))
+        np.testing.assert_array_equal(s.render(None, noise=False), fresh.render(None, noise=False))
+        assert np.abs(s.render_float(res) - before).max() > 0.5
