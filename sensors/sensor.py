@@ -157,8 +157,12 @@ class Sensor:
         """The image kernel on the surface packed last (uint8 [H, W, 3] into `out`; noise_seed < 0: no noise;
         undeformed: that surface is the undeformed membrane)."""
         optics_mod.render_image(self._surf, self._view, self._leds, self._shade_table(undeformed), self._prm, offset,
-                                noise_seed, optics_mod.noise_columns(noise_seed, self.image_size[1]), out,
+                                noise_seed, self._noise_columns(noise_seed), out,
                                 *self._flags(), self.optics.marker_pitch_mm > 0)
+
+    def _noise_columns(self, noise_seed):
+        # on the sensor's device (a numpy argument would be copied to a GPU and back at every launch)
+        return torch.from_numpy(optics_mod.noise_columns(noise_seed, self.image_size[1])).to(self.device)
 
     def set_background_frame(self, frame, optics=None):
         """Use this real no-contact frame (float RGB [H, W, 3], 0..255) as the background from now on (None: the

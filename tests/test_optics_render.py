@@ -192,3 +192,26 @@ def test_parametric_sphere_press_is_seamless(name, force):
     smooth = seam_ratio(load_sensor(name, over), force)
     hard = seam_ratio(load_sensor(name, {**over, "optics.light_spread_deg": 0.0}), force)
     assert smooth < 0.1 < 0.25 < hard, (smooth, hard)
+
+
+def test_the_noise_columns_are_the_kernels_hash():
+    """noise_columns hoists the column part of every pixel's noise hash out of the render kernel: its numpy
+    lowbias32 must give the kernel's bits, or the same seed would draw other noise than before 0.3.2."""
+    import taichi as ti
+
+    from tacsim import runtime
+    from tacsim.sensors import optics
+
+    runtime.ti_init(threads=1)
+
+    @ti.kernel
+    def column_hash(seed: ti.i32, out: ti.types.ndarray(dtype=ti.i32, ndim=2)):
+        for k, c in ti.ndrange(out.shape[0], out.shape[1]):
+            h = optics._mix(ti.cast(c, ti.u32) ^ optics._mix(ti.cast(seed, ti.u32) ^ ti.u32(k + 1)))
+            out[k, c] = ti.cast(h, ti.i32)
+
+    for seed in (0, 12345, 2**31 - 2):
+        want = torch.zeros((3, 333), dtype=torch.int32)
+        column_hash(seed, want)
+        np.testing.assert_array_equal(optics.noise_columns(seed, 333), want.numpy())
+    assert not optics.noise_columns(-1, 5).any()
