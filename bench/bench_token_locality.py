@@ -59,9 +59,10 @@ def model_input(frames, background, mean, std, size=64):
 
 
 def draws(train):
-    """The 3 seeded training subsets (bench_transfer's cell_pool)."""
-    pool = np.asarray(train)
-    return [pool[np.sort(np.random.default_rng([s, 7]).choice(len(pool), COUNT, replace=False))] for s in SEEDS]
+    """The 3 seeded training subsets of bench_transfer's cells."""
+    from tacsim.t3.studies.transfer import cell_pool
+
+    return [cell_pool({"train": train}, COUNT, s) for s in SEEDS]
 
 
 def rmse(pred, truth):

@@ -337,15 +337,6 @@ def _marker_ink(mx: ti.f32, my: ti.f32, prm: ti.template(), footprint: ti.f32):
 
 
 @ti.func
-def _power(x, n: ti.template()):
-    """x ** n for a compile-time integer n >= 0 (unrolled products)."""
-    y = 1.0
-    for _ in ti.static(range(n)):
-        y *= x
-    return y
-
-
-@ti.func
 def _shade(surf: ti.template(), view: ti.template(), leds: ti.template(), shade: ti.template(), prm: ti.template(),
            r: ti.i32, c: ti.i32, learned: ti.template(), shadows: ti.template()):
     """Linear colour (0..255) of pixel (r, c) without markers and noise, and the sampled surface there. learned,

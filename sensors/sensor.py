@@ -59,6 +59,15 @@ def load_frame(background, size_hw):
 LARGE_IMAGE_PIXELS = 1 << 21   # above ~2 Mpx, say that building and rendering take a while
 
 
+@dataclass
+class _LearnedTensors:
+    """A learned shading model as the render needs it, kept while its coefficients and normal limit stay."""
+    key: tuple                        # (the coefficients' float32 bytes, normal limit)
+    coef: torch.Tensor                # [N_FEATURES, 3]
+    positions: torch.Tensor           # LearnedShading.position_terms of the image
+    undeformed_shade: torch.Tensor | None = None   # the undeformed membrane's shade, once computed
+
+
 class Sensor:
     """One simulated sensor. Build with `tacsim.sensors.load_sensor(name_or_path)`."""
 
@@ -93,8 +102,7 @@ class Sensor:
         self._frame = None
         self._shadow_feats = None  # shadows.ShadowFeatures of this grid, built when first needed
         # kept across set_optics while the learned model stays (the randomiser sets new optics for every draw):
-        self._learned_state = None     # [(its coefficients' bytes, normal limit), the coefficients as a tensor,
-        #                                the position terms, the undeformed membrane's shade]
+        self._learned_state = None     # _LearnedTensors of the learned model
         self._shadow_kernels = None    # (its shadow weights' bytes, their combined spectra)
         self._no_shade = torch.zeros((3, 1, 1), dtype=torch.float32, device=self.device)
         if spec["optics"]["background"] != "render":
@@ -114,9 +122,10 @@ class Sensor:
         self._prm = torch.from_numpy(optics.param_vector(self.camera.distance_mm, self.grid.dx_mm)).to(self.device)
         if optics.learned is None or not np.any(optics.learned.shadow):
             self._shadow_kernels = None   # the learned model's in-gel shadow term (sensors/shadows.py), if it has one
-        elif self._shadow_kernels is None or self._shadow_kernels[0] != optics.learned.shadow.tobytes():
-            self._shadow_kernels = (optics.learned.shadow.tobytes(),
-                                    self._shadow_features().combined(optics.learned.shadow))
+        else:
+            key = optics.learned.shadow.tobytes()
+            if self._shadow_kernels is None or self._shadow_kernels[0] != key:
+                self._shadow_kernels = (key, self._shadow_features().combined(optics.learned.shadow))
         H, W = self.image_size
         if self._frame is None:
             self._offset = torch.zeros((H, W, 3), dtype=torch.float32, device=self.device)
@@ -129,24 +138,25 @@ class Sensor:
         if learned is None:
             self._learned_state = None
             return
-        key = (np.asarray(learned.coef, np.float32).tobytes(), learned.normal_limit)
-        if self._learned_state is None or self._learned_state[0] != key:
-            coef = torch.from_numpy(np.asarray(learned.coef, np.float32)).to(self.device)
-            self._learned_state = [key, coef, learned.position_terms(*self.image_size, self.device), None]
+        coef = np.asarray(learned.coef, np.float32)
+        key = (coef.tobytes(), learned.normal_limit)
+        if self._learned_state is None or self._learned_state.key != key:
+            self._learned_state = _LearnedTensors(key, torch.from_numpy(coef).to(self.device),
+                                                  learned.position_terms(*self.image_size, self.device))
 
     def _shade_table(self, undeformed=False):
         """The render kernels' per-pixel learned colour on the surface packed last ([3, H, W]; a dummy without a
         learned model). undeformed: that surface is the undeformed membrane (its shade is computed once)."""
         if self._learned_state is None:
             return self._no_shade
-        if undeformed and self._learned_state[3] is not None:
-            return self._learned_state[3]
+        state = self._learned_state
+        if undeformed and state.undeformed_shade is not None:
+            return state.undeformed_shade
         normals = torch.empty((*self.image_size, 3), dtype=torch.float32, device=self.device)
         optics_mod.sample_normals(self._surf, self._view, normals)
-        _, coef, pos, _ = self._learned_state
-        shade = self.optics.learned.shade(normals, pos, coef).contiguous()
+        shade = self.optics.learned.shade(normals, state.positions, state.coef).contiguous()
         if undeformed:
-            self._learned_state[3] = shade
+            state.undeformed_shade = shade
         return shade
 
     def _flags(self):

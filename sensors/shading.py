@@ -51,7 +51,8 @@ class LearnedShading:
         pu = [u ** i * v ** j for i, j in POSITION_TERMS]
         return np.stack([x * y for x in na for y in pu], axis=-1)
 
-    def position_terms(self, H, W, device="cpu"):
+    @staticmethod
+    def position_terms(H, W, device="cpu"):
         """[len(POSITION_TERMS), H * W] float32 torch: each pixel's position monomials (u, v in [-1, 1])."""
         import torch
 
