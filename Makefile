@@ -37,9 +37,11 @@ pretrain: $(STAMP)
 
 # The T3 paper's insertion experiment in simulation (docs/insertion.md): demonstrations, three behaviour-cloned
 # policies (no touch, a T3 encoder from scratch, the tacsim-pretrained one from `make pretrain`), evaluation
-# -> out/insertion/REPORT.md. Resumes where it stopped.
+# -> out/insertion/REPORT.md. Resumes where it stopped. SEEDS="0 1 2": every policy cloned with each training seed
+# (mean ± std in the report; each further seed ~35 min on 2 cores).
+SEEDS ?= 0
 insertion: pretrain
-	OMP_WAIT_POLICY=PASSIVE $(BIN)/tacsim insertion --out out/insertion --checkpoint runs/tacsim_phase2/final
+	OMP_WAIT_POLICY=PASSIVE $(BIN)/tacsim insertion --out out/insertion --checkpoint runs/tacsim_phase2/final --seeds $(SEEDS)
 
 bench: $(STAMP)
 	for b in bench/*.py; do $(BIN)/python $$b || exit 1; done

@@ -32,7 +32,7 @@ import numpy as np
 from tacsim.sensors import calibrate as cal
 from tacsim.sensors import load_sensor
 from tacsim.sensors.shading import load_fit_report
-from tacsim.sensors.spec import LIGHT_SPREAD_MAX_DEG
+from tacsim.sensors.spec import LIGHT_SPREAD_MAX_DEG, RESPONSE_EXPONENT_RANGE
 
 BALL_RADIUS_MM = 2.0
 # (parametric spec, taxim calibration set, calibration base spec)
@@ -94,10 +94,30 @@ class TaximRender:
 
 # what --fit refits (the rest stays the spec's). Left out: albedo (only its product with the colours is seen) and
 # ambient (a real no-contact frame replaces the rendered one, so a uniform light cancels from every press)
-FIT_FIELDS = ("led_xyz", "led_rgb", "led_falloff", "specular", "shininess", "light_spread_deg")
+STRIP_POINTS = 5   # points per strip of --strip-mm
+FIT_FIELDS = ("led_xyz", "led_rgb", "led_falloff", "specular", "shininess", "light_spread_deg", "response_exponent")
 
 
-def fit_leds(spec_name, presses, train, depth_scale=1.0, scale=4, max_nfev=100):
+def as_strips(optics, length_mm, count=STRIP_POINTS):
+    """Each point LED as a strip of `count` points over `length_mm` along the gel's edge (perpendicular to the
+    LED's direction from the centre, in the membrane's plane), the same total light: the start of a fit of
+    extended sources."""
+    import dataclasses
+
+    xyz, is_dir, rgb, fall = [], [], [], []
+    for q, d, c, f in zip(optics.led_xyz, optics.led_is_direction, optics.led_rgb, optics.led_falloff):
+        n = 1 if d or length_mm <= 0 else count
+        tangent = np.array([-q[1], q[0], 0.0]) / max(np.hypot(q[0], q[1]), 1e-9)
+        for t in np.linspace(-0.5, 0.5, n) if n > 1 else [0.0]:
+            xyz.append(q + t * length_mm * tangent)
+            is_dir.append(d)
+            rgb.append(c / n)
+            fall.append(f)
+    return dataclasses.replace(optics, led_xyz=np.array(xyz), led_is_direction=np.array(is_dir),
+                               led_rgb=np.array(rgb), led_falloff=np.array(fall))
+
+
+def fit_leds(spec_name, presses, train, depth_scale=1.0, scale=4, max_nfev=100, strip_mm=0.0):
     """Least squares of the LED model's light positions, colours x intensities, distance falloff, specular weight,
     shininess and the lights' angular spread on the training presses (contact-disk residuals at 1/scale of the pixels; each
     press at `depth_scale` times the depth matching its labelled radius, as the rows are scored), from the spec's
@@ -110,13 +130,15 @@ def fit_leds(spec_name, presses, train, depth_scale=1.0, scale=4, max_nfev=100):
                                      "mechanics.dx_mm": 0.118})
     sims = cal.ball_presses(sensor, small, BALL_RADIUS_MM, train, (depth_scale,))[depth_scale]
     masks = [cal.disk((h, w), small.centres[k], 1.5 * small.radii[k]) for k in train]
-    start = sensor.optics
+    start = as_strips(sensor.optics, strip_mm)
     names = [n for n in start.vector_names() if n.split("[")[0] in FIT_FIELDS]
     pick = np.array([n.split("[")[0] in FIT_FIELDS for n in start.vector_names()])
     full = start.to_vector()
     lo = np.where([n.startswith(("led_rgb", "led_falloff", "specular", "light_spread")) for n in names], 0.0,
                   np.where([n == "shininess" for n in names], 1.0, -np.inf))
-    hi = np.where([n == "light_spread_deg" for n in names], LIGHT_SPREAD_MAX_DEG, np.inf)   # the spec's bound
+    lo = np.where([n == "response_exponent" for n in names], RESPONSE_EXPONENT_RANGE[0], lo)
+    hi = np.where([n == "light_spread_deg" for n in names], LIGHT_SPREAD_MAX_DEG,
+                  np.where([n == "response_exponent" for n in names], RESPONSE_EXPONENT_RANGE[1], np.inf))  # the spec's
 
     def optics(x):
         v = full.copy()
@@ -146,7 +168,7 @@ def led_yaml(optics):
         lines.append(f"    - colour: {[round(float(c) / peak, 3) for c in rgb]}  intensity: {peak:.3f}  "
                      f"position_mm: {[round(float(c), 2) for c in xyz]}  half_distance_mm: {half}")
     lines.append(f"  specular: {optics.specular:.3f}  shininess: {optics.shininess:.3f}  "
-                 f"light_spread_deg: {optics.light_spread_deg:.1f}")
+                 f"light_spread_deg: {optics.light_spread_deg:.1f}  response_exponent: {optics.response_exponent:.2f}")
     return "\n".join(lines)
 
 
@@ -159,6 +181,8 @@ def main(argv=None):
     ap.add_argument("--sensor", action="append", choices=[d[0] for d in DATASETS], help="only this one (repeatable)")
     ap.add_argument("--no-taxim", action="store_true", help="leave taxim's renderer out (it needs jax)")
     ap.add_argument("--taxim-fit-presses", type=int, default=6, help="training presses that choose taxim's depth")
+    ap.add_argument("--strip-mm", type=float, default=0.0,
+                    help="with --fit: start from each point LED spread into a strip this long along the gel's edge")
     ap.add_argument("--fit", action="store_true", help="also refit the LED model on the training half (a row "
                                                         "'parametric (refitted)' and its values on stderr)")
     args = ap.parse_args(argv)
@@ -185,7 +209,7 @@ def main(argv=None):
                    "parametric": [param.render(r, noise=False) for r in sims],
                    "built-in (shipped fit)": [shipped.render(r, noise=False) for r in shipped_sims]}
         if args.fit:
-            param.set_optics(fit_leds(spec_name, presses, train, scale))
+            param.set_optics(fit_leds(spec_name, presses, train, scale, strip_mm=args.strip_mm))
             print(led_yaml(param.optics), file=sys.stderr)
             renders["parametric (refitted)"] = [param.render(r, noise=False) for r in sims]
         print(f"  {spec_name}: calibrated on {len(train)} presses (depth scale {scale}, rms {report['rms_residual']}) "

@@ -61,14 +61,15 @@ def main(argv=None):
     t = time.time()
     parallel = experiment.run_all(run, None, "bench", parts=tuple(args.parts), workers=2, arms=tuple(args.arms))
     t_par = time.time() - t
-    same = all(json.dumps(sequential[j], sort_keys=True) == json.dumps(parallel[j], sort_keys=True) for j in jobs)
+    same = all(json.dumps(sequential[j], sort_keys=True) == json.dumps(parallel[(*j, 0)], sort_keys=True)
+               for j in jobs)
     print(f"parts {' + '.join(args.parts)}, arms {' + '.join(args.arms)}: {scale['episodes']} demonstrations per "
           f"part ({t_demos:.0f} s in all, 2 workers), {scale['steps']} cloning steps, {scale['test_episodes']} "
           f"test episodes per policy")
     print("| cloning + evaluation | wall s | success per part / arm |")
     print("|---|---|---|")
     for label, secs, res in (("one job after another, one process", t_seq, [sequential[j] for j in jobs]),
-                             ("jobs in 2 worker processes (run_all)", t_par, [parallel[j] for j in jobs])):
+                             ("jobs in 2 worker processes (run_all)", t_par, [parallel[(*j, 0)] for j in jobs])):
         rates = " / ".join(f"{100 * r['success']:.0f} %" for r in res)
         print(f"| {label} | {secs:.0f} | {rates} |")
     print(f"identical per-episode results: {same}; speed-up {t_seq / t_par:.2f}x (run_all's time includes its GIF "

@@ -3,12 +3,14 @@ paint the markers and add noise, and the JPEG round trip.
 
 Image model, per pixel p seeing membrane point P (normal n pointing into the gel, towards the camera):
     I(p) = vignette(p) * 255 * (ambient * albedo
-                                + sum_k rgb_k * att_k * vis_k * (albedo * E(n.L_k) + specular * w(n.L_k) D(max(0, n.H_k))))
+                                + sum_k rgb_k * att_k * vis_k * (albedo * E(n.L_k)^e + specular * w(n.L_k) D(max(0, n.H_k))))
 with L_k the direction to LED k, E the irradiance of a light of angular radius a (`light_spread_deg`: the LEDs
 light the membrane through the gel, whose scattering spreads each into an extended source): E(t) = t where the
 whole source is above the surface's horizon (t >= sin a), 0 where none is (t <= -sin a), and (t + sin a)^2 /
 (4 sin a) between (the standard sphere-light approximation, continuous in value and slope: no hard terminator
-line across a dent); w the smoothstep of the same band, so the highlight fades out with its light;
+line across a dent); e the coating's response exponent (`response_exponent`, Minnaert's k: 1 = Lambertian, below 1
+a response that saturates towards the light, above 1 a steeper one; fitted to real presses, docs/benchmarks.md); w the
+smoothstep of the same band, so the highlight fades out with its light;
 att_k = 1 / (1 + falloff_k * distance^2) for point lights (1 for distant ones),
 H_k the Blinn half vector between L_k and the direction to the camera, D(x) = x / (s - s x + x) Schlick's
 rational approximation of x^s (s = shininess), vis_k the shadow term (1 without shadows; its penumbra grows
@@ -41,9 +43,10 @@ P_PITCH, P_RADIUS, P_JITTER, P_SEED, P_HAS_MARKERS, P_SHADOWS, P_DX, P_NOISE, P_
 P_MK_SOFT, P_MK_SIZE, P_MK_GREY = 29, 30, 31  # marker edge softness, size and grey-level variation
 P_LEARNED = 32          # 1 = learned shading (see LearnedShading)
 P_SPREAD = 33           # sin of the lights' angular radius (light_spread_deg)
+P_RESPONSE = 34         # the coating's response exponent (response_exponent)
 # (P_HAS_MARKERS, P_SHADOWS and P_LEARNED describe the optics to readers of the vector; the render kernels take
 # them as compile-time switches, Sensor._flags)
-N_PARAMS = 34
+N_PARAMS = 35
 MARKER_INVERSE_STEPS = 4  # fixed-point steps inverting m -> m + u(m) (|du/dm| < 0.5: error < 0.5^4 of u)
 SHADOW_STEPS = 24       # shadow rays march this many steps of SHADOW_STEP_CELLS grid cells towards each light
 SHADOW_STEP_CELLS = 2.0
@@ -77,9 +80,10 @@ class Optics:
     marker_grey_jitter: float = 0.0  # each dot's ink is up to this fraction lighter (less opaque)
     learned: "LearnedShading | None" = None  # a calibrated shading model replaces the LEDs (sensors/calibrate.py)
     light_spread_deg: float = 0.0  # angular radius of each light as the membrane sees it (0 = point sources)
+    response_exponent: float = 1.0  # the coating's response E^k to each light's irradiance (1 = Lambertian)
 
     VECTOR_FIELDS = ("led_xyz", "led_rgb", "led_falloff", "albedo", "ambient", "specular", "shininess",
-                     "vignetting", "noise_std", "marker_rgb", "light_spread_deg")
+                     "vignetting", "noise_std", "marker_rgb", "light_spread_deg", "response_exponent")
 
     @classmethod
     def from_spec(cls, spec):
@@ -110,6 +114,7 @@ class Optics:
             noise_std=float(opt["noise_std"]), housing_rgb=np.array(opt["housing_colour"], dtype=np.float64),
             marker_rgb=np.array(mk["colour"] if mk else [0.0, 0.0, 0.0], dtype=np.float64),
             shadows=bool(opt["shadows"]), light_spread_deg=float(opt["light_spread_deg"]),
+            response_exponent=float(opt["response_exponent"]),
             learned=None if opt.get("calibration") is None else load_learned(opt["calibration"]),
             **({} if mk is None else dict(marker_pitch_mm=float(mk["pitch_mm"]), marker_radius_mm=float(mk["radius_mm"]),
                                           marker_jitter=float(mk["jitter"]), marker_seed=int(mk["seed"]),
@@ -169,6 +174,7 @@ class Optics:
         p[P_MK_SOFT], p[P_MK_SIZE], p[P_MK_GREY] = self.marker_softness, self.marker_size_jitter, self.marker_grey_jitter
         p[P_LEARNED] = 0.0 if self.learned is None else 1.0
         p[P_SPREAD] = np.sin(np.radians(self.light_spread_deg))
+        p[P_RESPONSE] = self.response_exponent
         return p
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -372,6 +378,8 @@ def _shade(surf: ti.template(), view: ti.template(), leds: ti.template(), shade:
                 lam = 0.0
                 if t > -sa:
                     lam = (t + sa) * (t + sa) / (4.0 * sa)
+            if lam > 0 and prm[P_RESPONSE] != 1.0:
+                lam = ti.pow(lam, prm[P_RESPONSE])
             if lam > 0:
                 Hv = L + V
                 Hv = Hv * ti.rsqrt(Hv.dot(Hv))

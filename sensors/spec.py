@@ -49,6 +49,9 @@ gel surface, x right in the image, y down in the image, z out of the gel towards
       shadows: bool                # cast shadows of the deformed membrane (default false)
       light_spread_deg: float      # 0..60: angular radius of each light as the membrane sees it through the
                                    # scattering gel (default 25; 0 = point lights with hard terminators)
+      response_exponent: float     # 0.2..8: the coating's response to each light's irradiance E, E^k (Minnaert's
+                                   # exponent; default 1 = Lambertian; < 1 a response that saturates towards the
+                                   # light, > 1 a steeper one; bench/bench_fidelity.py --fit fits it to real presses)
       noise_std: float             # camera noise, std in grey levels 0..255, >= 0 (default 0)
       jpeg_quality: int            # 1..100: the quality the data writer uses (default 90)
       housing_colour: [r, g, b]    # what the camera sees outside the gel (default [0.03, 0.03, 0.03])
@@ -92,9 +95,11 @@ from tacsim.io import load_yaml, set_dotted
 from tacsim.schema import RGB, Field, Schema, Vec3, check
 
 # the LED model's fields: unused while optics.calibration names a learned model
-LED_MODEL_KEYS = ("leds", "albedo", "specular", "shininess", "ambient", "light_spread_deg", "shadows")
+LED_MODEL_KEYS = ("leds", "albedo", "specular", "shininess", "ambient", "light_spread_deg", "response_exponent",
+                  "shadows")
 LIGHT_SPREAD_DEG = 25.0  # choice: smooth shading across a 2 mm-ball dent on every built-in (tests/test_optics_render)
 LIGHT_SPREAD_MAX_DEG = 60.0
+RESPONSE_EXPONENT_RANGE = (0.2, 8.0)
 
 Pos = Annotated[float, Field(gt=0.0)]
 Pos2 = Annotated[list[Pos], Field(min_length=2, max_length=2)]
@@ -153,6 +158,8 @@ class Optics(Schema):
     shadows: bool = Field(False, description="cast shadows")
     light_spread_deg: float = Field(LIGHT_SPREAD_DEG, ge=0.0, le=LIGHT_SPREAD_MAX_DEG,
                                     description="angular radius of each light as the membrane sees it, degrees")
+    response_exponent: float = Field(1.0, ge=RESPONSE_EXPONENT_RANGE[0], le=RESPONSE_EXPONENT_RANGE[1],
+                                     description="the coating's response E^k to each light's irradiance E")
     noise_std: float = Field(0.0, ge=0.0, le=50.0, description="camera noise std (grey levels)")
     jpeg_quality: int = Field(90, ge=1, le=100, description="JPEG quality")
     housing_colour: RGB = Field([0.03, 0.03, 0.03], description="colour outside the gel")

@@ -255,9 +255,10 @@ def test_the_insertion_command_refuses_bad_input_in_one_line(tmp_path, capsys):
     assert main(["insertion", "--out", str(tmp_path), "--workers", "0"]) == 2
     assert main(["insertion", "--out", str(tmp_path), "--checkpoint", str(tmp_path / "nothing")]) == 2
     assert main(["insertion", "--out", str(tmp_path), "--arms", "t3", "--checkpoint", "none"]) == 2
+    assert main(["insertion", "--out", str(tmp_path), "--checkpoint", "none", "--seeds", "1", "1"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 3 and "--workers 0" in err[0] and "no such checkpoint" in err[1]
-    assert "--arms t3 needs --checkpoint" in err[2]
+    assert len(err) == 4 and "--workers 0" in err[0] and "no such checkpoint" in err[1]
+    assert "--arms t3 needs --checkpoint" in err[2] and "--seeds 1 1: distinct" in err[3]
     assert not any(tmp_path.iterdir())                  # nothing written
 
 
@@ -283,3 +284,22 @@ def test_a_new_checkpoint_clones_the_t3_arm_again_and_only_then(tmp_path):
     assert digests[0][0] != digests[1][0] == weights_digest(ck)     # cloned again from the new weights
     assert digests[2] == digests[1]                                  # same weights: the policy is kept
     assert sorted(p.name for p in (tmp_path / "out" / "evals").iterdir()) == ["toggle_t3.json"]
+
+
+def test_every_training_seed_clones_its_own_policy_and_the_report_spreads_them(tmp_path):
+    """`--seeds 0 1`: one policy per seed from the same demonstrations (seed 0 under the single-seed name, so a
+    finished single-seed run is reused), different weights, and report cells of mean ± std with each seed's rate."""
+    from tacsim.tasks.experiment import run_all
+
+    out = tmp_path / "out"
+    res = run_all(out, None, "quick", parts=("toggle",), workers=1, arms=("scratch",), seeds=(0, 1))
+    assert set(res) == {("toggle", "scratch", 0), ("toggle", "scratch", 1)}
+    pols = out / "policies"
+    assert sorted(p.name for p in pols.iterdir()) == ["toggle_scratch", "toggle_scratch_seed1"]
+    assert (pols / "toggle_scratch" / "policy.pt").read_bytes() != (pols / "toggle_scratch_seed1" / "policy.pt").read_bytes()
+    assert json.loads((pols / "toggle_scratch_seed1" / "policy.json").read_text())["seed"] == 1
+    report = (out / "REPORT.md").read_text()
+    assert "mean ± std over the training seeds 0, 1" in report
+    row = next(line for line in report.splitlines() if line.startswith("| toggle |"))
+    rates = [100 * res[("toggle", "scratch", s)]["success"] for s in (0, 1)]
+    assert f"({rates[0]:.0f} / {rates[1]:.0f})" in row

@@ -149,6 +149,31 @@ def test_optics_vector_round_trip_and_effect(wedge):
     assert np.array_equal(s.render(res, noise=False), ref)
 
 
+def test_the_response_exponent_raises_each_lights_irradiance(wedge):
+    """optics.response_exponent k (Minnaert's): each light's Lambertian irradiance E becomes E^k. One distant
+    light, no specular, ambient or vignetting: the render with k must be the k-th power of the render with k = 1
+    (in units of the light's colour), on a dented membrane."""
+    import dataclasses
+
+    s = wedge
+    res = fields(s, uz=bump(s, 0.5, -0.5, 2.5, 0.6))
+    base = s.optics
+    d = np.array([[0.5, 0.3, -0.8]])
+    one = dataclasses.replace(base, led_xyz=d / np.linalg.norm(d), led_is_direction=np.array([True]),
+                              led_rgb=np.array([[0.6, 0.6, 0.6]]), led_falloff=np.zeros(1), specular=0.0,
+                              ambient=np.zeros(3), vignetting=0.0, albedo=np.ones(3))
+    try:
+        s.set_optics(one)
+        lam = s.render_float(res) / (255 * 0.6)
+        s.set_optics(dataclasses.replace(one, response_exponent=1.7))
+        powered = s.render_float(res) / (255 * 0.6)
+    finally:
+        s.set_optics(base)
+    inner = (slice(10, -10), slice(10, -10))   # off the gel's outline, where the housing shows through
+    assert lam[inner].std() > 0.01                                # the dent shades
+    np.testing.assert_allclose(powered[inner], lam[inner] ** 1.7, atol=2e-3)
+
+
 def test_shadows_only_darken(wedge):
     import dataclasses
 

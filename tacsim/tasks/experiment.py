@@ -1,11 +1,13 @@
 """`tacsim insertion` (`make insertion`): the T3 paper's insertion experiment (section 5.3) in simulation, end to end.
 
-    tacsim insertion [--out out/insertion] [--checkpoint runs/tacsim_phase2/final] [--quick]
+    tacsim insertion [--out out/insertion] [--checkpoint runs/tacsim_phase2/final] [--seeds 0 1 2] [--quick]
 
 For each part: expert demonstrations (`tacsim.tasks.demos`), the three behaviour-cloned policies
 (`tacsim.tasks.policy`: no touch, a T3 encoder from scratch, the tacsim-pretrained T3 encoder), each evaluated on
 seeded test episodes whose seed differs from the demonstrations'; then OUT/REPORT.md (the table beside the
-paper's result) and OUT/episode.gif (one test episode of the pre-trained policy: camera | left | right). The
+paper's result) and OUT/episode.gif (one test episode of the pre-trained policy: camera | left | right). Each
+policy is cloned once per training seed (`--seeds`; one behaviour-cloned policy swings by tens of points between
+seeds, so a comparison of arms needs several); the demonstrations and test episodes are the same for all. The
 cloning and evaluation jobs run in `--workers` processes, each on one torch thread. Every stage is kept on disk
 and skipped when done, so a stopped run resumes.
 """
@@ -38,10 +40,16 @@ PAPER = ("The paper (real robot, 15 episodes per part, a human's demonstrations,
          "failed every test of the two harder parts")
 
 
+def policy_name(part: str, arm: str, seed: int) -> str:
+    """The folder (policies/) and evaluation file (evals/) name of one policy; seed 0 keeps the original name."""
+    return f"{part}_{arm}" if seed == 0 else f"{part}_{arm}_seed{seed}"
+
+
 def run_all(out: Path, checkpoint: str | None, scale: str = "default", parts=tuple(PARTS), workers: int = 2,
-            camera_px: int = CAMERA_PX, arms=ARMS) -> dict:
-    """Every stage of the experiment for `arms` (the t3 arm only with a checkpoint). A t3 policy cloned from
-    another checkpoint than `checkpoint` (weights_digest) is cloned and evaluated again."""
+            camera_px: int = CAMERA_PX, arms=ARMS, seeds=(0,)) -> dict:
+    """Every stage of the experiment for `arms` (the t3 arm only with a checkpoint), one policy per training
+    seed in `seeds`. A t3 policy cloned from another checkpoint than `checkpoint` (weights_digest) is cloned and
+    evaluated again. -> {(part, arm, seed): evaluation}"""
     import shutil
 
     from tacsim.progress import note
@@ -52,6 +60,8 @@ def run_all(out: Path, checkpoint: str | None, scale: str = "default", parts=tup
     if checkpoint is not None and not Path(checkpoint).exists():
         raise UserError(f"--checkpoint {checkpoint}: no such checkpoint (make pretrain writes "
                         "runs/tacsim_phase2/final)")
+    if not seeds or len(set(seeds)) != len(seeds) or min(seeds) < 0:
+        raise UserError(f"--seeds {' '.join(map(str, seeds))}: distinct training seeds >= 0 expected")
     if "t3" in arms and checkpoint is None and tuple(arms) != ARMS:
         raise UserError("--arms t3 needs --checkpoint (a tacsim-pretrained T3, e.g. runs/tacsim_phase2/final)")
     arms = [a for a in ARMS if a in arms and (a != "t3" or checkpoint is not None)]
@@ -72,10 +82,10 @@ def run_all(out: Path, checkpoint: str | None, scale: str = "default", parts=tup
 
     pool, todo, evals = None, [], []
     with contextlib.ExitStack() as stack:
-        for part in parts:
-            for arm in arms:
-                pdir = out / "policies" / f"{part}_{arm}"
-                cache = out / "evals" / f"{part}_{arm}.json"
+        for seed in seeds:
+            for part, arm in ((part, arm) for part in parts for arm in arms):
+                pdir = out / "policies" / policy_name(part, arm, seed)
+                cache = out / "evals" / f"{policy_name(part, arm, seed)}.json"
                 if (arm == "t3" and (pdir / "policy.json").exists()
                         and json.loads((pdir / "policy.json").read_text()).get("checkpoint_sha256") != digest):
                     note(f"{pdir}: cloned from another checkpoint than {checkpoint}; cloning it again")
@@ -83,26 +93,27 @@ def run_all(out: Path, checkpoint: str | None, scale: str = "default", parts=tup
                     cache.unlink(missing_ok=True)
                 clone = None
                 if not (pdir / "policy.json").exists():
-                    note(f"== behaviour cloning {part} / {arm}")
+                    note(f"== behaviour cloning {part} / {arm} (seed {seed})")
                     clone = submit(_clone, arm, out / "demos", part, pdir, s["steps"], s["batch"],
-                                   checkpoint if arm == "t3" else None)
-                todo.append((part, arm, pdir, cache, clone))
-        for part, arm, pdir, cache, clone in todo:   # each evaluation once its policy is there
+                                   checkpoint if arm == "t3" else None, seed)
+                todo.append((part, arm, seed, pdir, cache, clone))
+        for part, arm, seed, pdir, cache, clone in todo:   # each evaluation once its policy is there
             if clone is not None:
                 clone.get()   # a worker's error surfaces here
             if not cache.exists():
-                note(f"== evaluate {part} / {arm}")
-                evals.append((part, arm, submit(_evaluate_into, cache, part, s["test_episodes"], TEST_SEED, pdir,
-                                                s["max_steps"])))
-        for part, arm, job in evals:
+                note(f"== evaluate {part} / {arm} (seed {seed})")
+                evals.append((part, arm, seed, submit(_evaluate_into, cache, part, s["test_episodes"], TEST_SEED,
+                                                      pdir, s["max_steps"])))
+        for part, arm, seed, job in evals:
             res = job.get()
-            note(f"evaluated {part} / {arm}: success {res['success']:.0%} over {res['episodes']} episodes")
-    results = {(part, arm): json.loads((out / "evals" / f"{part}_{arm}.json").read_text())
-               for part in parts for arm in arms}
+            note(f"evaluated {part} / {arm} (seed {seed}): success {res['success']:.0%} over {res['episodes']} "
+                 "episodes")
+    results = {(part, arm, seed): json.loads((out / "evals" / f"{policy_name(part, arm, seed)}.json").read_text())
+               for seed in seeds for part in parts for arm in arms}
     gif = out / "episode.gif"
     if not gif.exists():
-        episode_gif(out / "policies" / f"{parts[-1]}_{arms[-1]}", parts[-1], gif, s["max_steps"])
-    write_report(out, results, parts, arms, scale, time.time() - t0)
+        episode_gif(out / "policies" / policy_name(parts[-1], arms[-1], seeds[0]), parts[-1], gif, s["max_steps"])
+    write_report(out, results, parts, arms, seeds, scale, time.time() - t0)
     return results
 
 
@@ -115,11 +126,12 @@ def _init_job_worker():
     torch.set_num_threads(JOB_THREADS)
 
 
-def _clone(arm, demo_root, part, policy_dir, steps, batch_size, checkpoint):
+def _clone(arm, demo_root, part, policy_dir, steps, batch_size, checkpoint, seed=0):
     """One policy's behaviour cloning (a worker's job)."""
     from tacsim.tasks.policy import train_policy
 
-    return train_policy(arm, demo_root, part, policy_dir, steps=steps, batch_size=batch_size, checkpoint=checkpoint)
+    return train_policy(arm, demo_root, part, policy_dir, steps=steps, batch_size=batch_size, checkpoint=checkpoint,
+                        seed=seed)
 
 
 def _evaluate_into(cache: Path, part, episodes, seed, policy_dir, max_steps) -> dict:
@@ -154,23 +166,39 @@ def episode_gif(policy_dir: Path, part: str, path: Path, max_steps=None):
     frames[0].save(path, save_all=True, append_images=frames[1:], duration=500, loop=0)
 
 
-def write_report(out: Path, results: dict, parts, arms, scale: str, wall_s: float):
+def write_report(out: Path, results: dict, parts, arms, seeds, scale: str, wall_s: float):
+    import numpy as np
+
     s = SCALES[scale]
     n = next(iter(results.values()))["episodes"]
+    if len(seeds) == 1:
+        how = (f"Success rate ± its binomial standard error, mean steps of the successful episodes and the episodes "
+               f"that lost the part, over {n} test episodes per part and policy (test seed {TEST_SEED}); each "
+               f"policy one training seed ({seeds[0]})")
+    else:
+        how = (f"Success rate, mean ± std over the training seeds {', '.join(map(str, seeds))} (each seed's rate "
+               f"in brackets), each over {n} test episodes (test seed {TEST_SEED}); mean steps of the successful "
+               f"episodes and the episodes that lost the part over all seeds")
     lines = [f"# Insertion in simulation (scale `{scale}`)\n",
-             f"Success rate ± its binomial standard error, mean steps of the successful episodes and the episodes "
-             f"that lost the part, over {n} test episodes per part and policy (test seed {TEST_SEED}); each policy "
-             f"one training seed (0), cloned in {s['steps']} steps from {s['episodes']} demonstrations (seed "
-             f"{DEMO_SEED}, pose error {s['pose_error_mm']:g} mm until the first jam). Wall time of this invocation "
-             f"{wall_s / 60:.1f} min.\n",
+             f"{how}; cloned in {s['steps']} steps from {s['episodes']} demonstrations (seed {DEMO_SEED}, pose error "
+             f"{s['pose_error_mm']:g} mm until the first jam). Wall time of this invocation {wall_s / 60:.1f} min.\n",
              "| part | " + " | ".join(arms) + " |", "|---|" + "---|" * len(arms)]
     for part in parts:
         cells = []
         for arm in arms:
-            r = results[(part, arm)]
-            p, steps = r["success"], "-" if r["steps_of_successes"] is None else f"{r['steps_of_successes']:.1f}"
-            cells.append(f"{100 * p:.0f} ± {100 * (p * (1 - p) / r['episodes']) ** 0.5:.0f} % ({steps} steps, "
-                         f"{r['lost']} lost)")
+            rs = [results[(part, arm, seed)] for seed in seeds]
+            rates = np.array([r["success"] for r in rs])
+            wins = sum(round(r["success"] * r["episodes"]) for r in rs)
+            steps = "-" if not wins else \
+                f"{sum((r['steps_of_successes'] or 0) * round(r['success'] * r['episodes']) for r in rs) / wins:.1f}"
+            lost = sum(r["lost"] for r in rs)
+            if len(rs) == 1:
+                p = rates[0]
+                rate = f"{100 * p:.0f} ± {100 * (p * (1 - p) / rs[0]['episodes']) ** 0.5:.0f} %"
+            else:
+                rate = (f"{100 * rates.mean():.0f} ± {100 * rates.std(ddof=1):.0f} % "
+                        f"({' / '.join(f'{100 * x:.0f}' for x in rates)})")
+            cells.append(f"{rate} ({steps} steps, {lost} lost)")
         lines.append(f"| {part} | " + " | ".join(cells) + " |")
     lines.append(f"\n{PAPER}.\n\n![one test episode](episode.gif)\n")
     (out / "REPORT.md").write_text("\n".join(lines))
@@ -185,11 +213,15 @@ def add_arguments(p):
                    help="processes recording demonstrations, then cloning and evaluating the policies (one core each)")
     p.add_argument("--arms", nargs="+", choices=ARMS, default=list(ARMS),
                    help="the policies to clone and evaluate (default: all; e.g. --arms t3 after a new checkpoint)")
+    p.add_argument("--seeds", nargs="+", type=int, default=[0],
+                   help="training seeds: one policy of every arm per seed, the report's cells their mean ± std "
+                        "(default: 0; the demonstrations and test episodes are the same for every seed)")
 
 
 def run(args):
     if args.workers < 1:
         raise UserError(f"--workers {args.workers}: must be >= 1")
     ckpt = None if args.checkpoint == "none" else args.checkpoint
-    run_all(Path(args.out), ckpt, "quick" if args.quick else "default", workers=args.workers, arms=tuple(args.arms))
+    run_all(Path(args.out), ckpt, "quick" if args.quick else "default", workers=args.workers, arms=tuple(args.arms),
+            seeds=tuple(args.seeds))
     return 0

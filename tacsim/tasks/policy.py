@@ -28,6 +28,7 @@ IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 STATE_SCALE = (5.0, 5.0, 10.0, 20.0)   # mm: the state's typical ranges, so the MLP sees numbers of order 1
 ENCODER_LR_SCALE = 0.1                 # the pre-trained encoder's lr, as a share of the policy's
+TACTILE_POOL = "cls"                   # what a tactile frame gives the policy: T3's cls token or its mean patch token
 
 
 def _mlp(*widths):
@@ -38,13 +39,13 @@ def _mlp(*widths):
 
 
 class InsertionPolicy(nn.Module):
-    def __init__(self, arm: str, t3=None, sensor: str = "wedge"):
+    def __init__(self, arm: str, t3=None, sensor: str = "wedge", pool: str = TACTILE_POOL):
         from torchvision.models import resnet18
 
         super().__init__()
         if arm not in ARMS:
             raise UserError(f"policy arm {arm!r}: allowed: {', '.join(ARMS)}")
-        self.arm, self.sensor = arm, sensor
+        self.arm, self.sensor, self.pool = arm, sensor, pool
         self.state_mlp = _mlp(len(STATE_KEYS), 64, 64)
         self.vision = resnet18(weights=None)
         self.vision.fc = nn.Linear(512, 128)
@@ -62,7 +63,7 @@ class InsertionPolicy(nn.Module):
         """state [B, 4] (scaled), camera [B, 3, C, C] and tactile [B, 3, S, S] (normalised) -> moves [B, 3] in mm."""
         feats = [self.state_mlp(state), self.vision(camera)]
         if self.t3 is not None:
-            touch = [self.t3.embed(x, self.sensor, "cls") for x in (left, right)]
+            touch = [self.t3.embed(x, self.sensor, self.pool) for x in (left, right)]
             feats.append(self.tactile(torch.cat(touch, dim=1)))
         return MAX_STEP_MM * torch.tanh(self.head(torch.cat(feats, dim=1)))
 
@@ -156,9 +157,9 @@ def load_demos(root, part: str, split: str = "train") -> list:
 
 def train_policy(arm: str, demo_root, part: str, out, steps: int = 300, batch_size: int = 32, lr: float = 3e-4,
                  seed: int = 0, checkpoint: str | None = None, sensor: str = "wedge", img_size: int = 64,
-                 encoder_lr_scale: float = ENCODER_LR_SCALE) -> Path:
+                 encoder_lr_scale: float = ENCODER_LR_SCALE, pool: str = TACTILE_POOL) -> Path:
     """Behaviour cloning of one arm on one part's demonstrations -> the policy folder `out`. encoder_lr_scale:
-    the pre-trained (t3) encoder's lr as a share of `lr`."""
+    the pre-trained (t3) encoder's lr as a share of `lr`; pool: the tactile embedding (`T3.embed`'s cls or mean)."""
     from tacsim.io import write_dir_atomically
     from tacsim.progress import tqdm
     from tacsim.t3.checkpoint import weights_digest
@@ -180,7 +181,7 @@ def train_policy(arm: str, demo_root, part: str, out, steps: int = 300, batch_si
 
         background = np.asarray(Image.open(Path(demo_root) / dataset_names(part)["left"] / "background.png"))
     inputs = Inputs(img_size, demos[0]["camera"].shape[0], norm, background)
-    policy = InsertionPolicy(arm, t3, sensor)
+    policy = InsertionPolicy(arm, t3, sensor, pool)
     # the dataset once as tensors (a few thousand steps at most)
     states = torch.stack([inputs.state([d["labels"][k] for k in STATE_KEYS]) for d in demos])
     cameras = torch.stack([inputs.camera(d["camera"]) for d in demos])
@@ -213,7 +214,7 @@ def train_policy(arm: str, demo_root, part: str, out, steps: int = 300, batch_si
               "tactile_norm": [list(norm[0]), list(norm[1])], "background": mode, "checkpoint": checkpoint,
               "checkpoint_sha256": None if checkpoint is None else weights_digest(checkpoint),
               "steps": steps, "batch_size": batch_size, "lr": lr, "seed": seed, "demos": len(demos),
-              "encoder_lr_scale": encoder_lr_scale if arm == "t3" else None,
+              "encoder_lr_scale": encoder_lr_scale if arm == "t3" else None, "tactile_pool": pool,
               "loss_first_last": [float(np.mean(losses[:10])), float(np.mean(losses[-10:]))],
               "t3_architecture": None}
     if t3 is not None:
@@ -241,7 +242,7 @@ def load_policy(path):
     except (OSError, ValueError) as e:
         raise UserError(f"{path}: not a policy folder (policy.json: {e})") from None
     t3 = build_from_architecture(record["t3_architecture"]) if record["t3_architecture"] else None
-    policy = InsertionPolicy(record["arm"], t3, record["sensor"])
+    policy = InsertionPolicy(record["arm"], t3, record["sensor"], record.get("tactile_pool", "cls"))
     policy.load_state_dict(torch.load(path / "policy.pt", map_location="cpu", weights_only=True))
     policy.eval()
     bg = np.load(path / "background.npy") if (path / "background.npy").exists() else None
