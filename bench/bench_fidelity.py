@@ -30,7 +30,7 @@ import time
 import numpy as np
 
 from tacsim.sensors import calibrate as cal
-from tacsim.sensors import load_sensor
+from tacsim.sensors import load_sensor, load_spec
 from tacsim.sensors.shading import load_fit_report
 from tacsim.sensors.spec import LIGHT_SPREAD_MAX_DEG, RESPONSE_EXPONENT_RANGE
 
@@ -96,25 +96,24 @@ class TaximRender:
 # ambient (a real no-contact frame replaces the rendered one, so a uniform light cancels from every press)
 STRIP_POINTS = 5   # points per strip of --strip-mm
 FIT_FIELDS = ("led_xyz", "led_rgb", "led_falloff", "specular", "shininess", "light_spread_deg", "response_exponent")
+FIT_BOUNDS = {"led_rgb": (0.0, np.inf), "led_falloff": (0.0, np.inf), "specular": (0.0, np.inf),
+              "shininess": (1.0, np.inf), "light_spread_deg": (0.0, LIGHT_SPREAD_MAX_DEG),   # the spec's bounds
+              "response_exponent": RESPONSE_EXPONENT_RANGE}
 
 
-def as_strips(optics, length_mm, count=STRIP_POINTS):
-    """Each point LED as a strip of `count` points over `length_mm` along the gel's edge (perpendicular to the
-    LED's direction from the centre, in the membrane's plane), the same total light: the start of a fit of
-    extended sources."""
-    import dataclasses
-
-    xyz, is_dir, rgb, fall = [], [], [], []
-    for q, d, c, f in zip(optics.led_xyz, optics.led_is_direction, optics.led_rgb, optics.led_falloff):
-        n = 1 if d or length_mm <= 0 else count
-        tangent = np.array([-q[1], q[0], 0.0]) / max(np.hypot(q[0], q[1]), 1e-9)
-        for t in np.linspace(-0.5, 0.5, n) if n > 1 else [0.0]:
-            xyz.append(q + t * length_mm * tangent)
-            is_dir.append(d)
-            rgb.append(c / n)
-            fall.append(f)
-    return dataclasses.replace(optics, led_xyz=np.array(xyz), led_is_direction=np.array(is_dir),
-                               led_rgb=np.array(rgb), led_falloff=np.array(fall))
+def as_strips(leds, length_mm, count=STRIP_POINTS):
+    """The spec's `optics.leds` with each single point light turned into one of the spec's strips (`strip_end_mm`,
+    `count`) of `length_mm` along the gel's edge (perpendicular to the LED's direction from the centre, in the
+    membrane's plane; the spec keeps the total light): the start of a fit of extended sources."""
+    out = []
+    for led in leds:
+        if led["position_mm"] is None or led["count"] is not None:
+            out.append(led)
+            continue
+        q = np.array(led["position_mm"], dtype=np.float64)
+        half = np.array([-q[1], q[0], 0.0]) / max(np.hypot(q[0], q[1]), 1e-9) * length_mm / 2
+        out.append({**led, "position_mm": (q - half).tolist(), "strip_end_mm": (q + half).tolist(), "count": count})
+    return out
 
 
 def fit_leds(spec_name, presses, train, depth_scale=1.0, scale=4, max_nfev=100, strip_mm=0.0):
@@ -126,19 +125,17 @@ def fit_leds(spec_name, presses, train, depth_scale=1.0, scale=4, max_nfev=100, 
 
     small = cal.downscaled(presses, scale)
     h, w = small.frame.shape[:2]
-    sensor = load_sensor(spec_name, {"camera.resolution": [h, w], "optics.calibration": None,
-                                     "mechanics.dx_mm": 0.118})
+    over = {"camera.resolution": [h, w], "optics.calibration": None, "mechanics.dx_mm": 0.118}
+    if strip_mm > 0:
+        over["optics.leds"] = as_strips(load_spec(spec_name)["optics"]["leds"], strip_mm)
+    sensor = load_sensor(spec_name, over)
     sims = cal.ball_presses(sensor, small, BALL_RADIUS_MM, train, (depth_scale,))[depth_scale]
     masks = [cal.disk((h, w), small.centres[k], 1.5 * small.radii[k]) for k in train]
-    start = as_strips(sensor.optics, strip_mm)
+    start = sensor.optics
     names = [n for n in start.vector_names() if n.split("[")[0] in FIT_FIELDS]
     pick = np.array([n.split("[")[0] in FIT_FIELDS for n in start.vector_names()])
     full = start.to_vector()
-    lo = np.where([n.startswith(("led_rgb", "led_falloff", "specular", "light_spread")) for n in names], 0.0,
-                  np.where([n == "shininess" for n in names], 1.0, -np.inf))
-    lo = np.where([n == "response_exponent" for n in names], RESPONSE_EXPONENT_RANGE[0], lo)
-    hi = np.where([n == "light_spread_deg" for n in names], LIGHT_SPREAD_MAX_DEG,
-                  np.where([n == "response_exponent" for n in names], RESPONSE_EXPONENT_RANGE[1], np.inf))  # the spec's
+    lo, hi = np.array([FIT_BOUNDS.get(n.split("[")[0], (-np.inf, np.inf)) for n in names]).T
 
     def optics(x):
         v = full.copy()

@@ -14,6 +14,7 @@ and skipped when done, so a stopped run resumes.
 from __future__ import annotations
 
 import contextlib
+import itertools
 import json
 import multiprocessing as mp
 import time
@@ -83,7 +84,7 @@ def run_all(out: Path, checkpoint: str | None, scale: str = "default", parts=tup
     pool, todo, evals = None, [], []
     with contextlib.ExitStack() as stack:
         for seed in seeds:
-            for part, arm in ((part, arm) for part in parts for arm in arms):
+            for part, arm in itertools.product(parts, arms):
                 pdir = out / "policies" / policy_name(part, arm, seed)
                 cache = out / "evals" / f"{policy_name(part, arm, seed)}.json"
                 if (arm == "t3" and (pdir / "policy.json").exists()
@@ -188,9 +189,8 @@ def write_report(out: Path, results: dict, parts, arms, seeds, scale: str, wall_
         for arm in arms:
             rs = [results[(part, arm, seed)] for seed in seeds]
             rates = np.array([r["success"] for r in rs])
-            wins = sum(round(r["success"] * r["episodes"]) for r in rs)
-            steps = "-" if not wins else \
-                f"{sum((r['steps_of_successes'] or 0) * round(r['success'] * r['episodes']) for r in rs) / wins:.1f}"
+            wins = [e["step"] for r in rs for e in r["per_episode"] if e["success"]]
+            steps = f"{np.mean(wins):.1f}" if wins else "-"
             lost = sum(r["lost"] for r in rs)
             if len(rs) == 1:
                 p = rates[0]
