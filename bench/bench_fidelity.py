@@ -22,8 +22,12 @@ contact-disk MAE inside 1.5 contact radii and corr(render - background, real - b
 
     python bench/bench_fidelity.py                  # both sensors (~5-10 min on 2 cores; taxim's render dominates)
     python bench/bench_fidelity.py --no-taxim       # without taxim's renderer (pip install "tacsim[bench]" for it)
+    python bench/bench_fidelity.py --sensor gelsight_r15 --no-taxim --fit --strip-mm 8 --split 3
+                                                    # + the LED model refitted, each LED as 3 free lights over 8 mm
+                                                    #   (~15 min on 2 cores; --fit alone: the spec's LEDs, ~4 min)
 """
 import argparse
+import dataclasses
 import sys
 import time
 
@@ -92,19 +96,21 @@ class TaximRender:
         return {"raw": np.clip(img, 0, 255), "on f0": np.clip(self.frame + img - self.own_bg, 0, 255)}
 
 
-# what --fit refits (the rest stays the spec's). Left out: albedo (only its product with the colours is seen) and
-# ambient (a real no-contact frame replaces the rendered one, so a uniform light cancels from every press)
+# what --fit refits, per LED of the spec: its position (a strip: its centre and half-length vector), its colour x
+# intensity (a strip: the total) and its distance falloff; then the specular weight, shininess, the lights' angular
+# spread and the response exponent. Left out: albedo (only its product with the colours is seen) and ambient (a real
+# no-contact frame replaces the rendered one, so a uniform light cancels from every press)
 STRIP_POINTS = 5   # points per strip of --strip-mm
-FIT_FIELDS = ("led_xyz", "led_rgb", "led_falloff", "specular", "shininess", "light_spread_deg", "response_exponent")
-FIT_BOUNDS = {"led_rgb": (0.0, np.inf), "led_falloff": (0.0, np.inf), "specular": (0.0, np.inf),
-              "shininess": (1.0, np.inf), "light_spread_deg": (0.0, LIGHT_SPREAD_MAX_DEG),   # the spec's bounds
-              "response_exponent": RESPONSE_EXPONENT_RANGE}
+GLOBAL_FIELDS = ("specular", "shininess", "light_spread_deg", "response_exponent")
+GLOBAL_BOUNDS = {"specular": (0.0, np.inf), "shininess": (1.0, np.inf),
+                 "light_spread_deg": (0.0, LIGHT_SPREAD_MAX_DEG), "response_exponent": RESPONSE_EXPONENT_RANGE}
 
 
-def as_strips(leds, length_mm, count=STRIP_POINTS):
-    """The spec's `optics.leds` with each single point light turned into one of the spec's strips (`strip_end_mm`,
-    `count`) of `length_mm` along the gel's edge (perpendicular to the LED's direction from the centre, in the
-    membrane's plane; the spec keeps the total light): the start of a fit of extended sources."""
+def as_strips(leds, length_mm, count=STRIP_POINTS, split=False):
+    """The spec's `optics.leds` with each single point light spread over `length_mm` along the gel's edge
+    (perpendicular to the LED's direction from the centre, in the membrane's plane; the total light kept): one of
+    the spec's strips (`strip_end_mm`, `count`), or with `split` `count` separate point LEDs that a fit moves and
+    colours one by one. The start of a fit of extended sources."""
     out = []
     for led in leds:
         if led["position_mm"] is None or led["count"] is not None:
@@ -112,61 +118,106 @@ def as_strips(leds, length_mm, count=STRIP_POINTS):
             continue
         q = np.array(led["position_mm"], dtype=np.float64)
         half = np.array([-q[1], q[0], 0.0]) / max(np.hypot(q[0], q[1]), 1e-9) * length_mm / 2
-        out.append({**led, "position_mm": (q - half).tolist(), "strip_end_mm": (q + half).tolist(), "count": count})
+        if split:
+            out += [{**led, "position_mm": (q + half * t).tolist(), "intensity": led["intensity"] / count}
+                    for t in np.linspace(-1, 1, count)]
+        else:
+            out.append({**led, "position_mm": (q - half).tolist(), "strip_end_mm": (q + half).tolist(),
+                        "count": count})
     return out
 
 
-def fit_leds(spec_name, presses, train, depth_scale=1.0, scale=4, max_nfev=100, strip_mm=0.0):
-    """Least squares of the LED model's light positions, colours x intensities, distance falloff, specular weight,
-    shininess and the lights' angular spread on the training presses (contact-disk residuals at 1/scale of the pixels; each
-    press at `depth_scale` times the depth matching its labelled radius, as the rows are scored), from the spec's
-    values. -> the fitted Optics (resolution-free: positions in mm)."""
+class LedFit:
+    """The fitted parameters of one spec's LEDs as a vector: each strip's points move, and share their colour and
+    falloff, together (a strip of 5 points is 10 numbers, not 35), so finite differences stay cheap."""
+
+    def __init__(self, optics, leds):
+        self.start = optics
+        self.sizes = [led["count"] or 1 for led in leds]
+        self.first = np.cumsum([0] + self.sizes[:-1])
+
+    def _lights(self, g):
+        return slice(self.first[g], self.first[g] + self.sizes[g])
+
+    def vector(self):
+        o, x, lo = self.start, [], []
+        for g, n in enumerate(self.sizes):
+            pts = o.led_xyz[self._lights(g)]
+            x += list(pts.mean(0)) + (list((pts[-1] - pts[0]) / 2) if n > 1 else [])
+            x += list(o.led_rgb[self._lights(g)].sum(0)) + [o.led_falloff[self.first[g]]]
+            lo += [-np.inf] * (6 if n > 1 else 3) + [0.0] * 4
+        x += [getattr(o, f) for f in GLOBAL_FIELDS]
+        lo += [GLOBAL_BOUNDS[f][0] for f in GLOBAL_FIELDS]
+        hi = [np.inf] * (len(x) - len(GLOBAL_FIELDS)) + [GLOBAL_BOUNDS[f][1] for f in GLOBAL_FIELDS]
+        return np.clip(x, lo, hi), np.array(lo), np.array(hi)
+
+    def groups(self, x):
+        """-> [(first point, last point, total rgb, falloff)] per LED and the global values, from a vector."""
+        out, k = [], 0
+        for n in self.sizes:
+            c, k = np.asarray(x[k:k + 3]), k + 3
+            half = np.zeros(3)
+            if n > 1:
+                half, k = np.asarray(x[k:k + 3]), k + 3
+            out.append((c - half, c + half, np.asarray(x[k:k + 3]), float(x[k + 3])))
+            k += 4
+        return out, dict(zip(GLOBAL_FIELDS, map(float, x[k:])))
+
+    def optics(self, x):
+        leds, rest = self.groups(x)
+        xyz, rgb, fall = self.start.led_xyz.copy(), self.start.led_rgb.copy(), self.start.led_falloff.copy()
+        for g, (a, b, total, f) in enumerate(leds):
+            n = self.sizes[g]
+            xyz[self._lights(g)] = a + (b - a) * np.linspace(0, 1, n)[:, None]
+            rgb[self._lights(g)] = total / n
+            fall[self._lights(g)] = f
+        return dataclasses.replace(self.start, led_xyz=xyz, led_rgb=rgb, led_falloff=fall, **rest)
+
+    def yaml(self, x):
+        """The fitted values as the spec's `optics.leds` entries (colour normalised to a max of 1 x intensity)."""
+        leds, rest = self.groups(x)
+        lines = []
+        for (a, b, total, fall), n in zip(leds, self.sizes):
+            peak = float(max(total.max(), 1e-9))
+            pos = f"position_mm: {[round(float(c), 2) for c in a]}"
+            if n > 1:
+                pos += f"  strip_end_mm: {[round(float(c), 2) for c in b]}  count: {n}"
+            half = f"{1 / np.sqrt(fall):.1f}" if fall > 0 else "null"
+            lines.append(f"    - colour: {[round(float(c) / peak, 3) for c in total]}  intensity: {peak:.3f}  "
+                         f"{pos}  half_distance_mm: {half}")
+        lines.append("  " + "  ".join(f"{k}: {v:.3f}" for k, v in rest.items()))
+        return "\n".join(lines)
+
+
+def fit_leds(spec_name, presses, train, depth_scale=1.0, scale=4, max_nfev=200, strip_mm=0.0, split=0):
+    """Least squares of the LED model (`LedFit`'s parameters) on the training presses (contact-disk residuals at
+    1/scale of the pixels; each press at `depth_scale` times the depth matching its labelled radius, as the rows
+    are scored), from the spec's values. -> (the fitted Optics, resolution-free: positions in mm; its spec lines)."""
     from scipy.optimize import least_squares
 
     small = cal.downscaled(presses, scale)
     h, w = small.frame.shape[:2]
-    over = {"camera.resolution": [h, w], "optics.calibration": None, "mechanics.dx_mm": 0.118}
+    leds = load_spec(spec_name)["optics"]["leds"]
     if strip_mm > 0:
-        over["optics.leds"] = as_strips(load_spec(spec_name)["optics"]["leds"], strip_mm)
-    sensor = load_sensor(spec_name, over)
+        leds = as_strips(leds, strip_mm, split or STRIP_POINTS, split=bool(split))
+    sensor = load_sensor(spec_name, {"camera.resolution": [h, w], "optics.calibration": None,
+                                     "mechanics.dx_mm": 0.118, "optics.leds": leds})
     sims = cal.ball_presses(sensor, small, BALL_RADIUS_MM, train, (depth_scale,))[depth_scale]
     masks = [cal.disk((h, w), small.centres[k], 1.5 * small.radii[k]) for k in train]
-    start = sensor.optics
-    names = [n for n in start.vector_names() if n.split("[")[0] in FIT_FIELDS]
-    pick = np.array([n.split("[")[0] in FIT_FIELDS for n in start.vector_names()])
-    full = start.to_vector()
-    lo, hi = np.array([FIT_BOUNDS.get(n.split("[")[0], (-np.inf, np.inf)) for n in names]).T
-
-    def optics(x):
-        v = full.copy()
-        v[pick] = x
-        return start.from_vector(v)
+    fitter = LedFit(sensor.optics, leds)
+    x0, lo, hi = fitter.vector()
 
     def residual(x):
-        sensor.set_optics(optics(x))
+        sensor.set_optics(fitter.optics(x))
         return np.concatenate([(sensor.render_float(r)[m] - small.images[k][m]).ravel()
                                for r, m, k in zip(sims, masks, train)])
 
-    x0 = np.clip(full[pick], lo, hi)
-    fit = least_squares(residual, x0, bounds=(lo, hi), max_nfev=max_nfev, diff_step=1e-3,
-                        x_scale="jac")
-    print(f"  {spec_name}: LED refit rms {np.sqrt(np.mean(residual(x0) ** 2)):.2f} -> "
-          f"{np.sqrt(np.mean(fit.fun ** 2)):.2f} grey levels on {len(train)} presses ({fit.nfev} evaluations)",
-          file=sys.stderr)
-    return optics(fit.x)
-
-
-def led_yaml(optics):
-    """The refitted values as the spec's `optics.leds` entries (colour normalised to a max of 1 x intensity)."""
-    lines = []
-    for xyz, rgb, fall in zip(optics.led_xyz, optics.led_rgb, optics.led_falloff):
-        peak = float(max(rgb.max(), 1e-9))
-        half = f"{1 / np.sqrt(fall):.1f}" if fall > 0 else "null"
-        lines.append(f"    - colour: {[round(float(c) / peak, 3) for c in rgb]}  intensity: {peak:.3f}  "
-                     f"position_mm: {[round(float(c), 2) for c in xyz]}  half_distance_mm: {half}")
-    lines.append(f"  specular: {optics.specular:.3f}  shininess: {optics.shininess:.3f}  "
-                 f"light_spread_deg: {optics.light_spread_deg:.1f}  response_exponent: {optics.response_exponent:.2f}")
-    return "\n".join(lines)
+    t0 = time.time()
+    fit = least_squares(residual, x0, bounds=(lo, hi), max_nfev=max_nfev, diff_step=1e-3, x_scale="jac")
+    print(f"  {spec_name}: LED refit ({len(x0)} parameters) rms {np.sqrt(np.mean(residual(x0) ** 2)):.2f} -> "
+          f"{np.sqrt(np.mean(fit.fun ** 2)):.2f} grey levels on {len(train)} presses ({fit.nfev} evaluations, "
+          f"{time.time() - t0:.0f} s)", file=sys.stderr)
+    return fitter.optics(fit.x), fitter.yaml(fit.x)
 
 
 def summarise(rows):
@@ -180,9 +231,15 @@ def main(argv=None):
     ap.add_argument("--taxim-fit-presses", type=int, default=6, help="training presses that choose taxim's depth")
     ap.add_argument("--strip-mm", type=float, default=0.0,
                     help="with --fit: start from each point LED spread into a strip this long along the gel's edge")
+    ap.add_argument("--split", type=int, default=0, metavar="N",
+                    help="with --strip-mm: N separate point LEDs along that length instead of one strip")
     ap.add_argument("--fit", action="store_true", help="also refit the LED model on the training half (a row "
                                                         "'parametric (refitted)' and its values on stderr)")
     args = ap.parse_args(argv)
+    if (args.strip_mm or args.split) and not args.fit:
+        ap.error("--strip-mm and --split shape the LEDs of --fit: add --fit")
+    if args.strip_mm < 0 or args.split < 0 or (args.split and not args.strip_mm):
+        ap.error("--strip-mm L must be > 0 mm, and --split N (N >= 1 lights) needs --strip-mm L")
     print("| sensor (taxim set) | renderer | held-out presses | SSIM | PSNR (dB) | L1 | MSE | contact-disk MAE | "
           "corr |")
     print("|---|---|---|---|---|---|---|---|---|")
@@ -206,8 +263,9 @@ def main(argv=None):
                    "parametric": [param.render(r, noise=False) for r in sims],
                    "built-in (shipped fit)": [shipped.render(r, noise=False) for r in shipped_sims]}
         if args.fit:
-            param.set_optics(fit_leds(spec_name, presses, train, scale, strip_mm=args.strip_mm))
-            print(led_yaml(param.optics), file=sys.stderr)
+            optics, lines = fit_leds(spec_name, presses, train, scale, strip_mm=args.strip_mm, split=args.split)
+            param.set_optics(optics)
+            print(lines, file=sys.stderr)
             renders["parametric (refitted)"] = [param.render(r, noise=False) for r in sims]
         print(f"  {spec_name}: calibrated on {len(train)} presses (depth scale {scale}, rms {report['rms_residual']}) "
               f"in {time.time() - t0:.0f} s", file=sys.stderr)

@@ -270,3 +270,35 @@ def test_new_learned_optics_replace_what_the_sensor_kept_of_the_old():
         np.testing.assert_array_equal(s.render_float(res), fresh.render_float(res))
         np.testing.assert_array_equal(s.render(None, noise=False), fresh.render(None, noise=False))
         assert np.abs(s.render_float(res) - before).max() > 0.5
+
+
+def test_the_led_fits_parameters_round_trip_and_move_a_strip_as_one():
+    """bench_fidelity --fit's vector (`LedFit`): read from a spec's optics it gives those optics back exactly (a
+    fit starts at the spec), a strip's points move, and share their colour, together, and split LEDs are separate."""
+    import importlib.util
+    from pathlib import Path
+
+    from tacsim.sensors import load_spec
+
+    path = Path(__file__).resolve().parents[1] / "bench" / "bench_fidelity.py"
+    spec = importlib.util.spec_from_file_location("bench_fidelity", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    base = load_spec("gelsight_r15")["optics"]["leds"]
+    for leds, lights, size in ((base, 3, 25), (bench.as_strips(base, 8.0), 15, 34),
+                               (bench.as_strips(base, 8.0, 3, split=True), 9, 67)):
+        optics = load_sensor("gelsight_r15", {"optics.calibration": None, "optics.leds": leds}).optics
+        fit = bench.LedFit(optics, leds)
+        x, lo, hi = fit.vector()
+        assert len(x) == size and len(optics.led_xyz) == lights and np.all((lo <= x) & (x <= hi))
+        assert np.allclose(fit.optics(x).to_vector(), optics.to_vector(), atol=1e-12)
+        assert sum(len(line.split("position_mm")) - 1 for line in fit.yaml(x).splitlines()) == len(leds)
+    strips = bench.as_strips(base, 8.0)
+    fit = bench.LedFit(load_sensor("gelsight_r15", {"optics.calibration": None, "optics.leds": strips}).optics,
+                       strips)
+    x = fit.vector()[0]
+    moved = fit.optics(x + np.eye(len(x))[0])          # the first strip's centre, 1 mm along x
+    shift = moved.led_xyz - fit.start.led_xyz
+    assert np.allclose(shift[:5], [1, 0, 0]) and np.allclose(shift[5:], 0)
+    brighter = fit.optics(x + 5 * np.eye(len(x))[6])    # the first strip's total red
+    assert np.allclose(brighter.led_rgb[:5, 0] - fit.start.led_rgb[:5, 0], 1.0)
