@@ -24,7 +24,7 @@ contact-disk MAE inside 1.5 contact radii and corr(render - background, real - b
     python bench/bench_fidelity.py --no-taxim       # without taxim's renderer (pip install "tacsim[bench]" for it)
     python bench/bench_fidelity.py --sensor gelsight_r15 --no-taxim --fit --strip-mm 8 --split 3
                                                     # + the LED model refitted, each LED as 3 free lights over 8 mm
-                                                    #   (~15 min on 2 cores; --fit alone: the spec's LEDs, ~4 min)
+                                                    #   (~15 min on 2 cores, 2026-12-25)
 """
 import argparse
 import dataclasses
