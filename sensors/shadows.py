@@ -49,9 +49,10 @@ class ShadowFeatures:
         ny, nx = grid_shape
         self.shape = (ny, nx)
         self.radius = int(math.ceil(REACH * max(LENGTHS_MM) / dx)) + 1
-        # a linear (not circular) convolution needs n + 2 radius; the next 5-smooth size is a faster FFT (mini:
-        # 402 x 482 = 2*3*67 x 2*241, 8.8 ms per press at one thread; 405 x 486, 6.6 ms)
-        self.fft_shape = tuple(next_fast_len(n + 2 * self.radius, real=True) for n in (ny, nx))
+        # the circular convolution equals the linear one on the n cells kept (read from index radius on) once the
+        # period is n + radius: what wraps round then lands in the padding. The next 5-smooth size is a faster FFT
+        # (mini, one thread, the three colour planes of a press: 405 x 486 from n + 2 radius 5.1 ms, 324 x 405 3.5 ms)
+        self.fft_shape = tuple(next_fast_len(n + self.radius, real=True) for n in (ny, nx))
         kernels = np.stack([_line_kernel(dx, 2 * math.pi * k / DIRECTIONS, length, self.radius)
                             for length in LENGTHS_MM for k in range(DIRECTIONS)])
         self.spectra = torch.fft.rfft2(torch.as_tensor(kernels, dtype=torch.float32, device=device),

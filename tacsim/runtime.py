@@ -3,7 +3,7 @@ import contextlib
 import os
 import sys
 
-_state = {"arch": None}
+_state = {"arch": None, "cpu_threads": None}
 
 
 def ti_init(threads=None):
@@ -46,7 +46,13 @@ def ti_init(threads=None):
 
         torch.set_num_threads(int(os.environ.get("TACSIM_TORCH_THREADS", "1")))
     _state["arch"] = arch
+    _state["cpu_threads"] = int(threads) if arch == "cpu" and threads else (os.cpu_count() if arch == "cpu" else None)
     return arch
+
+
+def ti_cpu_threads():
+    """Taichi's CPU thread pool size (None on a GPU or before `ti_init`)."""
+    return _state["cpu_threads"]
 
 
 @contextlib.contextmanager

@@ -133,6 +133,30 @@ def test_same_input_same_bits():
     assert torch.equal(a.uz, b.uz) and torch.equal(a.pressure, b.pressure) and a.depth_mm == b.depth_mm
 
 
+def test_serial_cg_kernels_give_the_parallel_kernels_bits():
+    # on a CPU the CG kernels run as one serial task (3x faster on a solve window); the same arithmetic in the
+    # same order, so the same bits, in load and in depth control
+    from tacsim.mechanics import contact_kernels as ck
+    from tacsim.runtime import ti_init
+
+    ti_init()
+    g = torch.Generator().manual_seed(3)
+    for mode in (ck.MODE_LOAD, ck.MODE_DEPTH):
+        S = torch.rand((ck.N_PLANES, 37, 53), generator=g) - 0.3   # some p <= 0: a contact set and a free set
+        A = torch.zeros((38, ck.N_SCALARS), dtype=torch.float64)
+        A[37, ck.MODE], A[37, ck.LOAD], A[37, ck.AREA], A[37, ck.DEPTH], A[37, ck.G_OLD] = mode, 2.0, 0.01, 0.2, 1.5
+        runs = []
+        for serial in (False, True):
+            s, a = S.clone(), A.clone()
+            for _ in range(3):
+                ck.gap_and_direction(s, a, serial)
+                s[ck.R] = s[ck.T] * 0.7 + 0.1
+                ck.step_and_project(s, a, serial)
+            runs.append((s, a))
+        assert torch.equal(runs[0][0], runs[1][0]) and torch.equal(runs[0][1], runs[1][1])
+        assert float(runs[0][1][37, ck.EPS]) > 0 and float(runs[0][1][37, ck.NCONT]) > 0
+
+
 def test_no_contact_and_bad_input():
     from tacsim.errors import UserError
 

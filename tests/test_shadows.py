@@ -41,3 +41,19 @@ def test_features_are_linear_and_local_to_the_grid():
     edge = torch.zeros((40, 60))
     edge[20, 59] = 1.0
     assert feats.features(edge)[0, :, :50].abs().max() < 1e-6
+
+
+def test_features_are_the_linear_convolution_in_every_direction():
+    # the FFT period is n + radius, not n + 2 radius: what wraps round must land in the padding, for every ray
+    from scipy.signal import fftconvolve
+
+    ny, nx, dx = 30, 44, 0.1
+    feats = shadows.ShadowFeatures((ny, nx), dx, "cpu")
+    assert all(p < n + 2 * feats.radius for p, n in zip(feats.fft_shape, (ny, nx)))
+    uz = torch.rand((ny, nx), generator=torch.Generator().manual_seed(1), dtype=torch.float64).float()
+    got = feats.features(uz).numpy()
+    r = feats.radius
+    for n, (length, k) in enumerate((length, k) for length in shadows.LENGTHS_MM for k in range(shadows.DIRECTIONS)):
+        kernel = shadows._line_kernel(dx, 2 * math.pi * k / shadows.DIRECTIONS, length, r)
+        want = fftconvolve(uz.numpy().astype(np.float64), kernel, mode="full")[r:r + ny, r:r + nx]
+        assert np.abs(got[n] - want).max() < 1e-5 * max(1.0, np.abs(want).max()), (length, k)

@@ -14,9 +14,13 @@ import torch
 
 from tacsim.mechanics import layer_kernel
 from tacsim.mechanics.large_strain import stiffening
-from tacsim.runtime import device, ti_init
+from tacsim.runtime import device, ti_cpu_threads, ti_init
 
 NO_PROBE = 1.0e3  # gap value standing for "no probe above this cell" (mm); far beyond any reachable depth
+# CG kernels as one serial task (contact_kernels) on a CPU: always with one Taichi thread, with several up to this
+# many window cells (2 threads on the 2-core VM: serial 0.2 / 1.1 ms per iteration against parallel 0.7 / 1.7 ms on
+# 80x80 / 240x320 windows; larger windows on more cores were not measured)
+SERIAL_MAX_CELLS = 2 * 240 * 320
 
 
 @dataclass(frozen=True)
@@ -210,17 +214,19 @@ class ContactSolver:
         sc[ck.LOAD] = force if force is not None else 0.0
         sc[ck.DEPTH] = depth if depth is not None else 0.0
         sc[ck.AREA] = dA
+        threads = ti_cpu_threads()
+        serial = threads is not None and (threads == 1 or wy * wx <= SERIAL_MAX_CELLS)
         converged = False
         it = 0
         for it in range(1, self.max_iter + 1):
             S[ck.U] = self.conv.same(S[ck.P])
-            ck.gap_and_direction(S, A)
+            ck.gap_and_direction(S, A, serial)
             if force is not None and self.large_strain:
                 # force control with the large-strain factor: the linear pressure carries force / s(depth, area),
                 # s at the current estimate (it settles with the pressure: no extra solve)
                 sc[ck.LOAD] = force / self.stiffening(float(sc[ck.SHIFT]), float(sc[ck.NCONT]) * dA)
             S[ck.R] = self.conv.same(S[ck.T])
-            ck.step_and_project(S, A)
+            ck.step_and_project(S, A, serial)
             # from the uniform start the first step's change says nothing; from p0 it is a step off a solution
             if float(sc[ck.EPS]) < self.tol and (it > 1 or p0 is not None):
                 converged = True
