@@ -1,8 +1,8 @@
 """The in-plane displacement the markers are carried by.
 
 The renderer finds, for every pixel, the material point it sees by inverting the forward map m -> m + u(m)
-(a few fixed-point steps, in the kernel). That inverse exists and the iteration converges only where the map
-is a contraction, |du/dm| < 1: a stick-shear field has a steep (even discontinuous) step at the contact edge,
+(a Newton step in the kernel, optics._material_point). That inverse exists and is found only where the map is a
+contraction, |du/dm| < 1: a stick-shear field has a steep (even discontinuous) step at the contact edge,
 and inverting it there tears a marker in two or paints it twice. The membrane between the dots is an elastic
 skin that spreads such a step over a fraction of a millimetre anyway, so the markers are moved by a Gaussian
 smoothing of (ux, uy) just wide enough that the largest displacement gradient stays below MAX_GRADIENT; the

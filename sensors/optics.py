@@ -47,7 +47,6 @@ P_RESPONSE = 34         # the coating's response exponent (response_exponent)
 # (P_HAS_MARKERS, P_SHADOWS and P_LEARNED describe the optics to readers of the vector; the render kernels take
 # them as compile-time switches, Sensor._flags)
 N_PARAMS = 35
-MARKER_INVERSE_STEPS = 4  # fixed-point steps inverting m -> m + u(m) (|du/dm| < 0.5: error < 0.5^4 of u)
 SHADOW_STEPS = 24       # shadow rays march this many steps of SHADOW_STEP_CELLS grid cells towards each light
 SHADOW_STEP_CELLS = 2.0
 SHADOW_PENUMBRA_MM = 0.03
@@ -343,6 +342,28 @@ def _marker_ink(mx: ti.f32, my: ti.f32, prm: ti.template(), footprint: ti.f32):
 
 
 @ti.func
+def _material_point(surf: ti.template(), view: ti.template(), prm: ti.template(), r: ti.i32, c: ti.i32, px: ti.f32,
+                    py: ti.f32, mx: ti.f32, my: ti.f32):
+    """The material point m with m + u(m) = p, u the bilinear marker field (surface channels 4, 5): one Newton
+    step from the guess (mx, my) with u's Jacobian in the guess's cell. The guess p - u(p0) is within |du/dm| |u|
+    of m (|du/dm| < 0.5, sensors/markers.py) and Newton squares that error; the fixed-point iteration m = p - u(m)
+    it replaced halved it per step and read three cells where this reads one (tests/test_markers.py)."""
+    dx = prm[P_DX]
+    i0, j0, a, b = _cell(surf, view[r, c, 0] + (my - view[r, c, 3]) / dx, view[r, c, 1] + (mx - view[r, c, 2]) / dx)
+    u = ti.Vector([0.0, 0.0])
+    jac = ti.Matrix([[1.0, 0.0], [0.0, 1.0]])   # d(m + u(m))/dm
+    for k in ti.static(range(2)):
+        c00, c01 = surf[i0, j0, 4 + k], surf[i0, j0 + 1, 4 + k]
+        c10, c11 = surf[i0 + 1, j0, 4 + k], surf[i0 + 1, j0 + 1, 4 + k]
+        u[k] = (1 - a) * ((1 - b) * c00 + b * c01) + a * ((1 - b) * c10 + b * c11)
+        jac[k, 0] += ((1 - a) * (c01 - c00) + a * (c11 - c10)) / dx   # along x: the grid's columns
+        jac[k, 1] += ((1 - b) * (c10 - c00) + b * (c11 - c01)) / dx   # along y: its rows
+    fx, fy = mx + u[0] - px, my + u[1] - py
+    det = jac[0, 0] * jac[1, 1] - jac[0, 1] * jac[1, 0]
+    return mx - (jac[1, 1] * fx - jac[0, 1] * fy) / det, my - (jac[0, 0] * fy - jac[1, 0] * fx) / det
+
+
+@ti.func
 def _shade(surf: ti.template(), view: ti.template(), leds: ti.template(), shade: ti.template(), prm: ti.template(),
            r: ti.i32, c: ti.i32, learned: ti.template(), shadows: ti.template()):
     """Linear colour (0..255) of pixel (r, c) without markers and noise, and the sampled surface there. learned,
@@ -433,17 +454,12 @@ def render_image(surf: ti.types.ndarray(dtype=ti.f32, ndim=3), view: ti.types.nd
             if ti.static(markers):
                 if view[r, c, 7] > 0.0:
                     # The deformed membrane lies uz closer to the camera: slide along the pixel's ray to it (p), then
-                    # invert the forward map m -> m + u(m) by fixed-point steps m = p - u(m) to get the material point
-                    # the pixel sees (channels 4, 5 hold the marker field: smooth enough to be one-to-one).
+                    # invert the forward map m -> m + u(m) to get the material point the pixel sees (channels 4, 5
+                    # hold the marker field: smooth enough to be one-to-one).
                     depth = view[r, c, 4] + prm[P_CAMD]
                     scale = (depth - s[3]) / depth
                     px, py = view[r, c, 2] * scale, view[r, c, 3] * scale
-                    mx, my = px - s[4], py - s[5]
-                    for _ in ti.static(range(MARKER_INVERSE_STEPS - 1)):
-                        i0, j0, a, b = _cell(surf, view[r, c, 0] + (my - view[r, c, 3]) / prm[P_DX],
-                                             view[r, c, 1] + (mx - view[r, c, 2]) / prm[P_DX])
-                        mx = px - _lerp(surf, i0, j0, a, b, 4)
-                        my = py - _lerp(surf, i0, j0, a, b, 5)
+                    mx, my = _material_point(surf, view, prm, r, c, px, py, px - s[4], py - s[5])
                     cover = _marker_ink(mx, my, prm, view[r, c, 5]) * view[r, c, 7]
                     ink = ti.Vector([prm[P_MARKER], prm[P_MARKER + 1], prm[P_MARKER + 2]]) * (255.0 * view[r, c, 6])
                     col = col * (1.0 - cover) + ink * cover

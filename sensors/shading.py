@@ -16,6 +16,7 @@ DEGREE_NORMAL, DEGREE_POSITION = 6, 2   # fixed, so the render kernel unrolls th
 NORMAL_TERMS = monomials(DEGREE_NORMAL, True)
 POSITION_TERMS = monomials(DEGREE_POSITION, False)
 N_NORMAL_TERMS, N_POSITION_TERMS = len(NORMAL_TERMS), len(POSITION_TERMS)
+SHADE_BLOCK = 16384   # pixels per block of LearnedShading.shade (4096: 4.0 ms, 16384: 3.0 ms on 240 x 320)
 
 
 @dataclass
@@ -65,23 +66,28 @@ class LearnedShading:
         """F at every pixel (torch): normals [H, W, 3] unit outward normals (0 off the gel), pos from
         `position_terms`, coef this model's coefficients as a float32 tensor -> [3, H, W] grey levels. One matmul
         over the monomials, in rows of pixels (SIMD): as per-pixel scalar sums it was the render kernel's
-        costliest part."""
+        costliest part. In blocks of SHADE_BLOCK pixels, whose monomials stay in the cache (the same values: each
+        pixel's sums are its own): 240 x 320 at one thread 5.8-13.9 -> 3.0-3.3 ms (min-median of 30)."""
         import torch
 
         H, W = normals.shape[:2]
-        a, b = normals[..., 0].reshape(-1), normals[..., 1].reshape(-1)
-        norm = torch.sqrt(a * a + b * b)
-        # steeper than the fit saw: its steepest look (normal_limit)
-        shorten = torch.where(norm > self.normal_limit, self.normal_limit / norm.clamp(min=1e-30), 1.0)
-        a, b = a * shorten, b * shorten
-        a_pow, b_pow = [torch.ones_like(a)], [torch.ones_like(b)]
-        for _ in range(DEGREE_NORMAL):
-            a_pow.append(a_pow[-1] * a)
-            b_pow.append(b_pow[-1] * b)
-        na = torch.stack([a_pow[i] * b_pow[j] for i, j in NORMAL_TERMS])                # [K, HW]
+        flat = normals.reshape(-1, 3)
         weights = coef.reshape(N_NORMAL_TERMS, N_POSITION_TERMS * 3).T                  # [P*3, K]
-        per_position = (weights @ na).reshape(N_POSITION_TERMS, 3, -1)                 # [P, 3, HW]
-        return (per_position * pos[:, None, :]).sum(dim=0).reshape(3, H, W)
+        out = torch.empty((3, flat.shape[0]), dtype=torch.float32, device=flat.device)
+        for s0 in range(0, flat.shape[0], SHADE_BLOCK):
+            a, b = flat[s0:s0 + SHADE_BLOCK, 0], flat[s0:s0 + SHADE_BLOCK, 1]
+            norm = torch.sqrt(a * a + b * b)
+            # steeper than the fit saw: its steepest look (normal_limit)
+            shorten = torch.where(norm > self.normal_limit, self.normal_limit / norm.clamp(min=1e-30), 1.0)
+            a, b = a * shorten, b * shorten
+            a_pow, b_pow = [torch.ones_like(a)], [torch.ones_like(b)]
+            for _ in range(DEGREE_NORMAL):
+                a_pow.append(a_pow[-1] * a)
+                b_pow.append(b_pow[-1] * b)
+            na = torch.stack([a_pow[i] * b_pow[j] for i, j in NORMAL_TERMS])            # [K, block]
+            per_position = (weights @ na).reshape(N_POSITION_TERMS, 3, -1)              # [P, 3, block]
+            out[:, s0:s0 + SHADE_BLOCK] = (per_position * pos[:, None, s0:s0 + SHADE_BLOCK]).sum(dim=0)
+        return out.reshape(3, H, W)
 
 
 def load_learned(path):

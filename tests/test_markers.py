@@ -87,3 +87,55 @@ def test_dots_vary_in_size_and_grey():
     lab, n = ndimage.label(img < 0.5 * np.median(img))
     darkest = np.array(ndimage.minimum(img, lab, range(1, n + 1)))
     assert np.ptp(darkest) > 10  # ink levels differ between dots (grey levels)
+
+
+def _bilinear(field, dx, mx, my):
+    n0, n1 = field.shape
+    gi, gj = np.clip(my / dx, 0, n0 - 1), np.clip(mx / dx, 0, n1 - 1)
+    i0, j0 = np.minimum(np.floor(gi).astype(int), n0 - 2), np.minimum(np.floor(gj).astype(int), n1 - 2)
+    a, b = gi - i0, gj - j0
+    return ((1 - a) * ((1 - b) * field[i0, j0] + b * field[i0, j0 + 1])
+            + a * ((1 - b) * field[i0 + 1, j0] + b * field[i0 + 1, j0 + 1]))
+
+
+@pytest.mark.parametrize("amp", [0.02, 0.07])   # largest |du/dm| ~0.1 and ~0.35 (the marker field's bound: 0.5)
+def test_the_render_finds_the_material_point_a_pixel_sees(amp):
+    # the kernel's inverse of m -> m + u(m) (one Newton step): at least as close as the three fixed-point steps it
+    # replaced, and far under a pixel (0.06 mm on mini)
+    import taichi as ti
+
+    from tacsim.runtime import ti_init
+    from tacsim.sensors import optics as O
+
+    ti_init()
+
+    @ti.kernel
+    def invert(surf: ti.types.ndarray(dtype=ti.f32, ndim=3), view: ti.types.ndarray(dtype=ti.f32, ndim=3),
+               prm: ti.types.ndarray(dtype=ti.f32, ndim=1), out: ti.types.ndarray(dtype=ti.f32, ndim=3)):
+        for r, c in ti.ndrange(out.shape[0], out.shape[1]):
+            px, py = view[r, c, 2], view[r, c, 3]
+            out[r, c, 0], out[r, c, 1] = O._material_point(surf, view, prm, r, c, px, py, px - surf[r, c, 4],
+                                                           py - surf[r, c, 5])
+
+    n, dx = 48, 0.1
+    y, x = np.mgrid[0:n, 0:n] * dx
+    ux = amp * np.sin(2 * np.pi * x / 1.2) * np.cos(2 * np.pi * y / 1.5)
+    uy = amp * np.cos(2 * np.pi * x / 1.4) * np.sin(2 * np.pi * y / 1.1)
+    surf = np.zeros((n, n, O.N_SURF), np.float32)
+    surf[..., 4], surf[..., 5] = ux, uy
+    view = np.zeros((n, n, O.N_VIEW), np.float32)
+    view[..., 0], view[..., 1], view[..., 2], view[..., 3] = y / dx, x / dx, x, y   # each pixel sees its grid node
+    prm = np.zeros(O.N_PARAMS, np.float32)
+    prm[O.P_DX] = dx
+    out = np.zeros((n, n, 2), np.float32)
+    invert(surf, view, prm, out)
+
+    def residual(mx, my):   # |m + u(m) - p| away from the grid's edge
+        return np.hypot(mx + _bilinear(ux, dx, mx, my) - x, my + _bilinear(uy, dx, mx, my) - y)[4:-4, 4:-4].max()
+
+    mx, my = x - ux, y - uy
+    for _ in range(3):
+        mx, my = x - _bilinear(ux, dx, mx, my), y - _bilinear(uy, dx, mx, my)
+    newton = residual(out[..., 0].astype(float), out[..., 1].astype(float))
+    assert newton <= 1.2 * residual(mx, my) and newton < 2e-3, (newton, residual(mx, my))
+    assert residual(x - ux, y - uy) > 10 * newton   # the guess alone is not it
