@@ -2,6 +2,7 @@
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 import trimesh
 import webdataset as wds
@@ -83,3 +84,16 @@ def test_randomize_ranges_are_validated(small_spec, tmp_path, capsys):
     bad.write_text(yaml.safe_dump(spec))
     assert tacsim(["generate", "--sensor", str(bad), "--randomize", "--out", str(tmp_path / "o")]) == 2
     assert "randomize.stiffness" in capsys.readouterr().err
+
+
+def test_randomized_camera_noise_is_standard_normal():
+    from scipy import stats
+
+    from tacsim.sensors.randomize import standard_normal
+
+    z = standard_normal(np.random.default_rng(0), (301, 333, 3))   # an odd count: one Box-Muller pair trimmed
+    assert z.shape == (301, 333, 3) and z.dtype == np.float32 and np.isfinite(z).all()
+    assert np.array_equal(z, standard_normal(np.random.default_rng(0), (301, 333, 3)))
+    assert abs(float(z.mean())) < 0.01 and abs(float(z.std()) - 1) < 0.01
+    assert abs(float((np.abs(z) > 3).mean()) / (2 * stats.norm.sf(3)) - 1) < 0.15   # the tails, not only the width
+    assert stats.kstest(z.ravel()[::7], "norm").pvalue > 0.01
