@@ -36,6 +36,7 @@ from tacsim.sensors.shading import LearnedShading, load_learned
 # Channels of the packed surface field [ny, nx, 7] and of the per-pixel view map [H, W, 8].
 N_SURF = 7      # normal x, y, z (out of the gel), uz, ux, uy, deformed height
 N_VIEW = 8      # grid_i, grid_j, x, y, z, footprint_mm, vignette, coverage
+VIEW_VIGNETTE = 6
 # Slots of the scalar parameter vector the render kernel reads.
 P_ALBEDO, P_AMBIENT, P_SPEC, P_SHIN, P_CAMD, P_HOUSING, P_MARKER = 0, 3, 6, 7, 8, 9, 12
 P_PITCH, P_RADIUS, P_JITTER, P_SEED, P_HAS_MARKERS, P_SHADOWS, P_DX, P_NOISE, P_HMIN, P_BOX = range(15, 25)

@@ -99,6 +99,8 @@ class Sensor:
         self._zeros = torch.zeros((self.grid.ny, self.grid.nx), dtype=torch.float32, device=self.device)
         self._surf = torch.empty((self.grid.ny, self.grid.nx, optics_mod.N_SURF), dtype=torch.float32,
                                  device=self.device)
+        self._surf_rest = None   # the undeformed membrane packed, once rendered
+        self._view = self._view_vignetting = None   # the packed view map and the vignetting it holds
         self._frame = None
         self._shadow_feats = None  # shadows.ShadowFeatures of this grid, built when first needed
         # kept across set_optics while the learned model stays (the randomiser sets new optics for every draw):
@@ -116,7 +118,12 @@ class Sensor:
     def set_optics(self, optics):
         """Use these optics parameters from now on (an `Optics`; rebuilds the background reference)."""
         self.optics = optics
-        self._view = torch.from_numpy(self.view.packed(optics.vignetting)).to(self.device).contiguous()
+        if self._view is None:
+            self._view = torch.from_numpy(self.view.packed(optics.vignetting)).to(self.device).contiguous()
+        elif optics.vignetting != self._view_vignetting:   # only the vignette channel depends on the optics
+            vignette = (1.0 - optics.vignetting * self.view.radius2).astype(np.float32)
+            self._view[..., optics_mod.VIEW_VIGNETTE] = torch.from_numpy(vignette).to(self.device)
+        self._view_vignetting = optics.vignetting
         self._leds = torch.from_numpy(optics.led_table()).to(self.device).contiguous()
         self._set_learned(optics.learned)
         self._prm = torch.from_numpy(optics.param_vector(self.camera.distance_mm, self.grid.dx_mm)).to(self.device)
@@ -196,10 +203,15 @@ class Sensor:
 
     def _pack(self, res):
         uz, ux, uy = self._fields(res)
-        if self.optics.marker_pitch_mm > 0 and res is not None:
-            # markers ride on a one-to-one smoothing of the in-plane field (see sensors/markers.py)
-            ux, uy = marker_field(ux, uy, self.grid.dx_mm, 0.5 * self.optics.marker_radius_mm)
-        optics_mod.pack_surface(self.grid.surface_z, uz, ux, uy, self.grid.dx_mm, self._surf)
+        if res is None and self._surf_rest is not None:
+            self._surf.copy_(self._surf_rest)   # the undeformed membrane (every randomised draw renders it)
+        else:
+            if self.optics.marker_pitch_mm > 0 and res is not None:
+                # markers ride on a one-to-one smoothing of the in-plane field (see sensors/markers.py)
+                ux, uy = marker_field(ux, uy, self.grid.dx_mm, 0.5 * self.optics.marker_radius_mm)
+            optics_mod.pack_surface(self.grid.surface_z, uz, ux, uy, self.grid.dx_mm, self._surf)
+            if res is None:
+                self._surf_rest = self._surf.clone()
         if self.optics.shadows:
             self._prm[optics_mod.P_HMIN] = float(self._surf[..., 6].min())
             # grid box within one shadow march of any deformation (pixels outside it cannot be shaded)
