@@ -1,7 +1,7 @@
 """tacsim: simulated camera-based tactile sensors writing FoTa-format data, and the T3 pipeline (tacsim.t3)."""
 import os
 
-__version__ = "0.3.2"
+__version__ = "0.3.3"
 
 # Taichi prints a version banner on stdout when imported; stdout is for --json output (tacsim.runtime.ti_init
 # silences its "Starting on arch" line likewise). ENABLE_TAICHI_HEADER_PRINT=1 brings the banner back.
