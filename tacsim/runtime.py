@@ -46,7 +46,8 @@ def ti_init(threads=None):
 
         torch.set_num_threads(int(os.environ.get("TACSIM_TORCH_THREADS", "1")))
     _state["arch"] = arch
-    _state["cpu_threads"] = int(threads) if arch == "cpu" and threads else (os.cpu_count() if arch == "cpu" else None)
+    if arch == "cpu":
+        _state["cpu_threads"] = int(threads) if threads else os.cpu_count()   # Taichi's default: every core
     return arch
 
 
