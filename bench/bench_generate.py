@@ -158,9 +158,11 @@ def main():
         stage_split(a.sensor, min(n, 60))
     engines = {"now": ROOT, **({"old": os.path.realpath(a.old)} if a.old else {})}
     base = ["--sensor", a.sensor, "-n", str(n), "--seed", "0"]
+    # the defaults as a user runs them (since 0.3.3 a plain gantry run batches its presses), then one press at a
+    # time (`--batch 0`, which 0.2.0 and later also take)
     cases = [(f"gantry {a.sensor}, 1 worker", base + ["--workers", "1"], True),
              (f"gantry {a.sensor}, 2 workers", base + ["--workers", "2"], True),
-             (f"gantry {a.sensor} --batch 25, 2 workers", base + ["--workers", "2", "--batch", "25"], False),
+             (f"gantry {a.sensor} --batch 0, 2 workers", base + ["--workers", "2", "--batch", "0"], True),
              (f"gantry {a.sensor} --randomize, 2 workers", base + ["--workers", "2", "--randomize"], True),
              (f"gantry {a.sensor} --randomize --batch 25, 2 workers",
               base + ["--workers", "2", "--randomize", "--batch", "25"], False)]

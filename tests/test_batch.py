@@ -1,5 +1,7 @@
 """The batched press path (tacsim.mechanics.batch, `tacsim generate --batch N`; the GPU path, here on the CPU)
 agrees with one press at a time within the solver tolerance (issue 19, item 2)."""
+import json
+
 import numpy as np
 import pytest
 
@@ -44,8 +46,13 @@ def test_generate_batch_gives_the_same_dataset_within_jpeg_noise(small_spec, tmp
     from tests.test_generate import read_samples
 
     common = ["generate", "--sensor", str(small_spec), "--probes", "3", "-n", "30", "--seed", "2"]
-    assert tacsim(common + ["--out", str(tmp_path / "one")]) == 0
+    assert tacsim(common + ["--batch", "0", "--out", str(tmp_path / "one")]) == 0
     assert tacsim(common + ["--batch", "8", "--out", str(tmp_path / "batched")]) == 0
+    # by default a plain gantry run batches its chunks' presses: the same run as an explicit --batch 25
+    assert tacsim(common + ["--out", str(tmp_path / "auto")]) == 0
+    meta = json.loads((tmp_path / "auto" / "cnc_mini_small" / "metadata.json").read_text())
+    assert meta["generation"]["batch"] == 25
+    assert "batch" not in json.loads((tmp_path / "one" / "cnc_mini_small" / "metadata.json").read_text())["generation"]
     a = read_samples(tmp_path / "one" / "cnc_mini_small")
     b = read_samples(tmp_path / "batched" / "cnc_mini_small")
     assert a.keys() == b.keys() and len(a) == 30
@@ -61,3 +68,6 @@ def test_generate_batch_gives_the_same_dataset_within_jpeg_noise(small_spec, tmp
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("error: --batch 8") and "--shear" in err[0]
     assert not (tmp_path / "bad" / "cnc_mini_small").exists()
+    # ... and shear runs without --batch are solved one press at a time, without a word
+    assert tacsim(common + ["-n", "6", "--shear", "2", "--out", str(tmp_path / "shear")]) == 0
+    assert "batch" not in json.loads((tmp_path / "shear" / "cnc_mini_small" / "metadata.json").read_text())["generation"]

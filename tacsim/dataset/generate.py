@@ -52,10 +52,12 @@ def add_arguments(p):
                         "H x W: a dense target aligned with the frame, as t3's dense decoders read it)")
     p.add_argument("--fields-format", choices=("npy", "png16"), default="npy",
                    help="npy: float32 .npy entries; png16: 16-bit PNG, offset and scale in the json")
-    p.add_argument("--batch", type=int, default=0, metavar="N",
+    p.add_argument("--batch", type=int, default=None, metavar="N",
                    help="gantry: solve up to N presses of a chunk (25 sequences) together, as one batch of torch "
-                        "operations (the GPU path, tacsim.mechanics.batch; the same frames within the solver "
-                        "tolerance, not the same bytes); default 0: one press at a time")
+                        "operations (tacsim.mechanics.batch, also the GPU path; the same frames within the solver "
+                        "tolerance as one at a time, not the same bytes); 0: one press at a time; default: 25 "
+                        "where the presses allow it (frictionless, force-controlled, one per sequence, without "
+                        "--randomize), else one at a time")
     p.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS",
                    help="run the chunks as Ray tasks (pip install 'tacsim[ray]'): alone, a local Ray with --workers "
                         "CPUs; 'auto' or HOST:PORT joins a running cluster")

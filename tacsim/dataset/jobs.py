@@ -53,7 +53,8 @@ class GenerateParams:
     fields: tuple = ()
     fields_format: str = "npy"
     fields_view: str = "grid"        # grid: the mechanics grid; image: sampled at every camera pixel (fields.VIEWS)
-    batch: int = 0                   # > 1: gantry presses solved this many at a time (tacsim.mechanics.batch)
+    batch: int | None = None         # > 1: gantry presses solved this many at a time (tacsim.mechanics.batch);
+                                     # 0 or 1: one at a time; None: auto (GantryJob.batch)
 
     @classmethod
     def from_args(cls, args, sensor):
@@ -100,9 +101,9 @@ class GenerateParams:
             raise UserError(f"--fields-format {self.fields_format!r}: allowed {', '.join(FORMATS)}")
         if self.fields_view not in VIEWS:
             raise UserError(f"--fields-view {self.fields_view!r}: allowed {', '.join(VIEWS)}")
-        if not 0 <= self.batch <= MAX_BATCH:
+        if self.batch is not None and not 0 <= self.batch <= MAX_BATCH:
             raise UserError(f"--batch {self.batch}: allowed 0..{MAX_BATCH} (0 or 1: one press at a time)")
-        if self.batch > 1 and self.protocol != "gantry":
+        if (self.batch or 0) > 1 and self.protocol != "gantry":
             raise UserError("--batch: only the gantry protocol batches its presses (use --protocol gantry)")
         if self.shard_size is not None and not 1 <= self.shard_size <= 10000:
             raise UserError(f"--shard-size {self.shard_size}: must be 1..10000 (FoTa shards hold at most 10,000)")
@@ -189,10 +190,17 @@ class GantryJob(Job):
 
             randomizer = Randomizer(self.sensor, p.seed)
         self.gantry = g = Gantry(self.sensor, probes or gantry_probes(), self.gantry_params, randomizer)
-        if p.batch > 1 and not g.batchable:
+        if p.batch is None:
+            # auto: a chunk's presses solved together where they can be (18-25 % more frames/s on `mini` with 2
+            # workers, 8-16 % on svelte, wedge, gelsight_r15; docs/benchmarks.md); randomised sequences each have
+            # their own gel and optics, and batched they ran slower in 2 of 3 runs
+            self.batch = GANTRY_CHUNK_SEQUENCES if g.batchable and not p.randomize else 0
+        elif p.batch > 1 and not g.batchable:
             raise UserError(f"--batch {p.batch}: batched presses are frictionless and force-controlled, one per "
                             "sequence; drop --approach-frames, --shear and --depth-range (or the spec's "
                             "mechanics.interface), or --batch")
+        else:
+            self.batch = p.batch
         n_seq, total = 0, 0  # sequences until the frame count is reached (placements draw, nothing simulated)
         while total < p.frames:
             total += g.frames_per_sequence if g.placement(n_seq).contact else 1
@@ -211,7 +219,7 @@ class GantryJob(Job):
                 "params": self.gantry_params.to_dict(), "force_range_N": list(g.force_range),
                 "probes": [{"obj_idx": int(pr.obj_idx), "name": pr.name,
                             **({"spec": pr.shape} if hasattr(pr, "shape") else {})} for pr in g.probes],
-                "split": "by press sequence", **fields_meta(p), **({"batch": p.batch} if p.batch > 1 else {}),
+                "split": "by press sequence", **fields_meta(p), **({"batch": self.batch} if self.batch > 1 else {}),
                 **({"randomize": g.sensor.spec["randomize"]} if p.randomize else {})}
 
     def extra_meta(self, dataset):
@@ -226,13 +234,13 @@ class GantryJob(Job):
         k = GANTRY_CHUNK_SEQUENCES
         out = []
         sequences = range(chunk_id * k, min((chunk_id + 1) * k, self.n_sequences))
-        if p.batch > 1:  # one press per sequence (checked in plan): group them by sequence
+        if self.batch > 1:  # one press per sequence (checked in plan): group them by sequence
             batched = {}
-            for image, labels, res in g.frames_batched(sequences, p.batch):
+            for image, labels, res in g.frames_batched(sequences, self.batch):
                 batched.setdefault(labels["sequence"], []).append((image, labels, res))
         for seq in sequences:
             split = assign_split(seq, p.seed, p.val_fraction)
-            frames = batched[seq] if p.batch > 1 else list(g.frames(seq, with_result=True))
+            frames = batched[seq] if self.batch > 1 else list(g.frames(seq, with_result=True))
             if seq == self.n_sequences - 1 and self.excess:
                 frames = frames[self.excess:]  # keep the threshold frame, drop early approach frames
             for image, labels, res in frames:
