@@ -35,6 +35,7 @@ import numpy as np
 
 from tacsim.sensors import calibrate as cal
 from tacsim.sensors import load_sensor, load_spec
+from tacsim.sensors.optics import strip_points
 from tacsim.sensors.shading import load_fit_report
 from tacsim.sensors.spec import LIGHT_SPREAD_MAX_DEG, RESPONSE_EXPONENT_RANGE
 
@@ -168,7 +169,7 @@ class LedFit:
         xyz, rgb, fall = self.start.led_xyz.copy(), self.start.led_rgb.copy(), self.start.led_falloff.copy()
         for g, (a, b, total, f) in enumerate(leds):
             n = self.sizes[g]
-            xyz[self._lights(g)] = a + (b - a) * np.linspace(0, 1, n)[:, None]
+            xyz[self._lights(g)] = strip_points(a, b, n)
             rgb[self._lights(g)] = total / n
             fall[self._lights(g)] = f
         return dataclasses.replace(self.start, led_xyz=xyz, led_rgb=rgb, led_falloff=fall, **rest)

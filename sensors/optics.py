@@ -53,6 +53,12 @@ SHADOW_STEP_CELLS = 2.0
 SHADOW_PENUMBRA_MM = 0.03
 
 
+def strip_points(start, end, count):
+    """The `count` point lights of an LED strip, evenly from `start` to `end` (both included): [count, 3] mm."""
+    a, b = np.asarray(start, dtype=np.float64), np.asarray(end, dtype=np.float64)
+    return a + (b - a) * np.linspace(0, 1, count)[:, None]
+
+
 @dataclass
 class Optics:
     """Every optics parameter of one sensor. `to_vector`/`from_vector` flatten the continuous ones (for fitting to
@@ -95,8 +101,7 @@ class Optics:
                 d = np.array(led["direction"], dtype=np.float64)
                 points, direction = [d / np.linalg.norm(d)], True
             elif led["count"] is not None:
-                a, b = np.array(led["position_mm"]), np.array(led["strip_end_mm"])
-                points, direction = [a + (b - a) * t for t in np.linspace(0, 1, led["count"])], False
+                points, direction = strip_points(led["position_mm"], led["strip_end_mm"], led["count"]), False
                 colour = colour / led["count"]  # a strip's intensity is its total
             else:
                 points, direction = [np.array(led["position_mm"], dtype=np.float64)], False

@@ -9,8 +9,8 @@ All window arrays travel as planes of one float32 tensor `S` [N_PLANES, wy, wx] 
 one float64 tensor `A` [wy + 1, N_SCALARS] (rows 0..wy-1: per-row partial sums; row wy: the scalars below), because
 each ndarray argument costs Taichi ~0.2 ms of Python overhead per launch.
 
-Each kernel is a sequence of stages: passes over the rows (parallel) and serial totals. On a CPU with one
-thread, or a window too small to share out, `serial=True` runs the stages inside one serial task instead: every
+Each kernel is a sequence of stages (one ti.func): passes over the rows (parallel) and serial totals. On a CPU with
+one thread, or a window too small to share out, `serial=True` nests those stages in one serial loop, one task: every
 parallel loop is a task Taichi dispatches (~50-70 us each on this 2-core VM, the kernel's whole cost on a solve
 window of ~5,000 cells: 304 -> 92 us), the arithmetic and its order are the same, so are the bits.
 """
@@ -87,6 +87,22 @@ def _direction_row(S: ti.template(), A: ti.template(), i: ti.i32, ny: ti.i32):
             S[T, i, j] = 0.0
 
 
+@ti.func
+def _gap_and_direction_stages(S: ti.template(), A: ti.template(), ny: ti.i32):
+    for i in range(ny):
+        _contact_row(S, A, i)
+    ti.loop_config(serialize=True)
+    for _ in range(1):
+        _shift_total(A, ny)
+    for i in range(ny):
+        _gap_row(S, A, i, ny)
+    ti.loop_config(serialize=True)
+    for _ in range(1):
+        _beta_total(A, ny)
+    for i in range(ny):
+        _direction_row(S, A, i, ny)
+
+
 @ti.kernel
 def gap_and_direction(S: ti.types.ndarray(dtype=ti.f32, ndim=3), A: ti.types.ndarray(dtype=ti.f64, ndim=2),
                       serial: ti.template()):
@@ -95,28 +111,10 @@ def gap_and_direction(S: ti.types.ndarray(dtype=ti.f32, ndim=3), A: ti.types.nda
     ny = S.shape[1]
     if ti.static(serial):
         ti.loop_config(serialize=True)
-        for _ in range(1):
-            for i in range(ny):
-                _contact_row(S, A, i)
-            _shift_total(A, ny)
-            for i in range(ny):
-                _gap_row(S, A, i, ny)
-            _beta_total(A, ny)
-            for i in range(ny):
-                _direction_row(S, A, i, ny)
+        for _ in range(1):   # the stages' loops nested in one serial loop: one task
+            _gap_and_direction_stages(S, A, ny)
     else:
-        for i in range(ny):
-            _contact_row(S, A, i)
-        ti.loop_config(serialize=True)
-        for _ in range(1):
-            _shift_total(A, ny)
-        for i in range(ny):
-            _gap_row(S, A, i, ny)
-        ti.loop_config(serialize=True)
-        for _ in range(1):
-            _beta_total(A, ny)
-        for i in range(ny):
-            _direction_row(S, A, i, ny)
+        _gap_and_direction_stages(S, A, ny)
 
 
 # -- step_and_project's stages -----------------------------------------------------------------------------
@@ -229,6 +227,30 @@ def _eps_total(A: ti.template(), ny: ti.i32):
         A[ny, EPS] = d / s
 
 
+@ti.func
+def _step_and_project_stages(S: ti.template(), A: ti.template(), ny: ti.i32):
+    for i in range(ny):
+        _r_row(S, A, i)
+    ti.loop_config(serialize=True)
+    for _ in range(1):
+        _rbar_total(A, ny)
+    for i in range(ny):
+        _tau_row(S, A, i, ny)
+    ti.loop_config(serialize=True)
+    for _ in range(1):
+        _tau_total(A, ny)
+    for i in range(ny):
+        _project_row(S, A, i, ny)
+    ti.loop_config(serialize=True)
+    for _ in range(1):
+        _scale_total(A, ny)
+    for i in range(ny):
+        _rescale_row(S, A, i, ny)
+    ti.loop_config(serialize=True)
+    for _ in range(1):
+        _eps_total(A, ny)
+
+
 @ti.kernel
 def step_and_project(S: ti.types.ndarray(dtype=ti.f32, ndim=3), A: ti.types.ndarray(dtype=ti.f64, ndim=2),
                      serial: ti.template()):
@@ -238,36 +260,6 @@ def step_and_project(S: ti.types.ndarray(dtype=ti.f32, ndim=3), A: ti.types.ndar
     if ti.static(serial):
         ti.loop_config(serialize=True)
         for _ in range(1):
-            for i in range(ny):
-                _r_row(S, A, i)
-            _rbar_total(A, ny)
-            for i in range(ny):
-                _tau_row(S, A, i, ny)
-            _tau_total(A, ny)
-            for i in range(ny):
-                _project_row(S, A, i, ny)
-            _scale_total(A, ny)
-            for i in range(ny):
-                _rescale_row(S, A, i, ny)
-            _eps_total(A, ny)
+            _step_and_project_stages(S, A, ny)
     else:
-        for i in range(ny):
-            _r_row(S, A, i)
-        ti.loop_config(serialize=True)
-        for _ in range(1):
-            _rbar_total(A, ny)
-        for i in range(ny):
-            _tau_row(S, A, i, ny)
-        ti.loop_config(serialize=True)
-        for _ in range(1):
-            _tau_total(A, ny)
-        for i in range(ny):
-            _project_row(S, A, i, ny)
-        ti.loop_config(serialize=True)
-        for _ in range(1):
-            _scale_total(A, ny)
-        for i in range(ny):
-            _rescale_row(S, A, i, ny)
-        ti.loop_config(serialize=True)
-        for _ in range(1):
-            _eps_total(A, ny)
+        _step_and_project_stages(S, A, ny)
