@@ -6,7 +6,8 @@ bench_sim2real. Task: contact location (x_mm, y_mm) and contact radius (contact_
 regression head (`label: contact_xyr`). Each cell fine-tunes T3-tiny on the first 4, 8 or all presses of the
 training pool (a seeded subset, `train_limit`) and scores the whole test half:
   scratch   random initialisation
-  phase I   from the print-weighted MAE checkpoint (no labels in pre-training); a new head
+  phase I   from the print-weighted, print-locating MAE checkpoint (no labels in pre-training); a new head
+            trained on its frozen encoder and trunk
   phase II  from the multi-task checkpoint (tacsim labels); its `contact_xyr` head and normalisation
             (`norm_from: init`) carry over
 One pre-trained pair of checkpoints (`make pretrain`: configs/pretrain/) serves every cell. Baselines: the
@@ -29,8 +30,8 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")   # before torch loads (2 co
 
 import numpy as np  # noqa: E402
 
-from tacsim.t3.studies.transfer import (ARMS, LRS, SETS, cell_config, detected_baseline, import_real,  # noqa: E402
-                                        mean_baseline, run_cell)
+from tacsim.t3.studies.transfer import (ARMS, FROZEN, LRS, SETS, cell_config, detected_baseline,  # noqa: E402
+                                        import_real, mean_baseline, run_cell)
 
 def fmt(values):
     v = np.asarray(values, float)
@@ -96,7 +97,7 @@ def main(argv=None):
 
     # the table: mean ± std over seeds
     lines = [f"real-task transfer: T3-tiny {args.img_size}x{args.img_size}, {args.steps} fine-tuning steps (lr "
-             f"{', '.join(f'{a} {lrs[a]:g}' for a in args.arms)}), seeds "
+             f"{', '.join(f'{a} {lrs[a]:g}' + (' frozen' if a in FROZEN else '') for a in args.arms)}), seeds "
              f"{args.seeds}, held-out real presses (R1.5 24, Mini 12); RMSE in mm; total {time.time() - t0:.0f} s",
              "| sensor | presses | arm | location RMSE | radius RMSE | vs scratch (location) |",
              "|---|---|---|---|---|---|"]

@@ -230,8 +230,10 @@ def _load_component(module, state: dict, label: str, report: dict):
 
 
 def export_original(model: T3, out_dir):
-    """Write the model in the released layout: trunk.pth, encoders/<enc>.pth, decoders/<dec>.pth (plain state dicts)."""
-    parts = {rel: {k: v.detach().cpu().clone() for k, v in m.state_dict().items()} for rel, m in _components(model).items()}
+    """Write the model in the released layout: trunk.pth, encoders/<enc>.pth, decoders/<dec>.pth (plain state dicts).
+    An MAE decoder's `locate` map (a tacsim pretext, not in the released layout) is left out."""
+    parts = {rel: {k: v.detach().cpu().clone() for k, v in m.state_dict().items() if not k.startswith("locator.")}
+             for rel, m in _components(model).items()}
 
     def write(tmp: Path):
         for rel, state in parts.items():

@@ -93,6 +93,55 @@ def test_mae_decoder_spec_keeps_the_paper_default():
     assert check_decoder_spec("m", {"type": "mae", "loss": "print", "masking": "print"})["masking"] == "print"
     with pytest.raises(UserError, match="masking 'x' is unknown"):
         check_decoder_spec("m", {"type": "mae", "masking": "x"})
+    assert check_decoder_spec("m", {"type": "mae", "locate": 0}) == {"type": "mae", "norm_pix": True}
+    assert check_decoder_spec("m", {"type": "mae", "loss": "print", "locate": 2})["locate"] == 2.0
+    with pytest.raises(UserError, match="locate .* must be a number >= 0"):
+        check_decoder_spec("m", {"type": "mae", "locate": -1})
+
+
+def test_locate_targets_put_the_print_where_it_is():
+    from tacsim.t3.model import locate_loss, locate_target
+
+    x, p = one_print_image(3)
+    t = locate_target(x)                                    # [1, 16, 3]
+    g = 64 // PATCH
+    pooled = t.mean(dim=1)[0]                               # what a per-token map gives on the mean of the tokens
+    assert float(pooled[0]) == pytest.approx(1.0, rel=1e-5)
+    centre = ((p % g + 0.5) * 2 / g - 1, (p // g + 0.5) * 2 / g - 1)   # the print's patch centre on [-1, 1]
+    assert pooled[1:].tolist() == pytest.approx(centre, abs=0.03)     # the camera noise elsewhere barely moves it
+    moved = torch.roll(x, shifts=(PATCH, -PATCH), dims=(2, 3))          # the print one patch down and left
+    assert locate_target(moved).mean(1)[0, 1:].tolist() == pytest.approx((centre[0] - 2 / g, centre[1] + 2 / g),
+                                                                          abs=0.03)
+    assert float(locate_loss(t, t)) == 0 and float(locate_loss(torch.zeros_like(t), t)) == pytest.approx(1.0)
+
+
+def test_mae_with_locate_trains_its_locator_and_the_paper_layout_has_none(tmp_path):
+    from tacsim.t3.model import build_t3
+
+    torch.manual_seed(0)
+    model = build_t3("tiny", ["s"], {"m": {"type": "mae", "loss": "print", "locate": 1.0}}, img_size=64)
+    assert not any("locator" in k for k in build_t3("tiny", ["s"], {"m": {"type": "mae"}}, 64).state_dict())
+    x = torch.cat([one_print_image(i)[0] for i in range(4)])
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-3)
+    first = None
+    for step in range(30):
+        out = model(x, "s", "m", generator=torch.Generator().manual_seed(step))
+        loss, locate = float(out["loss"].detach()), float(out["locate_loss"].detach())
+        assert loss > locate > 0                            # both objectives in the loss
+        first = first if first is not None else locate
+        opt.zero_grad()
+        out["loss"].backward()
+        opt.step()
+    assert locate < 0.5 * first                             # the per-token locator learns where the print is
+    # the released layout has no locator: an export loads back strictly with the same reconstruction
+    from tacsim.t3.checkpoint import export_original, import_original
+
+    export_original(model, tmp_path / "orig")
+    back, _ = import_original(tmp_path / "orig", "tiny", img_size=64)
+    model.eval()
+    with torch.no_grad():
+        g = [torch.Generator().manual_seed(9) for _ in range(2)]
+        assert torch.equal(back(x, "s", "m", generator=g[0])["pred"], model(x, "s", "m", generator=g[1])["pred"])
 
 
 # ----------------------------------------------------------------------------------------------
@@ -175,10 +224,11 @@ def test_phase2_trains_dense_and_logs_every_task_against_its_baseline(checkpoint
     train_rows = [r for r in rows[1:] if r[2] == "train"]
     assert train_rows and all(np.isfinite(float(r[6])) for r in train_rows)
     ev = json.loads((checkpoints / "p1" / "final" / ".." / "eval.json").read_text())
-    assert all("objective_contact" in r and "pixels_flat" in r for r in ev)   # phase I: where it reconstructs
+    # phase I: where it reconstructs, and how well its tokens locate the print
+    assert all("objective_contact" in r and "pixels_flat" in r and np.isfinite(r["locate"]) for r in ev)
     spec = json.loads((checkpoints / "p1" / "final" / "checkpoint.json").read_text())
     assert spec["architecture"]["decoders"]["mae_recon_single"] == {"type": "mae", "norm_pix": False, "loss": "print",
-                                                                    "masking": "print"}
+                                                                    "masking": "print", "locate": 3.0}
 
 
 def test_not_learnt_names_tasks_at_their_baseline():
@@ -246,6 +296,9 @@ def test_transfer_cells_take_their_checkpoints_input_and_a_small_lr(checkpoints,
     # each pre-trained arm sees the input its checkpoint learnt on (phase I: the median frame subtracted)
     assert cells["phase1"]["data"]["background"] == "median" and cells["phase2"]["data"]["background"] == "none"
     assert cells["phase2"]["train"]["lr"] < cells["scratch"]["train"]["lr"]   # the pre-trained head is kept
+    # phase I's new head learns on its frozen features; the other arms train every weight
+    assert cells["phase1"]["train"]["freeze_encoder"] and cells["phase1"]["train"]["freeze_trunk"]
+    assert not any(cells[a]["train"][k] for a in ("scratch", "phase2") for k in ("freeze_encoder", "freeze_trunk"))
 
 
 def test_the_recipes_data_plan_expands(tmp_path):

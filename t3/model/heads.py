@@ -83,8 +83,8 @@ class DenseDecoder(nn.Module):
         return self.pred(tokens[:, 1:])
 
 
-_SPEC_KEYS = {"mae": {"type", "norm_pix", "loss", "masking"}, "dense": {"type", "out"}, "cls": {"type", "out"},
-              "reg": {"type", "out"}, "pose": {"type", "out"}}
+_SPEC_KEYS = {"mae": {"type", "norm_pix", "loss", "masking", "locate"}, "dense": {"type", "out"},
+              "cls": {"type", "out"}, "reg": {"type", "out"}, "pose": {"type", "out"}}
 
 
 def check_decoder_spec(name: str, spec) -> dict:
@@ -109,6 +109,12 @@ def check_decoder_spec(name: str, spec) -> dict:
         if masking not in MAE_MASKINGS:
             raise UserError(f"{where}: masking {masking!r} is unknown; allowed: {', '.join(MAE_MASKINGS)}")
         extra = {"masking": masking} if masking != "random" else {}   # the released weights' spec stays as it was
+        locate = spec.get("locate", 0)
+        if isinstance(locate, bool) or not isinstance(locate, (int, float)) or not 0 <= locate < float("inf"):
+            raise UserError(f"{where}: locate (the weight of the print-locating pretext) must be a number >= 0, "
+                            f"got {locate!r}")
+        if locate:
+            extra["locate"] = float(locate)
         if loss == "print":
             if norm_pix:
                 raise UserError(f"{where}: loss print never normalises per patch; drop norm_pix (or loss: paper)")
@@ -125,7 +131,7 @@ def check_decoder_spec(name: str, spec) -> dict:
 def make_decoder(spec: dict, width: int, img_size: int) -> nn.Module:
     kind = spec["type"]
     if kind == "mae":
-        return MAEDecoder(width, img_size, spec["norm_pix"])
+        return MAEDecoder(width, img_size, spec["norm_pix"], locate=bool(spec.get("locate")))
     if kind == "pose":
         return PoseDecoder(width, spec["out"])
     if kind == "dense":

@@ -1,4 +1,6 @@
 """Phase I (MAE): masking, reconstruction targets (the paper's norm_pix, or the print's offset), the MAE decoder, losses."""
+import math
+
 import torch
 from torch import nn
 
@@ -12,6 +14,7 @@ MAE_LOSSES = ("paper", "print")   # mae_loss: the paper's (norm_pix) objective, 
 MAE_MASKINGS = ("random", "print")   # MAE masking: the paper's uniform draw, or half of each print kept first
 PRINT_FLAT_WEIGHT = 0.1   # print loss: a flat patch's weight, as a share of its image's mean print energy
 CONTACT_ENERGY = 9.0      # contact_patches: a print patch's energy over the image's noise floor (3 sigma)
+LOCATE_OUT = 3            # locate: per patch token, its share of the print and that share times its x and y
 
 
 def _norm_pix_target(imgs: torch.Tensor, patch: int = PATCH):
@@ -57,12 +60,15 @@ def mae_reconstruction(imgs: torch.Tensor, pred: torch.Tensor, mask: torch.Tenso
 
 
 class MAEDecoder(nn.Module):
-    """MAE reconstruction decoder: ViT 512 wide, 8 blocks, 16 heads, fixed sin-cos positions, per-patch pixels out."""
+    """MAE reconstruction decoder: ViT 512 wide, 8 blocks, 16 heads, fixed sin-cos positions, per-patch pixels out;
+    with `locate`, also a per-token linear map to `locate_target` (not in the released weights' layout)."""
 
-    def __init__(self, width: int, img_size: int = DEFAULT_IMG_SIZE, norm_pix: bool = True):
+    def __init__(self, width: int, img_size: int = DEFAULT_IMG_SIZE, norm_pix: bool = True, locate: bool = False):
         super().__init__()
         grid = patch_grid(img_size)
         self.norm_pix = norm_pix
+        if locate:
+            self.locator = nn.Linear(width, LOCATE_OUT)
         self.decoder_embed = nn.Linear(width, MAE_WIDTH)
         self.mask_token = nn.Parameter(torch.zeros(1, 1, MAE_WIDTH))
         self.decoder_pos_embed = nn.Parameter(torch.zeros(1, grid * grid + 1, MAE_WIDTH), requires_grad=False)
@@ -123,6 +129,31 @@ def mae_loss(imgs: torch.Tensor, pred: torch.Tensor, mask: torch.Tensor, norm_pi
     target = _norm_pix_target(imgs)[0] if norm_pix else patchify(imgs.float())
     per_patch = ((pred.float() - target) ** 2).mean(dim=-1)
     return (per_patch * mask).sum() / mask.sum().clamp(min=1)
+
+
+def locate_target(imgs: torch.Tensor) -> torch.Tensor:
+    """The `locate` pretext's targets [B, L, 3], from the pixels alone: each patch's share s of its image's print
+    energy (`print_energy` of `print_target`, over the noise floor) and s times the patch centre's x and y (on
+    [-1, 1]), all times L. Their mean over the patches is (1, the print's energy centroid): a per-token map trained
+    to give them, applied to the mean of the tokens (what a fine-tuned `reg` head reads), gives where the print is."""
+    energy = print_energy(print_target(imgs)[0])
+    b, n = energy.shape
+    # the energy over the image's noise floor (its 25th-percentile patch, as contact_patches), so camera noise does
+    # not pull the centroid to the image centre; an image without a print gets a uniform share
+    excess = (energy - torch.quantile(energy, 0.25, dim=1, keepdim=True)).clamp(min=0)
+    total = excess.sum(dim=1, keepdim=True)
+    share = torch.where(total > 0, excess / total.clamp(min=1e-12), torch.full_like(excess, 1.0 / n))
+    g = math.isqrt(n)
+    centre = (torch.arange(g, dtype=share.dtype, device=share.device) + 0.5) * 2 / g - 1
+    rows, cols = torch.meshgrid(centre, centre, indexing="ij")   # patches in row-major order (patchify)
+    coords = torch.stack([torch.ones_like(centre).repeat(g), cols.reshape(-1), rows.reshape(-1)], -1)
+    return n * share[..., None] * coords
+
+
+def locate_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Squared error of the per-token `locate` predictions, relative to the targets' own energy (0 = exact, 1 =
+    predicting zeros)."""
+    return ((pred.float() - target) ** 2).sum() / (target ** 2).sum().clamp(min=1e-12)
 
 
 def mae_patch_errors(imgs: torch.Tensor, pred: torch.Tensor, mask: torch.Tensor, norm_pix: bool = True,

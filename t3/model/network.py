@@ -5,7 +5,7 @@ from torch import nn
 from tacsim.errors import UserError
 from tacsim.t3.model.heads import POOLS, check_decoder_spec, make_decoder
 from tacsim.t3.model.layers import DEFAULT_IMG_SIZE, SIZES, Encoder, Trunk, patch_grid
-from tacsim.t3.model.mae import DEFAULT_MASK_RATIO, mae_loss, print_keep_first
+from tacsim.t3.model.mae import DEFAULT_MASK_RATIO, locate_loss, locate_target, mae_loss, print_keep_first
 
 
 class T3(nn.Module):
@@ -86,8 +86,13 @@ class T3(nn.Module):
                           else None)
             kept, mask, ids_restore = enc(x, mask_ratio=mask_ratio, generator=generator, keep_first=keep_first)
             pred = head(self.trunk(kept), ids_restore)
-            return {"loss": mae_loss(x, pred, mask, spec["norm_pix"], spec.get("loss", "paper")), "pred": pred,
-                    "mask": mask}
+            out = {"loss": mae_loss(x, pred, mask, spec["norm_pix"], spec.get("loss", "paper")), "pred": pred,
+                   "mask": mask}
+            if spec.get("locate"):
+                # the locating pretext sees every patch, as a fine-tuned head does
+                out["locate_loss"] = locate_loss(head.locator(self.tokens(x, encoder)[:, 1:]), locate_target(x))
+                out["loss"] = out["loss"] + spec["locate"] * out["locate_loss"]
+            return out
         return {"pred": head(self.tokens(x, encoder))}
 
 

@@ -3,8 +3,8 @@ the held-out half -- the measurement behind bench/bench_transfer.py and the demo
 
 The even presses are the training pool, the odd ones the test set (as bench_sim2real). One 3-output regression
 head, `contact_xyr` (x_mm, y_mm, contact_radius_mm); a cell trains on a seeded subset of the pool
-(`train_limit`) from scratch, from a phase I checkpoint (a new head) or from a phase II checkpoint (its
-`contact_xyr` head and normalisation, `norm_from: init`).
+(`train_limit`) from scratch, from a phase I checkpoint (a new head on its frozen encoder and trunk) or from a
+phase II checkpoint (its `contact_xyr` head and normalisation, `norm_from: init`).
 """
 import json
 import shutil
@@ -21,9 +21,13 @@ TASK = "contact_xyr"
 # Fine-tuning lr per arm. A pre-trained model keeps what it learnt only at a small lr: AdamW moves every weight by
 # ~lr per step however small its gradient, and 8 presses are fitted within a few steps. Measured (2026-12-21, 8
 # R1.5 presses, 150 steps, 3 seeds): a tacsim contact checkpoint that localised the held-out presses to 0.34 mm
-# before fine-tuning ended at 0.82 +- 0.03 mm with 3e-4 and 0.35 +- 0.03 mm with 3e-5. Scratch and phase I (a new
-# head) need the larger lr to learn anything in 150 steps.
-LRS = {"scratch": 3e-4, "phase1": 3e-4, "phase2": 3e-5}
+# before fine-tuning ended at 0.82 +- 0.03 mm with 3e-4 and 0.35 +- 0.03 mm with 3e-5. Scratch needs the larger lr
+# to learn anything in 150 steps. Phase I has no head to keep: its new head learns on the frozen encoder and trunk
+# (FROZEN), which a new head's first gradients would otherwise scramble (2026-12-25, 8 R1.5 presses, 3 seeds, the
+# locating phase I: all weights at 3e-4 3.69 +- 0.34 mm, 1e-4 3.37, frozen for 75 steps then all at 3e-4 3.15;
+# frozen at 3e-3 1.72 +- 0.33; scratch 4.04, frozen at 3e-3 4.32).
+LRS = {"scratch": 3e-4, "phase1": 3e-3, "phase2": 3e-5}
+FROZEN = {"phase1"}
 # Scratch input: the raw frame (this bench, 8 R1.5 presses, 3 seeds: 3.99 +- 1.02 mm; with the median frame
 # subtracted 4.34 +- 1.01 mm, 2026-12-20). A pre-trained arm takes its checkpoint's input.
 SCRATCH_BACKGROUND = "none"
@@ -100,6 +104,7 @@ def cell_config(arm, init, sensor_key, real, count, seed, out: Path, steps=150, 
             "augment": {"random_crop": False, "flips": False, "jitter": JITTER},
             "train": {"phase": "finetune", "steps": steps, "lr": LRS[arm] if lr is None else lr, "weight_decay": 0.05,
                       "warmup_steps": min(max(1, steps // 10), steps - 1), "precision": "bf16", "threads": threads,
+                      "freeze_encoder": arm in FROZEN, "freeze_trunk": arm in FROZEN,
                       "checkpoint_every": steps, "keep_checkpoints": 1, "eval_every": 0, "eval_batches": None,
                       "log_every": max(1, steps // 5)}}
 

@@ -95,6 +95,9 @@ def evaluate(model, cfg, data, device, precision: str = "bf16", max_batches: int
                                                   spec.get("loss", "paper")).items():
                 e0, r0 = a["sums"].get(k, (0.0, 0.0))
                 a["sums"][k] = (e0 + err, r0 + ref)
+            if "locate_loss" in out:   # the print-locating pretext (decoder option locate), its batch mean
+                e0, r0 = a["sums"].get("locate", (0.0, 0.0))
+                a["sums"]["locate"] = (e0 + float(out["locate_loss"]) * n, r0 + n)
             if recon_dir is not None and recon_images and d not in recon_done:
                 save_recon_grid(x[:recon_images].float(), out["pred"][:recon_images], out["mask"][:recon_images],
                                 norm["mean"], norm["std"],
