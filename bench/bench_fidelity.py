@@ -190,7 +190,8 @@ class LedFit:
         return "\n".join(lines)
 
 
-def fit_leds(spec_name, presses, train, depth_scale=1.0, scale=4, max_nfev=200, strip_mm=0.0, split=0):
+def fit_leds(spec_name, presses, train, depth_scale=1.0, scale=4, max_nfev=200, strip_mm=0.0, split=0,
+             shadows=False):
     """Least squares of the LED model (`LedFit`'s parameters) on the training presses (contact-disk residuals at
     1/scale of the pixels; each press at `depth_scale` times the depth matching its labelled radius, as the rows
     are scored), from the spec's values. -> (the fitted Optics, resolution-free: positions in mm; its spec lines)."""
@@ -202,7 +203,7 @@ def fit_leds(spec_name, presses, train, depth_scale=1.0, scale=4, max_nfev=200, 
     if strip_mm > 0:
         leds = as_strips(leds, strip_mm, split or STRIP_POINTS, split=bool(split))
     sensor = load_sensor(spec_name, {"camera.resolution": [h, w], "optics.calibration": None,
-                                     "mechanics.dx_mm": 0.118, "optics.leds": leds})
+                                     "mechanics.dx_mm": 0.118, "optics.leds": leds, "optics.shadows": shadows})
     sims = cal.ball_presses(sensor, small, BALL_RADIUS_MM, train, (depth_scale,))[depth_scale]
     masks = [cal.disk((h, w), small.centres[k], 1.5 * small.radii[k]) for k in train]
     fitter = LedFit(sensor.optics, leds)
@@ -234,11 +235,13 @@ def main(argv=None):
                     help="with --fit: start from each point LED spread into a strip this long along the gel's edge")
     ap.add_argument("--split", type=int, default=0, metavar="N",
                     help="with --strip-mm: N separate point LEDs along that length instead of one strip")
+    ap.add_argument("--shadows", action="store_true", help="with --fit: the LED model with cast shadows on "
+                                                            "(optics.shadows), fitted and scored")
     ap.add_argument("--fit", action="store_true", help="also refit the LED model on the training half (a row "
                                                         "'parametric (refitted)' and its values on stderr)")
     args = ap.parse_args(argv)
-    if (args.strip_mm or args.split) and not args.fit:
-        ap.error("--strip-mm and --split shape the LEDs of --fit: add --fit")
+    if (args.strip_mm or args.split or args.shadows) and not args.fit:
+        ap.error("--strip-mm, --split and --shadows shape the LEDs of --fit: add --fit")
     if args.strip_mm < 0 or args.split < 0 or (args.split and not args.strip_mm):
         ap.error("--strip-mm L must be > 0 mm, and --split N (N >= 1 lights) needs --strip-mm L")
     print("| sensor (taxim set) | renderer | held-out presses | SSIM | PSNR (dB) | L1 | MSE | contact-disk MAE | "
@@ -264,7 +267,11 @@ def main(argv=None):
                    "parametric": [param.render(r, noise=False) for r in sims],
                    "built-in (shipped fit)": [shipped.render(r, noise=False) for r in shipped_sims]}
         if args.fit:
-            optics, lines = fit_leds(spec_name, presses, train, scale, strip_mm=args.strip_mm, split=args.split)
+            optics, lines = fit_leds(spec_name, presses, train, scale, strip_mm=args.strip_mm, split=args.split,
+                                     shadows=args.shadows)
+            if args.shadows:
+                param = load_sensor(spec_name, {"camera.resolution": [H, W], "optics.calibration": None,
+                                                "optics.shadows": True})
             param.set_optics(optics)
             print(lines, file=sys.stderr)
             renders["parametric (refitted)"] = [param.render(r, noise=False) for r in sims]

@@ -24,6 +24,9 @@ held_out:
 # hidden whole by 80 % masking, and the model learns to predict the flat level). paper / random: the paper's.
 mae_loss: print
 mae_masking: print
+# mae_locate: W adds the print-locating pretext (decoder option locate, configs/README.md) -- the recipe of `make
+# pretrain` uses 3; 0 here because REPORT.md was measured without it (2026-12-22), not yet rerun with it
+mae_locate: 0
 
 # pre-training II (multi-task): the other sensor-task pairs, and labels only a simulator gives for free
 # (contact location and radius, normal force) on every pre-training sensor

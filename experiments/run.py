@@ -102,8 +102,8 @@ class Experiments:
             raw["model"]["init_parts"] = init_parts
         if phase == "mae":   # the plan's phase I objective (t3/model.py mae_loss, MAE_MASKINGS)
             raw["model"]["decoders"] = {"mae_recon_single": {
-                "type": "mae", "loss": self.plan.get("mae_loss", "paper"), "masking": self.plan.get("mae_masking",
-                                                                                                   "random")}}
+                "type": "mae", "loss": self.plan.get("mae_loss", "paper"),
+                "masking": self.plan.get("mae_masking", "random"), "locate": self.plan.get("mae_locate", 0)}}
         path = self.out / "configs" / f"{name}.yaml"
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(yaml.safe_dump(raw, sort_keys=False))
