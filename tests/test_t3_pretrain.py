@@ -231,6 +231,17 @@ def test_phase2_trains_dense_and_logs_every_task_against_its_baseline(checkpoint
                                                                     "masking": "print", "locate": 3.0}
 
 
+def test_resume_refuses_a_recipe_whose_decoders_changed(checkpoints, sim_root):
+    """`make pretrain` resumes a run dir it finds: an old phase I (no locate) must not go on as the new recipe."""
+    from tacsim.t3.config import validate
+    from tacsim.t3.train import Trainer
+
+    p1 = recipe("phase1_mae.yaml", sim_root, checkpoints / "p1")
+    p1["model"]["decoders"]["mae_recon_single"].pop("locate")
+    with pytest.raises(UserError, match="--resume: .* was trained with decoder 'mae_recon_single'.*locate"):
+        Trainer(validate(p1, source="phase1"), resume=True, quiet=True)
+
+
 def test_not_learnt_names_tasks_at_their_baseline():
     from tacsim.t3.train.evaluate import not_learnt
 

@@ -37,7 +37,7 @@ from tacsim.t3.config import Config
 from tacsim.t3.train.cpu import keep_freed_memory, resolve_precision
 from tacsim.t3.train.loop import (Dist, ckpt_step, default_threads, init_architecture, latest_checkpoint, lr_lambda,
                                   metric_rows_until, param_groups, step_seed)
-from tacsim.t3.model import build_t3
+from tacsim.t3.model import build_t3, check_decoder_spec
 from tacsim.t3.train.plots import loss_curve
 from tacsim.t3.data.setup import DataSetup
 from tacsim.t3.data.sampler import MixtureSampler, mixture_weights
@@ -75,6 +75,7 @@ class Trainer:
                 raise UserError(f"--resume: {path} has no train_state.pt (not written by the trainer)")
             self.start_step = int(train_state["step"])
             init_meta = meta
+            self._check_resumed_decoders(path)
             self.log(f"resuming {self.run_dir} from {path.name} at step {self.start_step}/{self.total_steps}")
         else:
             self.model, init_meta = self._build_model()
@@ -125,6 +126,18 @@ class Trainer:
     def log(self, msg: str):
         if not self.quiet:
             tqdm.write(msg, file=sys.stderr)
+
+    def _check_resumed_decoders(self, path):
+        """A resumed model is the checkpoint's: refuse a config whose decoders it was not trained with (e.g. a
+        recipe that changed since the run started), rather than train on silently without the change."""
+        cfg = self.cfg
+        wanted = {**cfg.decoders, **{ds.task: ds.decoder for ds in cfg.datasets}}
+        for task, spec in wanted.items():
+            had = self.model.decoder_specs.get(task)
+            if had is not None and check_decoder_spec(task, spec) != had:
+                raise UserError(f"--resume: {path} was trained with decoder {task!r} = {had}, the config asks "
+                                f"{check_decoder_spec(task, spec)}; resume with the config it started with, or "
+                                f"start a new run (another run.out_dir, or remove {self.run_dir})")
 
     def _check_run_dir(self, resume: bool):
         output_path(self.run_dir, "run.out_dir", kind="dir")   # a link there is refused, never written through
