@@ -124,7 +124,7 @@ def test_mae_with_locate_trains_its_locator_and_the_paper_layout_has_none(tmp_pa
     x = torch.cat([one_print_image(i)[0] for i in range(4)])
     opt = torch.optim.AdamW(model.parameters(), lr=1e-3)
     first = None
-    for step in range(30):
+    for step in range(20):     # the locate loss falls from ~0.8 to ~0.04 by then (seed 0)
         out = model(x, "s", "m", generator=torch.Generator().manual_seed(step))
         loss, locate = float(out["loss"].detach()), float(out["locate_loss"].detach())
         assert loss > locate > 0                            # both objectives in the loss

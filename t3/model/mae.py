@@ -93,11 +93,16 @@ class MAEDecoder(nn.Module):
         return self.decoder_pred(self.decoder_norm(x))[:, 1:]
 
 
+def noise_floor(energy: torch.Tensor) -> torch.Tensor:
+    """[B, 1]: each image's 25th-percentile patch energy (`print_energy`) -- its camera noise, as a print covers a
+    small share of any image."""
+    return torch.quantile(energy, 0.25, dim=1, keepdim=True)
+
+
 def contact_patches(energy: torch.Tensor) -> torch.Tensor:
     """[B, L] bool from the patches' print energy (`print_energy`): over CONTACT_ENERGY times the image's
     25th-percentile patch (its noise floor) -- where the print is."""
-    floor = torch.quantile(energy, 0.25, dim=1, keepdim=True)
-    return energy > CONTACT_ENERGY * floor.clamp(min=1e-12)
+    return energy > CONTACT_ENERGY * noise_floor(energy).clamp(min=1e-12)
 
 
 def print_keep_first(imgs: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
@@ -138,9 +143,9 @@ def locate_target(imgs: torch.Tensor) -> torch.Tensor:
     to give them, applied to the mean of the tokens (what a fine-tuned `reg` head reads), gives where the print is."""
     energy = print_energy(print_target(imgs)[0])
     b, n = energy.shape
-    # the energy over the image's noise floor (its 25th-percentile patch, as contact_patches), so camera noise does
-    # not pull the centroid to the image centre; an image without a print gets a uniform share
-    excess = (energy - torch.quantile(energy, 0.25, dim=1, keepdim=True)).clamp(min=0)
+    # the energy over the image's noise floor, so camera noise does not pull the centroid to the image centre; an
+    # image without a print gets a uniform share
+    excess = (energy - noise_floor(energy)).clamp(min=0)
     total = excess.sum(dim=1, keepdim=True)
     share = torch.where(total > 0, excess / total.clamp(min=1e-12), torch.full_like(excess, 1.0 / n))
     g = math.isqrt(n)

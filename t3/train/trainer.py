@@ -133,11 +133,11 @@ class Trainer:
         cfg = self.cfg
         wanted = {**cfg.decoders, **{ds.task: ds.decoder for ds in cfg.datasets}}
         for task, spec in wanted.items():
-            had = self.model.decoder_specs.get(task)
-            if had is not None and check_decoder_spec(task, spec) != had:
+            had, asked = self.model.decoder_specs.get(task), check_decoder_spec(task, spec)
+            if had is not None and asked != had:
                 raise UserError(f"--resume: {path} was trained with decoder {task!r} = {had}, the config asks "
-                                f"{check_decoder_spec(task, spec)}; resume with the config it started with, or "
-                                f"start a new run (another run.out_dir, or remove {self.run_dir})")
+                                f"{asked}; resume with the config it started with, or start a new run (another "
+                                f"run.out_dir, or remove {self.run_dir})")
 
     def _check_run_dir(self, resume: bool):
         output_path(self.run_dir, "run.out_dir", kind="dir")   # a link there is refused, never written through
