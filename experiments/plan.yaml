@@ -3,7 +3,7 @@
 #
 #   quick    (QUICK=1 make experiments): the whole pipeline end to end, <= 15 min on 2 idle cores; too short for
 #            the numbers to mean much
-#   default  (make experiments): <= 90 min on 2 idle cores with native bf16 (AMX); ~2x that in fp32 (AVX2)
+#   default  (make experiments): <= 90 min on 2 idle cores with native bf16 (AMX or AVX512-BF16); ~2x that in fp32
 #   gpu      (python experiments/run.py --scale gpu): paper-like sizes (224 px, thousands of steps) for one GPU
 
 data:
@@ -24,9 +24,9 @@ held_out:
 # hidden whole by 80 % masking, and the model learns to predict the flat level). paper / random: the paper's.
 mae_loss: print
 mae_masking: print
-# mae_locate: W adds the print-locating pretext (decoder option locate, configs/README.md) -- the recipe of `make
-# pretrain` uses 3; 0 here because REPORT.md was measured without it (2026-12-22), not yet rerun with it
-mae_locate: 0
+# mae_locate: W adds the label-free print-locating pretext (decoder option locate, configs/README.md), as in the
+# recipe of `make pretrain` (0: the print MAE alone, REPORT.md of 2026-12-22)
+mae_locate: 3
 
 # pre-training II (multi-task): the other sensor-task pairs, and labels only a simulator gives for free
 # (contact location and radius, normal force) on every pre-training sensor
@@ -67,8 +67,8 @@ scales:
     workers: 1
     background: median            # data.background of every run (none = the paper's raw input)
   default:
-    # measured end to end (4 min of data, 49 t3 runs): 69 min in bf16 on an idle 2-core AMX machine (2026-12-17);
-    # 135 min in fp32 on the 2-core AVX2 VM (2026-12-22, a CI run beside part of it): over the 90 min there
+    # measured end to end (data + 49 t3 runs): 71.6 min in bf16 on the 2-core AVX512-BF16 VM (2026-12-25); 69 min
+    # in bf16 on a 2-core AMX VM (2026-12-17); 135 min in fp32 on a 2-core AVX2 VM (2026-12-22): over the 90 there
     gantry_frames: 1500
     franka_frames: 300
     img_size: 96
