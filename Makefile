@@ -29,7 +29,7 @@ experiments: $(STAMP)
 	$(BIN)/python experiments/run.py $(if $(filter-out 0,$(QUICK)),--scale quick,)
 
 # The tacsim-pretrained T3-tiny (configs/pretrain/): data, phase I (print-weighted MAE), phase II (simulation
-# labels) -> runs/tacsim_phase1/final, runs/tacsim_phase2/final. Resumes where it stopped (~43 min on 2 cores, 2026-12-25: docs/t3.md).
+# labels) -> runs/tacsim_phase1/final, runs/tacsim_phase2/final. Resumes where it stopped (40.9 min from a fresh clone on 2 cores, 2026-12-25: docs/t3.md).
 pretrain: $(STAMP)
 	test -f out/pretrain/data/index.json || $(BIN)/tacsim generate --plan configs/pretrain/data_plan.yaml --out out/pretrain/data --workers 2
 	OMP_WAIT_POLICY=PASSIVE $(BIN)/t3 pretrain --config configs/pretrain/phase1_mae.yaml $(if $(wildcard runs/tacsim_phase1/checkpoints),--resume,)
