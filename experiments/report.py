@@ -311,15 +311,15 @@ def pretraining_section(ex, L, rel):
     if not (p1 / "eval.json").exists():
         return
     L.append("## Pre-training I and II on their own val splits\n")
-    locate = ex.plan.get("mae_locate", 0)
-    L.append(f"Phase I (`mae_loss: {ex.plan.get('mae_loss', 'paper')}`, `mae_masking: "
-             f"{ex.plan.get('mae_masking', 'random')}`, `locate: {locate}`), {ex.s['mae_steps']} steps: the masked "
-             "patches' error against predicting each patch's flat level (1.0 = no better than flat; contact patches "
-             "hold the print, flat ones are within 3 sigma of the image's noise floor, relative to their own tiny "
-             "energy)" + ("; locate: the print-locating pretext's error relative to predicting zeros (its share of "
-                          "the val loss is `locate` times it)" if locate else "") + ".\n")
     rows = json.loads((p1 / "eval.json").read_text())
-    has_locate = any("locate" in r for r in rows)
+    has_locate = any("locate" in r for r in rows)     # the runs' own rows say whether phase I had the pretext
+    L.append(f"Phase I (`mae_loss: {ex.plan.get('mae_loss', 'paper')}`, `mae_masking: "
+             f"{ex.plan.get('mae_masking', 'random')}`, `locate: {ex.plan.get('mae_locate', 0)}`), "
+             f"{ex.s['mae_steps']} steps: the masked patches' error against predicting each patch's flat level (1.0 = "
+             "no better than flat; contact patches hold the print, flat ones are within 3 sigma of the image's noise "
+             "floor, relative to their own tiny energy)" + ("; locate: the print-locating pretext's error relative "
+                                                             "to predicting zeros (its share of the val loss is "
+                                                             "`locate` times it)" if has_locate else "") + ".\n")
     L.append("| dataset | val loss | contact patches | flat patches |" + (" locate |" if has_locate else ""))
     L.append("|---|---|---|---|" + ("---|" if has_locate else ""))
     for r in rows:
